@@ -1,0 +1,257 @@
+"""The 16-machine plant: Model 2.2 machines + ST1A + TGOV1 on the network, as one explicit ODE.
+
+State matrix ``X`` has one row per state kind and one column per generator (rows in
+``Plant.state_rows``); flattened row-major it is the plant state vector whose names are
+``Plant.state_names`` (``"delta_G01"`` ...).
+
+Inputs held constant over an exchange interval (zero-order hold, set by the controllers):
+  * ``vss``        supplementary signal into the ST1A summing junction (PSS, LYPF2);
+  * ``efd_direct`` boolean mask: machine takes ``efd_cmd`` as its field voltage (LYP1, LYP2,
+    LYPF1 replace the AVR); its ST1A transducer state keeps running so the AVR can take over;
+  * ``tm_dist``    additive mechanical-torque disturbance (scenario Tm step, NOTES 2.2 [choice C6]).
+
+Integration: classical fixed-step RK4 (see ``integrate``).  The fastest plant eigenvalues are
+about -100 1/s (ST1A transducer, Tr = 0.01 s) and the subtransient modes (-20 ... -60 1/s), so
+RK4's real-axis limit |lambda h| < 2.78 allows h = 10 ms; the default h = 5 ms keeps |lambda h| <= 0.5
+for accuracy (step-halving results in docs/simulator.md and tests/test_simulator.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, st1a_efd, stack
+from machine_models.params import MachineParams
+
+from .data import GridData
+from .network import Network, Topology
+from .powerflow import PowerFlowResult
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Named modelling choices of the plant (defaults = the paper case, DESIGN.md)."""
+    exciter: ST1AParams = ST1AParams()          # KA 200, TR 0.01, no limits [NOTES C4]
+    governor_tsv: float = 0.2                   # [choice C5]
+    governor_tch: float = 0.3
+    governor_droop: float = 0.05                # on the unit rating, rating = max(Pm0/0.9, mva/100)
+    governors: bool = True
+    pss_limits: bool = False                    # TF Vss limits +0.2/-0.05 as a variant [NOTES 2.3]
+    fault_admittance: float = 1e6               # y_f, pu conductance [NOTES C16]
+    dt: float = 0.005                           # RK4 step (s)
+
+
+class Plant:
+    """Sixteen generators on the 68-bus network; see module docstring."""
+
+    def __init__(self, grid: GridData, pf: PowerFlowResult, config: PlantConfig = PlantConfig()):
+        self.grid = grid
+        self.cfg = config
+        self.p: MachineParams = grid.machine_stack
+        p = self.p
+        self.n = grid.n_gen
+        self.dummy_coil = bool(np.any(np.abs(p.xd2 - p.xq2) > 1e-12))
+        rows = ["delta", "omega", "Ed", "Eq", "psi1d", "psi2q"]
+        if self.dummy_coil:
+            rows.append("Edc")
+        rows += ["Vr", "Tm", "Psv", "ps1", "ps2", "ps3"]
+        self.state_rows = tuple(rows)
+        self.row = {r: k for k, r in enumerate(rows)}
+        self.state_names = tuple(f"{r}_G{g:02d}" for r in rows for g in range(1, self.n + 1))
+        self.ex = replace(config.exciter, KA=np.full(self.n, config.exciter.KA, dtype=float)
+                          if np.ndim(config.exciter.KA) == 0 else np.asarray(config.exciter.KA, float))
+        # Conventional PSS (B.2)-(B.6): an analog device in each excitation system, continuous and
+        # fed by the rotor slip.  Data: TF set on G1..G12; G13..G16 (no TF data) get the G1-G8 set
+        # so that they can be switched on as a variant.  On/off per machine via ``pss_on``.
+        default_pss = grid.pss[1]
+        self.pss = stack([grid.pss.get(g, default_pss) for g in range(1, self.n + 1)])
+        self.pss_has_data = np.array([g in grid.pss for g in range(1, self.n + 1)])
+        self.z_gen = p.ra + 1j * p.xd2          # system base
+        self.y_gen = 1.0 / self.z_gen
+        # Coefficients precomputed once (the RHS is the hot path).
+        self._c = dict(
+            Kd1=np.asarray(p.Kd1), Kd2=np.asarray(p.Kd2), Kq1=np.asarray(p.Kq1), Kq2=np.asarray(p.Kq2),
+            inv2H=1.0 / (2.0 * p.H), D=np.asarray(p.D),
+            aEd=(p.xq - p.xq1) / p.Tq10, bEd=p.Kq2 / (p.xq1 - p.xl), cEd=1.0 / p.Tq10,
+            aEq=(p.xd - p.xd1) / p.Td10, bEq=p.Kd2 / (p.xd1 - p.xl), cEq=1.0 / p.Td10,
+            a1d=(p.xd1 - p.xl), c1d=1.0 / p.Td20, a2q=(p.xq1 - p.xl), c2q=1.0 / p.Tq20,
+            ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
+        self.initialize(pf)
+
+    # ------------------------------------------------------------------ initialization
+    def initialize(self, pf: PowerFlowResult):
+        """Every state from the power flow: an exact equilibrium (NOTES 1.4)."""
+        grid, p = self.grid, self.p
+        self.pf = pf
+        gi = np.array([grid.bus_index(b) for b in grid.gen_bus])
+        V = pf.V[gi]
+        S = pf.S_gen[gi]
+        st = init_sixth_order(p, V, S)
+        Vload = np.abs(pf.V) ** 2
+        self.y_load0 = np.conj(pf.S_load) / Vload   # constant impedance: (P - jQ)/|V|^2
+        self.net = Network(grid, self.y_load0, self.y_gen)
+        self.topology = self.net.topology
+        X = np.zeros((len(self.state_rows), self.n))
+        for r in ("delta", "omega", "Ed", "Eq", "psi1d", "psi2q"):
+            X[self.row[r]] = st[r]
+        if self.dummy_coil:
+            X[self.row["Edc"]] = st["Edc"]
+        Vt0 = np.abs(V)
+        X[self.row["Vr"]] = Vt0
+        X[self.row["Tm"]] = st["Te"]
+        X[self.row["Psv"]] = st["Te"]
+        self.X = X
+        self.t = 0.0
+        self.Vt0 = Vt0
+        self.Efd0 = st["Efd"]
+        self.Te0 = st["Te"]
+        self.Vref = Vt0 + self.Efd0 / self.ex.KA
+        self.Pc = st["Te"].copy()
+        rating = np.maximum(self.Te0 / 0.9, p.mva_base / 100.0)
+        self.gov = TGOV1Params(R=self.cfg.governor_droop / rating, TSV=self.cfg.governor_tsv,
+                               TCH=self.cfg.governor_tch)
+        self.vss = np.zeros(self.n)
+        self.pss_on = np.zeros(self.n, dtype=bool)
+        self._pss_gain = np.zeros(self.n)
+        self.efd_direct = np.zeros(self.n, dtype=bool)
+        self._any_direct = False
+        self._any_pss = False
+        self.efd_cmd = self.Efd0.copy()
+        self.tm_dist = np.zeros(self.n)
+        self.X0 = X.copy()
+        self._sol = self.net.solution(self.topology)
+        self._n_dyn = len(self.state_rows)
+
+    # ------------------------------------------------------------------ topology
+    def set_topology(self, topo: Topology):
+        self.topology = self.net.topology_with_loads(topo)
+        self._sol = self.net.solution(self.topology)
+
+    def set_load_admittance(self, y_load):
+        self.net.set_loads(y_load)
+        self.set_topology(self.topology)
+
+    # ------------------------------------------------------------------ algebra
+    def algebraic(self, X):
+        """Network solution at state X: terminal V and I (network frame), Id, Iq, Te, E''."""
+        c = self._c
+        ejd = np.exp(1j * X[0])
+        Eqpp = c["Kd1"] * X[3] + c["Kd2"] * X[4]
+        Edpp = c["Kq1"] * X[2] - c["Kq2"] * X[5]
+        if self.dummy_coil:
+            Edpp = Edpp + X[self.row["Edc"]]
+        E = (Eqpp + 1j * Edpp) * ejd
+        IN = self.y_gen * E
+        V = self._sol.Zgg @ IN
+        I = IN - V * self.y_gen
+        Ir = I * ejd.conj()
+        S = V * I.conj()
+        Te = S.real + c["ra"] * (I.real**2 + I.imag**2)
+        return V, I, Ir.imag, Ir.real, Te, E
+
+    def pss_signals(self, X):
+        """PSS internal signals (p1, p2, p3) and output Vss for slip input (zero where off)."""
+        pp, r = self.pss, self.row
+        p1 = self._pss_gain * X[1] - X[r["ps1"]]
+        p2 = p1 - X[r["ps2"]]
+        y1 = p1 + (pp.T11 - pp.T12) / pp.T12 * p2
+        p3 = y1 - X[r["ps3"]]
+        out = y1 + (pp.T21 - pp.T22) / pp.T22 * p3
+        if self.cfg.pss_limits:
+            out = np.clip(out, pp.Vs_min, pp.Vs_max)
+        return p1, p2, p3, out
+
+    def efd(self, X):
+        vss = self.vss
+        if self._any_pss:
+            vss = vss + self.pss_signals(X)[3]
+        e = self.ex.KA * (self.Vref + vss - X[self.row["Vr"]])
+        if self._any_direct:
+            e = np.where(self.efd_direct, self.efd_cmd, e)
+        if self.ex.limits:
+            e = np.clip(e, self.ex.Efd_min, self.ex.Efd_max)
+        return e
+
+    def rhs(self, X):
+        # Same equations as machine_models.sixth_order_rhs, with precomputed coefficients.
+        c = self._c
+        r = self.row
+        V, I, Id, Iq, Te, _ = self.algebraic(X)
+        omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
+        Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
+        efd = self.efd(X)
+        dX = np.empty_like(X)
+        dX[0] = OMEGA_S * omega
+        dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
+        dX[2] = -Ed * c["cEd"] - c["aEd"] * (c["Kq1"] * Iq + c["bEd"] * (psi2q + Ed))
+        dX[3] = (efd - Eq) * c["cEq"] + c["aEq"] * (c["Kd1"] * Id + c["bEq"] * (psi1d - Eq))
+        dX[4] = (Eq + c["a1d"] * Id - psi1d) * c["c1d"]
+        dX[5] = (-Ed + c["a2q"] * Iq - psi2q) * c["c2q"]
+        if self.dummy_coil:
+            p = self.p
+            dX[r["Edc"]] = ((p.xd2 - p.xq2) * Iq - X[r["Edc"]]) / p.Tc
+        dX[r["Vr"]] = (np.abs(V) - Vr) * c["invTR"]
+        if self.cfg.governors:
+            dX[r["Tm"]] = (Psv - Tm) / self.gov.TCH
+            dX[r["Psv"]] = (self.Pc - omega / self.gov.R - Psv) / self.gov.TSV
+        else:
+            dX[r["Tm"]] = 0.0
+            dX[r["Psv"]] = 0.0
+        if self._any_pss:
+            p1, p2, p3, _ = self.pss_signals(X)
+            pp = self.pss
+            dX[r["ps1"]] = p1 / pp.Tw
+            dX[r["ps2"]] = p2 / pp.T12
+            dX[r["ps3"]] = p3 / pp.T22
+        else:
+            dX[r["ps1"]] = dX[r["ps2"]] = dX[r["ps3"]] = 0.0
+        return dX
+
+    def integrate(self, h: float):
+        """One classical RK4 step of length h with the inputs held."""
+        X = self.X
+        k1 = self.rhs(X)
+        k2 = self.rhs(X + 0.5 * h * k1)
+        k3 = self.rhs(X + 0.5 * h * k2)
+        k4 = self.rhs(X + h * k3)
+        self.X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        self.t += h
+
+    # ------------------------------------------------------------------ observations
+    def bus_voltages(self, X=None):
+        """All 68 bus voltage phasors at state X (file order of buses)."""
+        X = self.X if X is None else X
+        E = self.algebraic(X)[5]
+        return self._sol.Zbg @ (self.y_gen * E)
+
+    def coi(self, X=None):
+        """Centre-of-inertia angle (rad) and speed (pu), weights M_i = 2H_i on the system base."""
+        X = self.X if X is None else X
+        M = 2.0 * self.p.H
+        return float(M @ X[0] / M.sum()), float(M @ X[1] / M.sum())
+
+    def flat_state(self):
+        return self.X.reshape(-1).copy()
+
+    def set_flat_state(self, z):
+        self.X = np.asarray(z, dtype=float).reshape(self.X.shape).copy()
+
+    # ------------------------------------------------------------------ commands
+    def set_pss(self, on):
+        """Switch the analog PSS of each machine on/off (its states keep their values)."""
+        self.pss_on = np.asarray(on, dtype=bool).copy()
+        self._pss_gain = np.where(self.pss_on, self.pss.K, 0.0)
+        self._any_pss = bool(self.pss_on.any())
+
+    def set_excitation(self, vss=None, efd_direct=None, efd_cmd=None, pss_on=None):
+        """Apply the controllers' commands (held until the next call)."""
+        if pss_on is not None and not np.array_equal(pss_on, self.pss_on):
+            self.set_pss(pss_on)
+        if vss is not None:
+            self.vss = np.asarray(vss, dtype=float).copy()
+        if efd_direct is not None:
+            self.efd_direct = np.asarray(efd_direct, dtype=bool).copy()
+            self._any_direct = bool(self.efd_direct.any())
+        if efd_cmd is not None:
+            self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()

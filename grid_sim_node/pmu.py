@@ -1,0 +1,47 @@
+"""PMU model at each generator terminal bus: V and I phasors with IEEE C37.118.1 TVE noise.
+
+TVE = |X_meas - X_true|/|X_true|.  A TVE level of x % is modelled as complex multiplicative
+noise X_meas = X_true (1 + n_r + j n_i), with n_r, n_i ~ N(0, (x/100/3)^2) independent
+(NOTES 3.3 [choice C15]): |eps| exceeds x % with probability exp(-4.5) = 1.1 %.  V and I get
+independent draws at every reporting instant.  Seeded: the same seed gives the same noise.
+
+Phasors are in the network (GPS-synchronous 60 Hz) frame; V in pu, I (stator current into the
+network) in pu on the 100 MVA system base.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class PMUFrame:
+    step: int
+    t: float
+    V: np.ndarray      # (n_gen,) complex, measured
+    I: np.ndarray      # (n_gen,) complex, measured
+    V_true: np.ndarray
+    I_true: np.ndarray
+
+
+class PMU:
+    def __init__(self, tve_pct: float = 0.1, seed: int = 0):
+        if not np.isfinite(tve_pct) or tve_pct < 0:
+            raise ValueError(f"TVE must be a non-negative percentage, got {tve_pct}")
+        self.tve_pct = float(tve_pct)
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(seed)
+
+    def noise(self, n: int) -> np.ndarray:
+        s = self.tve_pct / 100.0 / 3.0
+        if s == 0.0:
+            return np.zeros(n, dtype=complex)
+        z = self.rng.normal(0.0, s, size=(2, n))
+        return z[0] + 1j * z[1]
+
+    def measure(self, step, t, V, I) -> PMUFrame:
+        n = len(V)
+        Vm = V * (1.0 + self.noise(n))
+        Im = I * (1.0 + self.noise(n))
+        return PMUFrame(step=step, t=t, V=Vm, I=Im, V_true=V.copy(), I_true=I.copy())

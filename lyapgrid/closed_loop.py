@@ -1,0 +1,126 @@
+"""In-process closed loop: plant + one estimator and one controller per generator, no DDS.
+
+Each generator's controller gets only its own PMU frame and its own estimate (true plant
+states in ``states="true"`` runs, a local UKF in ``states="estimated"`` runs), and returns its
+own command; the loop gathers the 16 commands and applies them to the plant.  The same cores
+run inside the ROS nodes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from grid_sim_node.plant import PlantConfig
+from grid_sim_node.scenario import Scenario, ScenarioError
+from grid_sim_node.simulation import ExcitationCommands, Simulation
+from lyap_controller_node.base import LocalContext
+from lyap_controller_node.registry import make_law
+from machine_models import SIXTH_STATES
+from machine_models.params import pick
+from machine_models.signals import LocalEstimate, LocalMeasurement
+
+
+def controller_assignment(spec, n=16) -> list:
+    """Per-generator law names from a name ('PSS'), a list of 16 names, or {gen: name} over a default."""
+    if isinstance(spec, str):
+        return [spec] * n
+    if isinstance(spec, dict):
+        names = [spec.get("default", "AVR")] * n
+        for g, v in spec.get("per_generator", {}).items():
+            gi = int(g)
+            if not 1 <= gi <= n:
+                raise ScenarioError(f"controller per_generator: no generator G{g}")
+            names[gi - 1] = v
+        return names
+    names = list(spec)
+    if len(names) != n:
+        raise ScenarioError(f"controller list must have {n} entries, got {len(names)}")
+    return names
+
+
+def local_contexts(sim: Simulation) -> list[LocalContext]:
+    """Each generator's own context: its parameters and its terminal phasors at t = 0."""
+    pl = sim.plant
+    V0, I0 = pl.algebraic(pl.X)[:2]
+    out = []
+    for i in range(pl.n):
+        g = i + 1
+        ex = pick(pl.ex, i) if hasattr(pl.ex.KA, "__len__") else pl.ex
+        out.append(LocalContext(gen=g, machine=pick(pl.p, i), exciter=ex, Ts=sim.T,
+                                V0=complex(V0[i]), I0=complex(I0[i]), pss=sim.grid.pss.get(g)))
+    return out
+
+
+class ClosedLoop:
+    """Controllers (and optionally estimators) for all 16 generators, driven by the simulation."""
+
+    def __init__(self, sim: Simulation, controllers="AVR", states: str = "true", estimator_factory=None):
+        if states not in ("true", "estimated"):
+            raise ScenarioError(f"states must be 'true' or 'estimated', got {states!r}")
+        self.sim = sim
+        self.names = controller_assignment(controllers, sim.plant.n)
+        self.ctx = local_contexts(sim)
+        self.laws = [make_law(nm, c) for nm, c in zip(self.names, self.ctx)]
+        self.states = states
+        self.estimators = None
+        if states == "estimated":
+            if estimator_factory is None:
+                from dse_node.factory import make_estimator_for_context as estimator_factory
+            self.estimators = [estimator_factory(c) for c in self.ctx]
+        self.estimates_log: list = []
+        self.commands_log: list = []
+        self._rows = [sim.plant.row[s] for s in SIXTH_STATES]
+
+    def true_estimate(self, i, step, t) -> LocalEstimate:
+        X = self.sim.plant.X
+        return LocalEstimate(step=step, t=t, x=X[self._rows, i].copy(), valid=True,
+                             Tm=float(X[self.sim.plant.row["Tm"], i]))
+
+    def __call__(self, frame, sim) -> ExcitationCommands:
+        n = sim.plant.n
+        vss = np.zeros(n)
+        direct = np.zeros(n, dtype=bool)
+        efd = np.zeros(n)
+        pss = np.zeros(n, dtype=bool)
+        est_row = []
+        for i, law in enumerate(self.laws):
+            meas = LocalMeasurement(step=frame.step, t=frame.t, V=complex(frame.V[i]), I=complex(frame.I[i]))
+            if self.estimators is None:
+                est = self.true_estimate(i, frame.step, frame.t)
+            else:
+                est = self.estimators[i].update(meas, efd=float(sim.plant.efd(sim.plant.X)[i]))
+            est_row.append(est.x)
+            cmd = law.step(meas, est)
+            if cmd.mode == "efd":
+                direct[i] = True
+                efd[i] = cmd.value
+            elif cmd.mode == "pss":
+                pss[i] = True
+            else:
+                vss[i] = cmd.value
+        if self.estimators is not None:
+            self.estimates_log.append(np.array(est_row))
+        return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss)
+
+    # ---------------------------------------------------------------- linearization hooks
+    def controller_state(self) -> np.ndarray:
+        return np.concatenate([law.get_state() for law in self.laws]) if self.laws else np.zeros(0)
+
+    def set_controller_state(self, z):
+        k = 0
+        for law in self.laws:
+            m = len(law.get_state())
+            law.set_state(z[k:k + m])
+            k += m
+
+    def controller_state_names(self) -> list:
+        return [f"{s}_G{law.ctx.gen:02d}" for law in self.laws for s in law.state_names]
+
+
+def build_run(scenario: Scenario, controllers="AVR", states="true", config: PlantConfig = PlantConfig(),
+              exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True):
+    sim = Simulation(scenario, config=config, exchange_dt=exchange_dt, tve_pct=tve_pct, seed=seed,
+                     stop_on_loss_of_sync=stop_on_loss_of_sync)
+    loop = ClosedLoop(sim, controllers=controllers, states=states)
+    return sim, loop

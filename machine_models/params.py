@@ -1,0 +1,132 @@
+"""Parameter dataclasses for one generator and its controls.
+
+Fields may be Python floats (one machine) or numpy arrays (a stack of machines).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+F_NOMINAL = 60.0
+OMEGA_S = 2.0 * np.pi * F_NOMINAL  # synchronous speed, electrical rad/s
+
+
+@dataclass(frozen=True)
+class MachineParams:
+    """IEEE Model 2.2 (sixth-order, subtransient) data on the 100 MVA system base.
+
+    ``H`` is in s on the system base (H_machine * mva/100); reactances are
+    x_machine * 100/mva.  ``D`` is pu torque per pu slip.
+    """
+    gen: object
+    bus: object
+    mva_base: object
+    xl: object
+    ra: object
+    xd: object
+    xd1: object
+    xd2: object
+    Td10: object
+    Td20: object
+    xq: object
+    xq1: object
+    xq2: object
+    Tq10: object
+    Tq20: object
+    H: object
+    D: object
+    Tc: object = 0.03  # dummy-coil time constant (used only when xd2 != xq2)
+
+    @classmethod
+    def from_machine_base(cls, rec: dict, base_mva: float = 100.0) -> "MachineParams":
+        """Convert a machine record on its own MVA base to the system base (the one conversion)."""
+        k = base_mva / rec["mva_base"]  # impedance scale
+        imp = {n: rec[n] * k for n in ("xl", "ra", "xd", "xd1", "xd2", "xq", "xq1", "xq2")}
+        return cls(gen=rec["gen"], bus=rec["bus"], mva_base=rec["mva_base"], **imp,
+                   Td10=rec["Td10"], Td20=rec["Td20"], Tq10=rec["Tq10"], Tq20=rec["Tq20"],
+                   H=rec["H"] / k, D=rec["D"] / k)
+
+    # Model 2.2 coefficients, positive K2 (NOTES 1.1 [fix]): Kd1 + Kd2 = 1, Kq1 + Kq2 = 1.
+    @property
+    def Kd1(self):
+        return (self.xd2 - self.xl) / (self.xd1 - self.xl)
+
+    @property
+    def Kd2(self):
+        return (self.xd1 - self.xd2) / (self.xd1 - self.xl)
+
+    @property
+    def Kq1(self):
+        return (self.xq2 - self.xl) / (self.xq1 - self.xl)
+
+    @property
+    def Kq2(self):
+        return (self.xq1 - self.xq2) / (self.xq1 - self.xl)
+
+    @property
+    def M(self):
+        """Inertia constant 2H on the system base (s)."""
+        return 2.0 * self.H
+
+
+@dataclass(frozen=True)
+class ST1AParams:
+    """ST1A static exciter (A15)-(A16): Tr dVr/dt = Vt - Vr, Efd = KA (Vref + Vss - Vr).
+
+    ``limits`` switches the output clamp [Efd_min, Efd_max] (default off: the paper prints none).
+    """
+    KA: object = 200.0
+    TR: object = 0.01
+    Efd_max: object = 5.0
+    Efd_min: object = -5.0
+    limits: bool = False
+
+
+@dataclass(frozen=True)
+class TGOV1Params:
+    """TGOV1 (A17)-(A18), [choice] NOTES 2.2: T_SV = 0.2 s, T_CH = 0.3 s, R = 5 % on rating.
+
+    ``R`` is the droop in pu speed per pu power on the system base.
+    """
+    R: object = 0.05
+    TSV: object = 0.2
+    TCH: object = 0.3
+
+
+@dataclass(frozen=True)
+class PSSParams:
+    """Speed-input PSS (B.2)-(B.6): K sTw/(1+sTw) (1+sT11)/(1+sT12) (1+sT21)/(1+sT22), slip input."""
+    K: object = 20.0
+    Tw: object = 15.0
+    T11: object = 0.15
+    T12: object = 0.04
+    T21: object = 0.15
+    T22: object = 0.04
+    Vs_max: object = 0.2
+    Vs_min: object = -0.05
+    limits: bool = False
+
+
+def stack(items):
+    """Stack a list of same-type parameter dataclasses into one with array fields."""
+    cls = type(items[0])
+    out = {}
+    for f in fields(cls):
+        vals = [getattr(it, f.name) for it in items]
+        if isinstance(vals[0], bool):
+            out[f.name] = bool(vals[0])
+        else:
+            out[f.name] = np.asarray(vals, dtype=float)
+    return cls(**out)
+
+
+def pick(params, i: int):
+    """The i-th machine's parameters out of a stacked dataclass (scalars)."""
+    out = {}
+    for f in fields(params):
+        v = getattr(params, f.name)
+        if isinstance(v, np.ndarray):
+            v = v[i].item()
+        out[f.name] = v
+    return replace(params, **out)
