@@ -14,11 +14,8 @@ import sys
 
 import numpy as np
 
-from . import commands as _commands
-
-
-class UserError(Exception):
-    """An error caused by the user's input; printed as one line."""
+from lyapgrid import commands as _commands
+from lyapgrid.errors import UserError  # noqa: F401  (re-exported: commands raise lyapgrid.cli.UserError)
 
 
 def _user_error_types():

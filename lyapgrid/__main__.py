@@ -1,0 +1,5 @@
+import sys
+
+from lyapgrid.cli import main
+
+sys.exit(main())
