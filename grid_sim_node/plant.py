@@ -67,6 +67,7 @@ class Plant:
         default_pss = grid.pss[1]
         self.pss = stack([grid.pss.get(g, default_pss) for g in range(1, self.n + 1)])
         self.pss_has_data = np.array([g in grid.pss for g in range(1, self.n + 1)])
+        self._pss_lead = ((self.pss.T11 - self.pss.T12) / self.pss.T12, (self.pss.T21 - self.pss.T22) / self.pss.T22)
         self.z_gen = p.ra + 1j * p.xd2          # system base
         self.y_gen = 1.0 / self.z_gen
         # Coefficients precomputed once (the RHS is the hot path).
@@ -153,19 +154,21 @@ class Plant:
     def pss_signals(self, X):
         """PSS internal signals (p1, p2, p3) and output Vss for slip input (zero where off)."""
         pp, r = self.pss, self.row
+        a1, a2 = self._pss_lead
         p1 = self._pss_gain * X[1] - X[r["ps1"]]
         p2 = p1 - X[r["ps2"]]
-        y1 = p1 + (pp.T11 - pp.T12) / pp.T12 * p2
+        y1 = p1 + a1 * p2
         p3 = y1 - X[r["ps3"]]
-        out = y1 + (pp.T21 - pp.T22) / pp.T22 * p3
+        out = y1 + a2 * p3
         if self.cfg.pss_limits:
             out = np.clip(out, pp.Vs_min, pp.Vs_max)
         return p1, p2, p3, out
 
-    def efd(self, X):
+    def efd(self, X, pss_out=None):
+        """Field voltage at state X; ``pss_out`` reuses PSS outputs already computed for X."""
         vss = self.vss
         if self._any_pss:
-            vss = vss + self.pss_signals(X)[3]
+            vss = vss + (self.pss_signals(X)[3] if pss_out is None else pss_out)
         e = self.ex.KA * (self.Vref + vss - X[self.row["Vr"]])
         if self._any_direct:
             e = np.where(self.efd_direct, self.efd_cmd, e)
@@ -180,7 +183,8 @@ class Plant:
         V, I, Id, Iq, Te, _ = self.algebraic(X)
         omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
         Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
-        efd = self.efd(X)
+        pss = self.pss_signals(X) if self._any_pss else None
+        efd = self.efd(X, None if pss is None else pss[3])
         dX = np.empty_like(X)
         dX[0] = OMEGA_S * omega
         dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
@@ -198,8 +202,8 @@ class Plant:
         else:
             dX[r["Tm"]] = 0.0
             dX[r["Psv"]] = 0.0
-        if self._any_pss:
-            p1, p2, p3, _ = self.pss_signals(X)
+        if pss is not None:
+            p1, p2, p3, _ = pss
             pp = self.pss
             dX[r["ps1"]] = p1 / pp.Tw
             dX[r["ps2"]] = p2 / pp.T12
