@@ -1,0 +1,141 @@
+"""The paper's performance indices as pure functions of a recorded run (NOTES section 6).
+
+Every function takes plain arrays, so the same code scores in-process trajectories
+(``Trajectory.arrays()``) and runs rebuilt from rosbags (``lyapgrid.bag_reader``).  A "run"
+dict has at least ``t`` (K,), ``X`` (K, n) with ``state_names`` ("omega_G13", ...), ``efd``
+(K, 16), ``Vt`` (K, 16) and ``H`` (16,) on the system base.
+
+Units: omega is the per-unit speed deviation (slip), angles in rad, voltages in pu.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from machine_models import SIXTH_STATES
+
+N_GEN = 16
+
+
+def block(run: dict, state: str) -> np.ndarray:
+    """(K, 16) trajectory of one state kind, e.g. ``block(run, "omega")``."""
+    names = list(run["state_names"])
+    i = names.index(f"{state}_G01")
+    return np.asarray(run["X"])[:, i:i + N_GEN]
+
+
+def window_mask(t, t0, t1):
+    """Samples t0 <= t <= t1 (inclusive, tolerant to float rounding of the 100 Hz grid)."""
+    t = np.asarray(t)
+    return (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+
+
+def coi(run: dict):
+    """Centre-of-inertia angle (rad) and speed (pu), weights M_i = 2 H_i (system base)."""
+    M = 2.0 * np.asarray(run["H"])
+    d, w = block(run, "delta"), block(run, "omega")
+    return d @ M / M.sum(), w @ M / M.sum()
+
+
+def reference_index(t, t_ref):
+    """Index of the last sample strictly before t_ref (the pre-disturbance reference, t_ref^-)."""
+    t = np.asarray(t)
+    k = np.nonzero(t < t_ref - 1e-9)[0]
+    return int(k[-1]) if len(k) else 0
+
+
+def control_effort(run: dict, t0=10.0, t1=25.0, t_ref=None) -> float:
+    """CE (32): sum over machines and samples in [t0, t1] of (Efd - Efd_ref)^2.
+
+    Efd_ref is Efd just before ``t_ref`` (default t0): for LYP1/LYP2 that is their shifted
+    operating point (NOTES 6.2 [choice])."""
+    t = np.asarray(run["t"])
+    k0 = reference_index(t, t0 if t_ref is None else t_ref)
+    m = window_mask(t, t0, t1)
+    efd = np.asarray(run["efd"])
+    return float(np.sum((efd[m] - efd[k0]) ** 2))
+
+
+def state_deviation(run: dict, t0=10.0, t1=25.0, t_ref=None, frame="coi") -> float:
+    """SD (33): sum over machines and samples of ||x_i - x_i,ref||^2, x = (delta, omega, E'd, E'q, psi1d, psi2q).
+
+    frame "coi" [NOTES C18 default]: delta and omega referenced to the centre of inertia (the
+    common drift under a persistent frequency offset is removed); "literal": absolute delta in rad
+    and omega in rad/s, as a diagnostic."""
+    t = np.asarray(run["t"])
+    k0 = reference_index(t, t0 if t_ref is None else t_ref)
+    m = window_mask(t, t0, t1)
+    parts = {s: block(run, s) for s in SIXTH_STATES}
+    if frame == "coi":
+        dc, wc = coi(run)
+        parts["delta"] = parts["delta"] - dc[:, None]
+        parts["omega"] = parts["omega"] - wc[:, None]
+    elif frame == "literal":
+        parts["omega"] = parts["omega"] * (2 * math.pi * 60.0)
+    else:
+        raise ValueError(f"unknown SD frame {frame!r} (coi or literal)")
+    return float(sum(np.sum((x[m] - x[k0]) ** 2) for x in parts.values()))
+
+
+def cost(run: dict, t0=10.0, t1=25.0, t_ref=None, frame="coi") -> dict:
+    ce = control_effort(run, t0, t1, t_ref)
+    sd = state_deviation(run, t0, t1, t_ref, frame)
+    return {"CE": ce, "SD": sd, "total": ce + sd}
+
+
+def transient_energy(run: dict, t_end=30.0, k_n=None) -> dict:
+    """W_tk (34)-(35): k_n * total variation of W_t = sum_i M_i S_i^2, S_i = omega_i - omega_COI (pu).
+
+    M_i = 2 H_i on the system base; k_n defaults to 1/sum(M) [NOTES C19].  Returns the raw value
+    and k_n so that ratios (the meaningful part) can be formed by the caller."""
+    t = np.asarray(run["t"])
+    M = 2.0 * np.asarray(run["H"])
+    _, wc = coi(run)
+    S = block(run, "omega") - wc[:, None]
+    Wt = (S ** 2) @ M
+    m = t <= t_end + 1e-9
+    kn = 1.0 / M.sum() if k_n is None else k_n
+    return {"W_tk": float(kn * np.sum(np.abs(np.diff(Wt[m])))), "k_n": kn}
+
+
+def voltage_regulation(run: dict, t_event: float, window=1.0, post=20.0) -> dict:
+    """VR (36): VR_i = 100 (Vt_i0 - Vt_i,inf)/Vt_i0, Vt_i0 just before the event, Vt_i,inf the mean
+    over the last ``window`` s of a ``post``-second post-event window [NOTES C20]."""
+    t = np.asarray(run["t"])
+    Vt = np.asarray(run["Vt"])
+    k0 = reference_index(t, t_event)
+    t_stop = min(t_event + post, t[-1])
+    m = window_mask(t, t_stop - window, t_stop)
+    v0 = Vt[k0]
+    vinf = Vt[m].mean(axis=0)
+    vr = 100.0 * (v0 - vinf) / v0
+    return {"VR": vr, "VR_avg": float(np.mean(np.abs(vr))), "VR_max": float(np.max(np.abs(vr)))}
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray, axis=0) -> np.ndarray:
+    """Root-mean-square error along time."""
+    e = np.asarray(estimate) - np.asarray(truth)
+    return np.sqrt(np.mean(e ** 2, axis=axis))
+
+
+def synchronism(run: dict, slip_tol=1e-3) -> dict:
+    """Loss-of-synchronism criterion [NOTES C17]: some |delta_i - delta_COI| > 180 deg at any time,
+    or a residual max |omega_i - omega_COI| > ``slip_tol`` pu at the end of the run."""
+    dc, wc = coi(run)
+    sep = np.abs(block(run, "delta") - dc[:, None])
+    finite = np.all(np.isfinite(np.asarray(run["X"])))
+    max_sep = float(np.degrees(np.max(sep))) if finite else math.inf
+    resid = float(np.max(np.abs(block(run, "omega")[-1] - wc[-1]))) if finite else math.inf
+    return {"stable": bool(finite and max_sep <= 180.0 and resid <= slip_tol),
+            "max_angle_from_coi_deg": max_sep, "final_slip_pu": resid}
+
+
+def new_steady_state(run: dict, window=2.0) -> dict:
+    """System frequency (Hz) and Efd at the end of an undisturbed run (NOTES 1.5, Fig. 5)."""
+    t = np.asarray(run["t"])
+    m = t >= t[-1] - window
+    _, wc = coi(run)
+    efd = np.asarray(run["efd"])
+    return {"freq_hz": float(60.0 * (1.0 + wc[m].mean())),
+            "efd_shift": (efd[m].mean(axis=0) - efd[0]).tolist()}

@@ -1,0 +1,19 @@
+"""The paper's studies (Sections VI-B to VI-J), each ``lyapgrid study NAME``.
+
+Each study module defines ``NAME``, ``TITLE``, ``add_arguments(p)``, ``run(opts, progress) -> dict``,
+``render(result) -> str`` (Markdown table with the paper's numbers beside ours) and
+``figures(result, out) -> [paths]``.  Simulations go through ``common.run_many`` (parallel over
+the cores), and every number is computed by ``lyapgrid.metrics`` from the project's own runs.
+"""
+from __future__ import annotations
+
+import importlib
+
+STUDY_MODULES = ("cost", "cct", "vr", "noise", "oppoints")
+
+
+def study(name: str):
+    if name not in STUDY_MODULES:
+        from lyapgrid.errors import UserError
+        raise UserError(f"unknown study '{name}'; known: {', '.join(STUDY_MODULES)}")
+    return importlib.import_module(f"{__name__}.{name}")

@@ -1,0 +1,175 @@
+"""Critical clearing time by bisection and the transient-energy index W_tk (Tables IV-V, Figs. 9-11).
+
+CCT: fault at t = 1 s, cleared by opening the named line; bisection on the fault duration to
+``tol_ms`` (default 1 ms).  A case is unstable if some rotor angle leaves the centre of inertia
+by more than 180 deg at any time, or the residual slip 10 s after clearing exceeds 1e-3 pu
+(NOTES 6.3 [choice C17]).  The result depends on the fault admittance (1e6 pu), the Efd limits
+(none by default; ``--efd-limits`` for +/-5 pu) and the step: all recorded with the result.
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from .common import LAWS_PAPER, RunSpec, available_laws, execute, md_table, workers
+
+NAME = "cct"
+TITLE = "Critical clearing time and transient energy (Tables IV-V, Figs. 9-11)"
+FAULTS = {54: ("fault54", "53-54"), 47: ("fault47", "47-48"), 60: ("fault60", "60-61")}
+PAPER_CCT = {54: {"PSS": 190, "LYP1": 385, "LYP2": 125, "LYPF1": 330, "LYPF2": 348},
+             47: {"PSS": 187, "LYP1": 368.2, "LYP2": 121, "LYPF1": 324.5, "LYPF2": 343},
+             60: {"PSS": 189, "LYP1": 383.1, "LYP2": 122.8, "LYPF1": 328, "LYPF2": 345.5}}
+PAPER_WTK = {"PSS": 1.531, "LYP1": 0.112, "LYP2": 4.576, "LYPF1": 0.121, "LYPF2": 0.117}
+
+
+def add_arguments(p):
+    p.add_argument("--fault", type=int, action="append", choices=sorted(FAULTS),
+                   help="fault bus (54, 47, 60); repeatable; default all three")
+    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
+    p.add_argument("--states", choices=["true", "estimated"], default="true")
+    p.add_argument("--tol-ms", type=float, default=1.0)
+    p.add_argument("--efd-limits", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
+
+
+def is_stable(fault_bus, controller, duration, states="true", efd_limits=False, seed=0, post=10.0):
+    from lyapgrid.metrics import synchronism
+    name = FAULTS[fault_bus][0]
+    spec = RunSpec(scenario=name, controller=controller, duration=1.0 + duration + post, states=states,
+                   fault_start=1.0, fault_duration=duration, efd_limits=efd_limits, seed=seed,
+                   keep=("t", "X", "state_names", "H"))
+    r = execute(spec)
+    if not r["in_synchronism"]:
+        return False
+    return synchronism(r)["stable"]
+
+
+def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
+               hi_max=3.0):
+    """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations."""
+    n = 0
+    stable_lo = is_stable(fault_bus, controller, lo, states, efd_limits, seed); n += 1
+    if not stable_lo:
+        return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],
+                "simulations": n}
+    while True:
+        st = is_stable(fault_bus, controller, hi, states, efd_limits, seed); n += 1
+        if not st:
+            break
+        lo, hi = hi, hi * 2
+        if hi > hi_max:
+            return {"cct_ms": None, "note": f"stable up to {1000 * lo:.0f} ms", "bracket_ms": [1000 * lo, math.inf],
+                    "simulations": n}
+    while (hi - lo) * 1000 > tol_ms:
+        mid = 0.5 * (lo + hi)
+        if is_stable(fault_bus, controller, mid, states, efd_limits, seed):
+            lo = mid
+        else:
+            hi = mid
+        n += 1
+    return {"cct_ms": round(1000 * lo, 1), "bracket_ms": [1000 * lo, 1000 * hi], "simulations": n}
+
+
+def _job(args):
+    kind = args[0]
+    if kind == "cct":
+        _, fb, c, states, lim, seed, tol = args
+        return ("cct", fb, c, bisect_cct(fb, c, states, lim, seed, tol_ms=tol))
+    _, c, states, lim, seed = args
+    from lyapgrid.metrics import transient_energy, block
+    r = execute(RunSpec(scenario="fault54", controller=c, duration=30.0, states=states, fault_start=1.0,
+                        fault_duration=0.18, efd_limits=lim, seed=seed, stop_on_loss=False,
+                        keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p")))
+    w = transient_energy(r)
+    from lyapgrid.metrics import synchronism
+    syn = synchronism(r)
+    return ("wtk", None, c, {"W_tk_raw": w["W_tk"], "k_n": w["k_n"], "stable": syn["stable"] and r["in_synchronism"],
+                             "traj": {"t": r["t"], "slip": block(r, "omega")[:, [0, 7, 12]] - 0 * 1,
+                                      "Vt": r["Vt"][:, [0, 7, 12]], "tie": r["intertie_60_61_p"],
+                                      "omega_all": block(r, "omega"), "H": r["H"]}})
+
+
+def run(opts, progress):
+    faults = opts.get("fault") or sorted(FAULTS)
+    laws = opts.get("controller") or available_laws(LAWS_PAPER)
+    states = opts.get("states", "true")
+    lim = bool(opts.get("efd_limits", False))
+    seed = int(opts.get("seed", 0))
+    jobs = [("cct", fb, c, states, lim, seed, float(opts.get("tol_ms", 1.0))) for fb in faults for c in laws]
+    if not opts.get("no_wtk") and 54 in faults:
+        jobs += [("wtk", c, states, lim, seed) for c in laws]
+    res = {"cct": {str(fb): {} for fb in faults}, "wtk": {}, "laws": laws, "states": states,
+           "efd_limits": lim, "criterion": "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing",
+           "fault_admittance_pu": 1e6}
+    n = workers()
+    with ProcessPoolExecutor(max_workers=n) as ex:
+        futs = [ex.submit(_job, j) for j in jobs]
+        for k, f in enumerate(as_completed(futs)):
+            kind, fb, c, val = f.result()
+            if kind == "cct":
+                res["cct"][str(fb)][c] = val
+                progress(f"{k + 1}/{len(jobs)} CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)")
+            else:
+                res["wtk"][c] = val
+                progress(f"{k + 1}/{len(jobs)} W_tk {c}: {val['W_tk_raw']:.4g}")
+    if res["wtk"]:
+        ref = res["wtk"].get("PSS", {}).get("W_tk_raw")
+        for c, v in res["wtk"].items():
+            v["ratio_to_pss"] = (v["W_tk_raw"] / ref) if ref else None
+            v["W_tk_paper_scale"] = (1.531 * v["W_tk_raw"] / ref) if ref else None
+    if len(faults) == 1 and len(laws) == 1:
+        res["cct_ms"] = res["cct"][str(faults[0])][laws[0]]["cct_ms"]
+    return res
+
+
+def render(res) -> str:
+    laws = res["laws"]
+    rows = []
+    for fb, per in res["cct"].items():
+        line = FAULTS[int(fb)][1]
+        rows.append([f"bus {fb}, line {line} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws])
+        rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
+    txt = ["CCT (ms), " + ("Efd limits +/-5 pu" if res["efd_limits"] else "no Efd limits") + f", states {res['states']}",
+           md_table(["case"] + laws, rows)]
+    if res["wtk"]:
+        rows = [["W_tk raw (k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws],
+                ["W_tk scaled to PSS = 1.531"] + [res["wtk"].get(c, {}).get("W_tk_paper_scale") for c in laws],
+                ["stable (180 ms fault)"] + [res["wtk"].get(c, {}).get("stable") for c in laws],
+                ["W_tk paper"] + [PAPER_WTK.get(c) for c in laws]]
+        txt += ["", "Transient energy W_tk, 180 ms fault at bus 54 cleared by opening 53-54, 30 s",
+                md_table(["index"] + laws, rows)]
+    return "\n".join(txt)
+
+
+def figures(res, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out = Path(out)
+    files = []
+    if not res["wtk"]:
+        return files
+    fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for c, v in res["wtk"].items():
+        tr = v["traj"]
+        M = 2 * np.asarray(tr["H"])
+        wc = tr["omega_all"] @ M / M.sum()
+        for ax, j, g in zip(axs, range(3), (1, 8, 13)):
+            ax.plot(tr["t"], tr["omega_all"][:, g - 1] - wc, label=c)
+            ax.set_ylabel(f"slip G{g} (pu)")
+    axs[0].legend(fontsize=7); axs[-1].set_xlabel("time (s)")
+    axs[0].set_title("180 ms fault at bus 54 (53-54 opened): slips from COI")
+    fig.tight_layout(); f = out / "cct_slips.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for c, v in res["wtk"].items():
+        tr = v["traj"]
+        axs[0].plot(tr["t"], 100 * np.asarray(tr["tie"]), label=c)
+        axs[1].plot(tr["t"], tr["Vt"][:, 2], label=c)
+    axs[0].set_ylabel("P 60->61 (MW)"); axs[1].set_ylabel("Vt G13 (pu)"); axs[1].set_xlabel("time (s)")
+    axs[0].legend(fontsize=7); axs[0].set_title("Intertie flow and G13 terminal voltage")
+    fig.tight_layout(); f = out / "cct_intertie_voltage.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
+    return files

@@ -1,0 +1,111 @@
+"""Shared machinery of the studies: run specifications, parallel execution, progress."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+LAWS_PAPER = ("PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
+KEEP = ("t", "X", "state_names", "efd", "Vt", "H", "intertie_60_61_p", "Pe", "Vbus", "bus_numbers")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines one in-process run (picklable, so it can go to a worker)."""
+    scenario: str = "none"
+    controller: object = "PSS"
+    duration: float = 20.0
+    states: str = "true"
+    tve_pct: float = 0.1
+    seed: int = 0
+    fault_start: float | None = None
+    fault_duration: float | None = None
+    efd_limits: bool = False
+    dt: float = 0.005
+    keep: tuple = KEEP
+    stop_on_loss: bool = True
+    tag: str = ""
+
+
+def execute(spec: RunSpec) -> dict:
+    """Run one simulation and return the arrays the metrics need, plus run facts."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from grid_sim_node.plant import PlantConfig
+    from grid_sim_node.scenario import load_scenario
+    from machine_models import ST1AParams
+    from lyapgrid.closed_loop import build_run
+    sc = load_scenario(spec.scenario).with_fault_timing(spec.fault_start, spec.fault_duration)
+    cfg = PlantConfig(exciter=ST1AParams(limits=spec.efd_limits), dt=spec.dt)
+    sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
+                          tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss)
+    t0 = time.perf_counter()
+    a = sim.run(spec.duration, loop).arrays()
+    out = {k: a[k] for k in spec.keep if k in a}
+    if loop.estimates_log:
+        out["X_est"] = np.array(loop.estimates_log)
+    out.update(spec=spec, in_synchronism=sim.in_synchronism, lost_sync_time=sim.lost_sync_time,
+               max_angle_sep_deg=sim.max_angle_sep_deg, wall_s=time.perf_counter() - t0,
+               events=list(sim.event_log))
+    return out
+
+
+def workers() -> int:
+    return max(1, min(os.cpu_count() or 1, int(os.environ.get("LYAPGRID_WORKERS", os.cpu_count() or 1))))
+
+
+def run_many(specs, progress=None, n_workers=None):
+    """Run specs in parallel (processes), results in the order of ``specs``."""
+    specs = list(specs)
+    n = n_workers or workers()
+    if n <= 1 or len(specs) == 1:
+        out = []
+        for i, s in enumerate(specs):
+            out.append(execute(s))
+            if progress:
+                progress(f"{i + 1}/{len(specs)} {s.tag or s.controller}")
+        return out
+    res = [None] * len(specs)
+    with ProcessPoolExecutor(max_workers=n) as ex:
+        futs = {ex.submit(execute, s): i for i, s in enumerate(specs)}
+        done = 0
+        for f in as_completed(futs):
+            i = futs[f]
+            res[i] = f.result()
+            done += 1
+            if progress:
+                progress(f"{done}/{len(specs)} {specs[i].tag or specs[i].controller}")
+    return res
+
+
+def progress_printer(enabled=True, prefix=""):
+    t0 = time.perf_counter()
+
+    def p(msg):
+        if enabled:
+            print(f"  [{time.perf_counter() - t0:6.1f} s] {prefix}{msg}", file=sys.stderr, flush=True)
+    return p
+
+
+def available_laws(wanted=LAWS_PAPER):
+    from lyap_controller_node.registry import controller_names
+    have = set(controller_names())
+    return [w for w in wanted if w in have]
+
+
+def md_table(header, rows) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        out.append("| " + " | ".join(_fmt(c) for c in r) + " |")
+    return "\n".join(out)
+
+
+def _fmt(c):
+    if isinstance(c, float):
+        if c == 0 or (1e-3 <= abs(c) < 1e5):
+            return f"{c:.4g}"
+        return f"{c:.3e}"
+    return str(c)

@@ -1,0 +1,86 @@
+"""Control effort and state deviation after a 1 % Tm step on every machine (Table III, Fig. 8).
+
+Scenario ``tm-step``: additive 0.01 Tm0 on every machine at t = 10 s; samples at 100 Hz; sums over
+10 <= t <= 25 s (1501 samples); references just before 10 s, which for LYP1/LYP2 is their shifted
+operating point (NOTES 6.2).  SD in the COI frame by default [choice C18]; the literal frame is
+reported too.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .common import RunSpec, available_laws, md_table, run_many
+
+NAME = "cost"
+TITLE = "Control effort and state deviation, 1 % Tm step (Table III, Fig. 8)"
+LAWS = ("PSS", "LYPF2", "LYP1", "LYP2", "LYPF1")
+PAPER = {"PSS": (14.44, 54.54, 68.98), "LYPF2": (59.61, 57.74, 117.35), "LYP1": (188.4, 1114, 1302.4),
+         "LYP2": (3e4, 1.358, 3e4), "LYPF1": (178.3, 992.2, 1170.5)}
+LABEL = {"PSS": "PSS+AVR", "LYPF2": "LYPF2+AVR"}
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
+    p.add_argument("--states", choices=["true", "estimated"], default="estimated")
+    p.add_argument("--tve", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0):
+    return [RunSpec(scenario=scenario, controller=c, duration=25.0, states=states, tve_pct=tve, seed=seed,
+                    tag=f"{scenario} {c} TVE {tve}", keep=("t", "X", "state_names", "efd", "Vt", "H"))
+            for c in laws]
+
+
+def score(r) -> dict:
+    from lyapgrid.metrics import cost
+    c = cost(r, 10.0, 25.0)
+    lit = cost(r, 10.0, 25.0, frame="literal")
+    return {"CE": c["CE"], "SD": c["SD"], "total": c["total"], "SD_literal": lit["SD"],
+            "in_synchronism": r["in_synchronism"]}
+
+
+def run(opts, progress):
+    laws = opts.get("controller") or available_laws(LAWS)
+    states = opts.get("states", "estimated")
+    specs = cost_specs(laws, states=states, tve=float(opts.get("tve", 0.1)), seed=int(opts.get("seed", 0)))
+    runs = run_many(specs, progress)
+    res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {}}
+    for c, r in zip(laws, runs):
+        res["cost"][c] = score(r)
+        from lyapgrid.metrics import window_mask
+        m = window_mask(r["t"], 8.0, 25.0)
+        res["traj"][c] = {"t": r["t"][m], "efd_dev": r["efd"][m] - r["efd"][int(np.argmax(r["t"] >= 10.0 - 1e-9)) - 1]}
+    totals = {c: v["total"] for c, v in res["cost"].items()}
+    res["ordering_total"] = sorted(totals, key=totals.get)
+    return res
+
+
+def render(res) -> str:
+    rows = []
+    for c in res["laws"]:
+        v = res["cost"][c]
+        p = PAPER.get(c, (None,) * 3)
+        rows.append([LABEL.get(c, c), v["CE"], v["SD"], v["total"], p[0], p[1], p[2], v["SD_literal"]])
+    t = md_table(["controller", "CE", "SD (COI)", "total", "CE paper", "SD paper", "total paper", "SD literal"], rows)
+    order = " < ".join(res["ordering_total"])
+    return (f"states: {res['states']}, TVE {res['tve_pct']} %\n\n{t}\n\nour total-cost ordering: {order}\n"
+            f"paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2")
+
+
+def figures(res, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for c, tr in res["traj"].items():
+        ax.plot(tr["t"], np.sum(tr["efd_dev"] ** 2, axis=1), label=LABEL.get(c, c))
+    ax.set_yscale("symlog", linthresh=1e-4)
+    ax.set_xlabel("time (s)"); ax.set_ylabel("sum_i (Efd_i - Efd_i0)^2")
+    ax.set_title("Control effort after the 1 % Tm step at t = 10 s"); ax.legend(); ax.grid(alpha=0.3)
+    fig.tight_layout()
+    f = Path(out) / "cost_control_effort.png"
+    fig.savefig(f, dpi=110); plt.close(fig)
+    return [f]

@@ -1,0 +1,62 @@
+"""Cost under PMU noise with the estimator in the loop (Table VIII, Fig. 13)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .common import available_laws, md_table, run_many
+from .cost import cost_specs, score
+
+NAME = "noise"
+TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
+LAWS = ("LYP1", "LYP2", "LYPF1", "LYPF2", "PSS")
+TVES = (0.5, 1.0, 2.0)
+PAPER = {0.5: {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.35},
+         1.0: {"LYP1": 1306.7, "LYP2": 3.1e4, "LYPF1": 1172.43, "LYPF2": 117.39},
+         2.0: {"LYP1": 1322.6, "LYP2": 3.6e4, "LYPF1": 1185.48, "LYPF2": 122.05}}
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append")
+    p.add_argument("--tve", type=float, action="append", help="TVE levels, percent (default 0.5 1 2)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def run(opts, progress):
+    laws = opts.get("controller") or available_laws(LAWS)
+    tves = opts.get("tve") or list(TVES)
+    specs = []
+    for tve in tves:
+        specs += cost_specs(laws, states="estimated", tve=tve, seed=int(opts.get("seed", 0)))
+    runs = run_many(specs, progress)
+    res = {"laws": laws, "tves": tves, "cost": {}}
+    for s, r in zip(specs, runs):
+        res["cost"].setdefault(str(s.tve_pct), {})[s.controller] = score(r)
+    base = str(tves[0])
+    res["change_pct"] = {str(tv): {c: 100 * (res["cost"][str(tv)][c]["total"] / res["cost"][base][c]["total"] - 1)
+                                   for c in laws} for tv in tves}
+    return res
+
+
+def render(res) -> str:
+    rows = []
+    for tv in res["tves"]:
+        for c in res["laws"]:
+            v = res["cost"][str(tv)][c]
+            rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c],
+                         PAPER.get(tv, {}).get(c)])
+    return md_table(["TVE", "controller", "CE", "SD", "total", f"change vs {res['tves'][0]} % (%)", "total paper"], rows)
+
+
+def figures(res, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c in res["laws"]:
+        ax.plot(res["tves"], [res["cost"][str(tv)][c]["total"] for tv in res["tves"]], "o-", label=c)
+    ax.set_yscale("log"); ax.set_xlabel("TVE (%)"); ax.set_ylabel("total cost"); ax.legend(); ax.grid(alpha=0.3)
+    ax.set_title("Total cost vs PMU noise (DSE in the loop)")
+    fig.tight_layout(); f = Path(out) / "noise_cost.png"; fig.savefig(f, dpi=110); plt.close(fig)
+    return [f]

@@ -1,0 +1,52 @@
+"""Robustness to the operating point (Table IX): the Tm-step cost at three operating points.
+
+Case I base; II +50 MW at bus 61; III +70 MW at bus 47 (power flow re-solved, every reference
+re-initialized, design constants kept; NOTES 6.7)."""
+from __future__ import annotations
+
+from .common import available_laws, md_table, run_many
+from .cost import cost_specs, score
+
+NAME = "oppoints"
+TITLE = "Control cost at three operating points (Table IX)"
+LAWS = ("LYP1", "LYP2", "LYPF1", "LYPF2", "PSS")
+CASES = (("I base", "tm-step"), ("II +50 MW bus 61", "load61-50mw"), ("III +70 MW bus 47", "load47-70mw"))
+PAPER = {"I base": {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.35},
+         "II +50 MW bus 61": {"LYP1": 1322.3, "LYP2": 3.1e4, "LYPF1": 1178.86, "LYPF2": 118.36},
+         "III +70 MW bus 47": {"LYP1": 1334.2, "LYP2": 3.1e4, "LYPF1": 1187.4, "LYPF2": 119.96}}
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append")
+    p.add_argument("--states", choices=["true", "estimated"], default="estimated")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def run(opts, progress):
+    laws = opts.get("controller") or available_laws(LAWS)
+    specs = []
+    for label, sc in CASES:
+        specs += cost_specs(laws, scenario=sc, states=opts.get("states", "estimated"), seed=int(opts.get("seed", 0)))
+    runs = run_many(specs, progress)
+    res = {"laws": laws, "cases": [c for c, _ in CASES], "cost": {}}
+    k = 0
+    for label, _ in CASES:
+        for c in laws:
+            res["cost"].setdefault(label, {})[c] = score(runs[k]); k += 1
+    base = CASES[0][0]
+    res["change_pct"] = {lab: {c: 100 * (res["cost"][lab][c]["total"] / res["cost"][base][c]["total"] - 1) for c in laws}
+                         for lab in res["cases"]}
+    return res
+
+
+def render(res) -> str:
+    rows = []
+    for lab in res["cases"]:
+        for c in res["laws"]:
+            v = res["cost"][lab][c]
+            rows.append([lab, c, v["CE"], v["SD"], v["total"], res["change_pct"][lab][c], PAPER[lab].get(c)])
+    return md_table(["case", "controller", "CE", "SD", "total", "change vs base (%)", "total paper"], rows)
+
+
+def figures(res, out):
+    return []
