@@ -267,6 +267,11 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
                                                if angle_share > 0.9 and common > 0.9 else
                                                "near-zero eigenvalue (not a pure angle shift)")})
     zero_set = {z["index"] for z in zero_modes}
+    if len(zero_modes) >= 2:
+        for z in zero_modes:
+            z["explanation"] = ("double zero eigenvalue (Jordan block): common angle shift + uniform speed "
+                                "offset, no frequency-restoring torque (no governors, D = 0, frequency-independent "
+                                "loads); numerically split to about +-sqrt(rounding)")
 
     modes = []
     gens = sorted(omega_idx)

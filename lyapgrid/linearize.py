@@ -174,9 +174,11 @@ class StepMap:
         return float(np.max(np.abs(a - b)))
 
 
-def reduce_frozen(J, names, tol=1e-12, unit_row_is=1.0):
+def reduce_frozen(J, names, tol=1e-9, unit_row_is=1.0):
     """Drop states whose row of J is the unit row (step map, ``unit_row_is=1``) or zero (continuous,
-    ``unit_row_is=0``): they never change, so removing row and column is exact."""
+    ``unit_row_is=0``): they never change, so removing row and column is exact.  ``tol`` allows for
+    the rounding of ``(z + h) - (z - h)`` (about eps |z| / h = 1e-10 for |z| ~ 5), far below any real
+    coupling (the weakest physical entries are ~1e-4 per step)."""
     n = J.shape[0]
     keep = []
     frozen = []
