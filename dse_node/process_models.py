@@ -1,0 +1,291 @@
+"""Process and measurement models of one generator for its local UKF, vectorized over sigma points.
+
+Every function here works on a state *matrix* ``X`` of shape ``(n_states, m)``: one row per state,
+one column per sigma point (rows are contiguous, so ``X[k]`` is a fast view).  No Python loop
+runs over sigma points.  The equations are the shared ones of ``machine_models`` (NOTES 1.1 and
+1.3), re-written with coefficients folded once at construction, because this is the hot path
+(8 right-hand-side evaluations per frame with RK4 and 2 sub-steps).
+
+Pseudo-input: the terminal-voltage phasor ``V`` measured by the generator's own PMU (network frame),
+which decouples the machine from the network (NOTES 5).  ``Efd`` is the field voltage measured at
+the generator.  Both are held constant over one integration interval (see ``dse_node.ukf`` for which
+value is held).
+
+Measurement: the stator current phasor ``[Re I, Im I]`` (network frame, system base):
+``I = (E''_net - V)/(Ra + j x''d)`` for the sixth-order model, ``(E'q e^{j delta} - V)/(Ra + j x'd)``
+for the third-order model (x'q := x'd, NOTES 1.3 [choice C3]).
+
+State vectors (``n`` rows):
+    sixth: delta, omega, Ed, Eq, psi1d, psi2q, Tm     (SIXTH_STATES + Tm random walk)
+    third: delta, omega, Eq, Tm                       (THIRD_STATES + Tm random walk)
+omega is the per-unit speed deviation, d(delta)/dt = OMEGA_S omega, 2H d(omega)/dt = Tm - Te - D omega.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from machine_models import OMEGA_S, SIXTH_STATES, THIRD_STATES, init_third_order
+
+
+class _Model:
+    name = "base"
+    state_names: tuple = ()
+    n = 0
+    i_delta = 0
+    i_omega = 1
+    i_tm = -1
+    x_meas = 1.0          # reactance between EMF and terminal (sets the 1/x V-noise amplification)
+
+    # --- to be provided: rhs(X, Vr, Vi, Efd) -> dX ; h(X, Vr, Vi) -> (2, m) ; init(ctx) -> x0
+
+    def propagate(self, X, Vr, Vi, Efd, dt, substeps):
+        """Classical RK4 over ``dt`` in ``substeps`` equal steps, V and Efd held (all sigma points at once)."""
+        h = dt / substeps
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        f = self.rhs
+        for _ in range(substeps):
+            k1 = f(X, Vr, Vi, Efd)
+            k2 = f(X + h2 * k1, Vr, Vi, Efd)
+            k3 = f(X + h2 * k2, Vr, Vi, Efd)
+            k4 = f(X + h * k3, Vr, Vi, Efd)
+            X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+        return X
+
+
+class SixthOrderModel(_Model):
+    """IEEE Model 2.2 (NOTES 1.1, positive K2, (A3*), (A6*), (A9*)) with a Tm random-walk state.
+
+    Requires x''d = x''q (true for all 16 machines of the 68-bus system): the dummy coil E'dc is then
+    identically zero and the machine is the EMF E'' behind the single reactance x''d.
+    """
+    name = "sixth"
+    state_names = SIXTH_STATES + ("Tm",)
+    n = 7
+    i_tm = 6
+
+    def __init__(self, p):
+        if abs(p.xd2 - p.xq2) > 1e-12:
+            raise ValueError(f"G{p.gen}: the sixth-order DSE model needs x''d = x''q "
+                             f"(got {p.xd2} and {p.xq2}); the dummy coil E'dc is not modelled")
+        self.p = p
+        self.x_meas = float(abs(p.ra + 1j * p.xd2))
+        ra, x2 = float(p.ra), float(p.xd2)
+        self.ra, self.x2 = ra, x2
+        self.inv2H = 1.0 / (2.0 * p.H)
+        self.D = float(p.D)
+        Kd1, Kd2, Kq1, Kq2 = float(p.Kd1), float(p.Kd2), float(p.Kq1), float(p.Kq2)
+        # E''q = Kd1 E'q + Kd2 psi1d ; E''d = Kq1 E'd - Kq2 psi2q   (rows of K act on [Ed, Eq, psi1d, psi2q])
+        self.K = np.array([[0.0, Kd1, Kd2, 0.0], [Kq1, 0.0, 0.0, -Kq2]])
+        # Stator (A9*) solved for the currents: [Ra x''; -x'' Ra][Id; Iq] = [E''d - Vd; E''q - Vq]
+        det = ra * ra + x2 * x2
+        self.cI = (ra / det, x2 / det)
+        # Flux derivatives are linear in W = [Ed, Eq, psi1d, psi2q, Id, Iq]: dF = A W + bE Efd.
+        aEd, bEd, cEd = (p.xq - p.xq1) / p.Tq10, Kq2 / (p.xq1 - p.xl), 1.0 / p.Tq10
+        aEq, bEq, cEq = (p.xd - p.xd1) / p.Td10, Kd2 / (p.xd1 - p.xl), 1.0 / p.Td10
+        a1d, c1d, a2q, c2q = p.xd1 - p.xl, 1.0 / p.Td20, p.xq1 - p.xl, 1.0 / p.Tq20
+        A = np.zeros((4, 6))
+        A[0, 0] = -cEd - aEd * bEd; A[0, 3] = -aEd * bEd; A[0, 5] = -aEd * Kq1
+        A[1, 1] = -cEq - aEq * bEq; A[1, 2] = aEq * bEq; A[1, 4] = aEq * Kd1
+        A[2, 1] = c1d; A[2, 2] = -c1d; A[2, 4] = a1d * c1d
+        A[3, 0] = -c2q; A[3, 3] = -c2q; A[3, 5] = a2q * c2q
+        self.A = A
+        self.bE = cEq
+        self._build_fast()
+
+    def _currents(self, X, Vr, Vi):
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Vq = Vr * c + Vi * s                  # V e^{-j delta} = Vq + j Vd
+        Vd = Vi * c - Vr * s
+        Epp = self.K @ X[2:6]                 # (2, m): E''q, E''d
+        a, b = self.cI
+        eD = Epp[1] - Vd
+        eQ = Epp[0] - Vq
+        if self.ra == 0.0:
+            Id, Iq = -b * eQ, b * eD
+        else:
+            Id, Iq = a * eD - b * eQ, b * eD + a * eQ
+        return c, s, Epp, Id, Iq
+
+    def _build_fast(self):
+        """One matrix for the whole right-hand side except the air-gap torque (Ra = 0 case).
+
+        With Ra = 0, Id = (Vq - E''q)/x'' and Iq = (E''d - Vd)/x'' are linear in the states and in the
+        rotor-frame voltage (Vq, Vd), so d/dt [X] = M [X; Vq; Vd; Efd] - e_omega Te/2H, and
+        Te = E''q Iq + E''d Id = (E''d Vq - E''q Vd)/x''.  Two extra rows of M give E''q and E''d.
+        """
+        n = self.n
+        M = np.zeros((n + 2, n + 3))
+        # currents as linear maps of [X; Vq; Vd]
+        Lid = np.zeros(n + 2)
+        Liq = np.zeros(n + 2)
+        Lid[2:6] = -self.K[0] / self.x2
+        Lid[n] = 1.0 / self.x2
+        Liq[2:6] = self.K[1] / self.x2
+        Liq[n + 1] = -1.0 / self.x2
+        M[0, 1] = OMEGA_S
+        M[1, 1] = -self.D * self.inv2H
+        M[1, 6] = self.inv2H
+        A = self.A
+        M[2:6, 2:6] = A[:, :4]
+        M[2:6, :n + 2] += np.outer(A[:, 4], Lid) + np.outer(A[:, 5], Liq)
+        M[3, n + 2] = self.bE
+        M[n, 2:6] = self.K[0]
+        M[n + 1, 2:6] = self.K[1]
+        self.M = M
+        self.cTe = self.inv2H / self.x2
+
+    def rhs(self, X, Vr, Vi, Efd):
+        if self.ra == 0.0:
+            n = self.n
+            c, s = np.cos(X[0]), np.sin(X[0])
+            Y = np.empty((n + 3, X.shape[1]))
+            Y[:n] = X
+            Vq = Y[n]
+            Vd = Y[n + 1]
+            np.multiply(Vr, c, out=Vq); Vq += Vi * s
+            np.multiply(Vi, c, out=Vd); Vd -= Vr * s
+            Y[n + 2] = Efd
+            out = self.M @ Y
+            dX = out[:n]
+            dX[1] -= (out[n + 1] * Vq - out[n] * Vd) * self.cTe
+            return dX
+        c, s, Epp, Id, Iq = self._currents(X, Vr, Vi)
+        Te = Epp[0] * Iq + Epp[1] * Id + self.ra * (Id * Id + Iq * Iq)
+        dX = np.empty_like(X)
+        dX[0] = OMEGA_S * X[1]
+        dX[1] = (X[6] - Te - self.D * X[1]) * self.inv2H
+        A = self.A
+        dX[2:6] = A[:, :4] @ X[2:6] + np.outer(A[:, 4], Id) + np.outer(A[:, 5], Iq)
+        dX[3] += self.bE * Efd
+        dX[6] = 0.0
+        return dX
+
+    def h(self, X, Vr, Vi):
+        """[Re I, Im I] of the stator current into the network for each column of X."""
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Epp = self.K @ X[2:6]
+        Er = Epp[0] * c - Epp[1] * s - Vr     # E''_net - V
+        Ei = Epp[0] * s + Epp[1] * c - Vi
+        if self.ra == 0.0:                    # (Er + j Ei)/(j x'') = (Ei - j Er)/x''
+            return np.stack((Ei / self.x2, -Er / self.x2))
+        z = 1.0 / (self.ra + 1j * self.x2)
+        I = (Er + 1j * Ei) * z
+        return np.stack((I.real, I.imag))
+
+    def init(self, ctx):
+        """Power-flow initialization (NOTES 1.4) from the context's own pre-disturbance V0, I0."""
+        eq = ctx.eq
+        return np.array([eq["delta"], 0.0, eq["Ed"], eq["Eq"], eq["psi1d"], eq["psi2q"], eq["Te"]])
+
+    def to_sixth(self, x, V=None):
+        return np.asarray(x[:6], dtype=float).copy()
+
+
+class ThirdOrderModel(_Model):
+    """Flux-decay model (A11)-(A14), NOTES 1.3, with x'q := x'd [choice C3] and a Tm random walk."""
+    name = "third"
+    state_names = THIRD_STATES + ("Tm",)
+    n = 4
+    i_tm = 3
+
+    def __init__(self, p):
+        self.p = p
+        ra, x1 = float(p.ra), float(p.xd1)
+        self.ra, self.x1 = ra, x1
+        self.x_meas = float(abs(ra + 1j * x1))
+        det = ra * ra + x1 * x1
+        self.cI = (ra / det, x1 / det)
+        self.inv2H = 1.0 / (2.0 * p.H)
+        self.D = float(p.D)
+        self.cEq = 1.0 / p.Td10
+        self.aEq = (p.xd - p.xd1) / p.Td10
+        self.delta_offset = 0.0   # sixth-order delta0 minus third-order delta0 (set by init)
+
+    def _currents(self, X, Vr, Vi):
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Vq = Vr * c + Vi * s
+        Vd = Vi * c - Vr * s
+        a, b = self.cI
+        eD = -Vd                      # E''d -> 0 (no d-axis EMF in the flux-decay model)
+        eQ = X[2] - Vq
+        if self.ra == 0.0:
+            return -b * eQ, b * eD
+        return a * eD - b * eQ, b * eD + a * eQ
+
+    def rhs(self, X, Vr, Vi, Efd):
+        if self.ra == 0.0:
+            c, s = np.cos(X[0]), np.sin(X[0])
+            b = self.cI[1]
+            dX = np.empty_like(X)
+            dX[0] = OMEGA_S * X[1]
+            Vd = Vi * c - Vr * s
+            dX[1] = (X[3] + b * X[2] * Vd - self.D * X[1]) * self.inv2H     # Te = E'q Iq = -E'q Vd/x'd
+            Vq = Vr * c + Vi * s
+            dX[2] = (Efd - X[2]) * self.cEq + (self.aEq * b) * (Vq - X[2])  # Id = (Vq - E'q)/x'd
+            dX[3] = 0.0
+            return dX
+        Id, Iq = self._currents(X, Vr, Vi)
+        Te = X[2] * Iq
+        if self.ra != 0.0:
+            Te = Te + self.ra * (Id * Id + Iq * Iq)
+        dX = np.empty_like(X)
+        dX[0] = OMEGA_S * X[1]
+        dX[1] = (X[3] - Te - self.D * X[1]) * self.inv2H
+        dX[2] = (Efd - X[2]) * self.cEq + self.aEq * Id     # T'd0 dE'q = Efd - (E'q - (xd - x'd) Id)
+        dX[3] = 0.0
+        return dX
+
+    def h(self, X, Vr, Vi):
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Er = X[2] * c - Vr
+        Ei = X[2] * s - Vi
+        if self.ra == 0.0:
+            return np.stack((Ei / self.x1, -Er / self.x1))
+        I = (Er + 1j * Ei) / (self.ra + 1j * self.x1)
+        return np.stack((I.real, I.imag))
+
+    def init(self, ctx):
+        """Third-order equilibrium (NOTES 1.4, x'q := x'd) from V0, I0; also fixes the delta offset."""
+        S = ctx.V0 * np.conj(ctx.I0)
+        st = init_third_order(self.p, ctx.V0, S)
+        self.delta_offset = float(ctx.eq["delta"] - st["delta"])
+        return np.array([float(st["delta"]), 0.0, float(st["Eq"]), float(st["Te"])])
+
+    def to_sixth(self, x, V=None):
+        """Best sixth-order equivalent of a third-order state [choice], see docs/dse.md:
+
+        * delta6 = delta3 + (delta0_6 - delta0_3): the q axis of Model 2.2 (angle of V + j xq I) and the
+          angle of E' (V + j x'd I) differ by a load-dependent constant; the power-flow offset maps one
+          rotor angle onto the other (both move with the same speed).
+        * E'd, E'q: the third-order EMF phasor E'q e^{j delta3} expressed in the delta6 frame (at the
+          equilibrium this is exact when x'q = x'd).
+        * psi1d, psi2q: the damper fluxes at their quasi-steady values (A5), (A6) with dpsi/dt = 0,
+          using the currents the model predicts for the measured V (if V is given; else Id = Iq = 0 terms
+          from the EMF alone are not meaningful, so the equilibrium relation with the last V is used).
+        """
+        p = self.p
+        d3, w, Eq3 = float(x[0]), float(x[1]), float(x[2])
+        d6 = d3 + self.delta_offset
+        E = Eq3 * np.exp(1j * d3)
+        Er = E * np.exp(-1j * d6)
+        Eq6, Ed6 = Er.real, Er.imag
+        out = np.array([d6, w, Ed6, Eq6, Eq6, -Ed6])
+        if V is not None and np.isfinite(V):
+            I = (E - V) / (p.ra + 1j * p.xd1)
+            Ir = I * np.exp(-1j * d6)
+            Iq, Id = Ir.real, Ir.imag
+            out[4] = Eq6 + (p.xd1 - p.xl) * Id
+            out[5] = -Ed6 + (p.xq1 - p.xl) * Iq
+        return out
+
+
+MODELS = {"sixth": SixthOrderModel, "third": ThirdOrderModel}
+
+
+def make_model(name: str, params):
+    try:
+        cls = MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown DSE process model {name!r}; choose one of {sorted(MODELS)}") from None
+    return cls(params)

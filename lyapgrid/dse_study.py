@@ -1,0 +1,162 @@
+"""DSE tracking study (paper Sec. VI-B, Fig. 4, Table VII): the plant runs its PSS baseline on true
+states while one local UKF per generator and per process model runs alongside on the noisy PMU
+frames and the plant's field voltage; estimates are compared with the true plant states.
+
+Reusable by the ``lyapgrid dse`` command, the tests and the report generator.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from machine_models import SIXTH_STATES
+from machine_models.signals import LocalMeasurement
+
+#: Table VII of the paper, G13, RMSE at TVE 1 %, 1.5 %, 2 % (sixth-order DSE).
+PAPER_TABLE_VII = {
+    "delta": (6.54e-3, 1.43e-2, 2.31e-2),
+    "omega": (4.08e-4, 7.03e-4, 1.11e-3),
+    "Ed": (1.16e-3, 2.56e-3, 4.66e-3),
+    "Eq": (1.71e-3, 3.09e-3, 5.27e-3),
+    "psi1d": (1.98e-3, 7.10e-3, 1.13e-2),
+    "psi2q": (2.33e-3, 6.86e-3, 1.06e-2),
+}
+PAPER_TVE = (1.0, 1.5, 2.0)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=("sixth", "third"),
+                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=False):
+    """Run the plant with ``controller`` on true states and estimators alongside.
+
+    ``tuning``: a DSETuning or a dict {model: DSETuning}; its ``tve_pct`` is replaced by the run's TVE
+    (the filter is told its PMU's accuracy class).  ``gens``: 1-based generators to estimate (default all 16).
+    ``corrupt``: optional callable ``(k, gen, V, I) -> (V, I)`` applied to the measured phasors (bad-data
+    tests).  Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
+    """
+    from dataclasses import replace
+
+    from dse_node import DSETuning, make_estimator
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import load_grid
+    from lyapgrid.closed_loop import build_run
+
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario, load_grid())
+    sim, loop = build_run(scenario, controller, states="true", tve_pct=tve_pct, seed=seed)
+    pl = sim.plant
+    gens = list(range(1, pl.n + 1)) if gens is None else list(gens)
+    tun = {}
+    for m in models:
+        base = (tuning.get(m) if isinstance(tuning, dict) else tuning) or DSETuning()
+        tun[m] = replace(base, tve_pct=max(tve_pct, 1e-3))   # the filter is told the PMU's TVE class
+    ests = {m: [make_estimator(loop.ctx[g - 1], model=m, tuning=tun[m]) for g in gens] for m in models}
+    rows = [pl.row[s] for s in SIXTH_STATES]
+    n_steps = int(round(duration / sim.T))
+    T, TRUE, EST = [], [], {m: [] for m in models}
+    Vt, It = [], []
+    wall_est = 0.0
+    t0 = last = time.perf_counter()
+    for k in range(n_steps + 1):
+        fr = sim.frame()
+        efd = pl.efd(pl.X)
+        T.append(fr.t)
+        TRUE.append(pl.X[rows].T.copy())
+        for m in models:
+            row = []
+            for j, g in enumerate(gens):
+                i = g - 1
+                V, I = complex(fr.V[i]), complex(fr.I[i])
+                if corrupt is not None:
+                    V, I = corrupt(k, g, V, I)
+                w0 = time.perf_counter()
+                e = ests[m][j].update(LocalMeasurement(step=fr.step, t=fr.t, V=V, I=I), efd=float(efd[i]))
+                wall_est += time.perf_counter() - w0
+                row.append(e.x)
+            EST[m].append(np.array(row))
+        if k == n_steps:
+            break
+        sim.apply(loop(fr, sim))
+        sim.advance()
+        if progress and time.perf_counter() - last > 1.0:
+            last = time.perf_counter()
+            print(f"  TVE {tve_pct} %: t = {sim.t:5.2f} / {duration:.2f} s", file=sys.stderr)
+        if sim.lost_sync_time is not None:
+            break
+    return dict(t=np.array(T), true=np.array(TRUE), est={m: np.array(v) for m, v in EST.items()},
+                gens=gens, estimators=ests, wall_est_s=wall_est, wall_s=time.perf_counter() - t0,
+                in_synchronism=sim.in_synchronism, tve_pct=tve_pct, seed=seed)
+
+
+def rmse(res, model, t_min=None, t_max=None) -> dict:
+    """Per-generator, per-state RMSE {gen: {state: value}} (delta error wrapped to (-pi, pi])."""
+    t = res["t"]
+    sel = np.ones(len(t), bool)
+    if t_min is not None:
+        sel &= t >= t_min
+    if t_max is not None:
+        sel &= t <= t_max + 1e-9
+    est = res["est"][model][sel]
+    out = {}
+    for j, g in enumerate(res["gens"]):
+        err = est[:, j, :] - res["true"][sel][:, g - 1, :]
+        err[:, 0] = _wrap(err[:, 0])
+        out[g] = {s: float(np.sqrt(np.mean(err[:, q] ** 2))) for q, s in enumerate(SIXTH_STATES)}
+    return out
+
+
+def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=False, tuning=None):
+    """RMSE per state for generator ``gen`` at each TVE, both models.  {tve: {model: {state: rmse}}}."""
+    out = {}
+    runs = {}
+    for tve in tves:
+        r = run_tracking(scenario, tve_pct=tve, seed=seed, duration=duration, gens=[gen], progress=progress,
+                         tuning=tuning)
+        out[tve] = {m: rmse(r, m)[gen] for m in r["est"]}
+        runs[tve] = r
+    return out, runs
+
+
+def format_table_vii(tab, gen=13) -> str:
+    tves = sorted(tab)
+    head = f"RMSE of G{gen} estimates, fault at bus 54 (cleared 1.18 s, 53-54 opened), 0-10 s\n"
+    cols = "".join(f"  ours {t:g}%   paper {t:g}%" for t in tves)
+    lines = [head, f"{'model':6s} {'state':6s}" + cols]
+    for m in ("sixth", "third"):
+        if m not in tab[tves[0]]:
+            continue
+        for s in SIXTH_STATES:
+            cells = ""
+            for t in tves:
+                pv = PAPER_TABLE_VII[s][PAPER_TVE.index(t)] if (m == "sixth" and t in PAPER_TVE) else None
+                cells += f"  {tab[t][m][s]:9.3e}  " + (f"{pv:9.2e}" if pv is not None else f"{'-':>9s}")
+            lines.append(f"{m:6s} {s:6s}" + cells)
+    return "\n".join(lines)
+
+
+def plot_speed(res, gen, path, title=""):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    j = res["gens"].index(gen)
+    t = res["t"]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(t, res["true"][:, gen - 1, 1], "k", lw=1.6, label="true")
+    styles = {"sixth": ("tab:blue", "--", "sixth-order UKF"), "third": ("tab:red", ":", "third-order UKF")}
+    for m, e in res["est"].items():
+        c, ls, lab = styles.get(m, ("tab:green", "-.", m))
+        ax.plot(t, e[:, j, 1], color=c, ls=ls, lw=1.2, label=lab)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"G{gen} speed deviation (pu)")
+    ax.set_title(title or f"G{gen} speed: true vs estimated")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
