@@ -267,12 +267,20 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
                                                if angle_share > 0.9 and common > 0.9 else
                                                "near-zero eigenvalue (not a pure angle shift)")})
     zero_set = {z["index"] for z in zero_modes}
-    if len(zero_modes) >= 2:
+    for z in zero_modes:
+        v = np.abs(Phi[:, z["index"]])
+        z["states"] = [names[k] for k in np.argsort(-v)[:3]]
+        if z["angle_share"] > 0.9 and z["common_shift"] > 0.9:
+            continue
+        z["explanation"] = "near-zero eigenvalue: a neutral direction of " + ", ".join(z["states"]) + \
+            " (e.g. adaptive parameter estimates with a quadratic update law, or a pure integrator)"
+    n_angle = sum(1 for z in zero_modes if z["angle_share"] > 0.9 and z["common_shift"] > 0.9)
+    if n_angle >= 2:
         for z in zero_modes:
-            z["explanation"] = ("double zero eigenvalue (Jordan block): common angle shift + uniform speed "
-                                "offset, no frequency-restoring torque (no governors, D = 0, frequency-independent "
-                                "loads); numerically split to about +-sqrt(rounding)")
-
+            if z["angle_share"] > 0.9:
+                z["explanation"] = ("double zero eigenvalue (Jordan block): common angle shift + uniform speed "
+                                    "offset with no frequency-restoring torque (no governors, D = 0, "
+                                    "frequency-independent loads); split numerically to about +-sqrt(rounding)")
     modes = []
     gens = sorted(omega_idx)
     wgt = np.ones(len(gens)) if inertia is None else np.asarray(inertia, float)[[g - 1 for g in gens]]

@@ -60,6 +60,10 @@ class Stationarity:
         return self.__dict__.copy()
 
 
+class LinearizationError(ValueError):
+    """The closed loop cannot be linearized as asked (diverged while settling, non-finite Jacobian)."""
+
+
 class StepMap:
     """The closed-loop one-step map for one controller configuration (see module doc)."""
 
@@ -120,6 +124,10 @@ class StepMap:
         while True:
             sim.run(target - run, loop, record=False)
             run = target
+            if not np.all(np.isfinite(self.state())) or not sim.in_synchronism:
+                raise LinearizationError(f"controller {self.controller!r}: the closed loop diverged while "
+                                         f"settling (t = {sim.t:.2f} s); no equilibrium to linearize at")
+            sim.lost_sync_time = None
             st = self.check_stationary(tol, settle_s=run)
             if st.stationary or run >= max_duration:
                 break
@@ -218,6 +226,8 @@ def closed_loop_modes(controller="PSS", scenario="none", band=(0.1, 1.0), config
     t1 = time.perf_counter()
     J = sm.jacobian(rel_step=rel_step)
     t_jac = time.perf_counter() - t1
+    if not np.all(np.isfinite(J)):
+        raise LinearizationError(f"controller {controller!r}: non-finite step-map Jacobian")
     Jr, names, frozen = reduce_frozen(J, sm.names, unit_row_is=1.0)
     t2 = time.perf_counter()
     meta = {"controller": controller if isinstance(controller, str) else list(controller),

@@ -79,7 +79,7 @@ def run(args):
     from grid_sim_node.plant import PlantConfig
 
     from ..cli import UserError
-    from ..linearize import closed_loop_modes
+    from ..linearize import LinearizationError, closed_loop_modes
     if args.band[0] < 0 or args.band[1] <= args.band[0]:
         raise UserError(f"--band must be 0 <= FMIN < FMAX, got {args.band[0]} {args.band[1]}")
     if not (args.dt > 0 and args.exchange_dt > 0):
@@ -90,8 +90,11 @@ def run(args):
     if "," in controller:
         controller = [c.strip() for c in controller.split(",")]
     cfg = replace(PlantConfig(), dt=args.dt, governors=not args.no_governor)
-    res = closed_loop_modes(controller, args.scenario, band=tuple(args.band), config=cfg,
-                            exchange_dt=args.exchange_dt, settle=args.settle)
+    try:
+        res = closed_loop_modes(controller, args.scenario, band=tuple(args.band), config=cfg,
+                                exchange_dt=args.exchange_dt, settle=args.settle)
+    except LinearizationError as e:
+        raise UserError(str(e)) from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     label = controller if isinstance(controller, str) else "mixed"
