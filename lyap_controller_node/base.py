@@ -1,12 +1,15 @@
 """The controller interface shared by every law, and the per-machine context it is built from."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from machine_models import MachineParams, PSSParams, ST1AParams, init_sixth_order
 from machine_models.signals import LocalCommand, LocalEstimate, LocalMeasurement
+
+from .limits import CommandLimits, estimate_problem, measurement_problem, rate_limit, saturate
 
 
 @dataclass(frozen=True)
@@ -52,38 +55,101 @@ class LocalContext:
         return self.Vt0 + self.Efd0 / self.exciter.KA
 
 
+def rotor_frame(X: complex, delta: float):
+    """(Xq, Xd) of a network-frame phasor X in the rotor frame: Xq + jXd = X e^{-j delta} (NOTES 0)."""
+    r = X * complex(math.cos(delta), -math.sin(delta))
+    return r.real, r.imag
+
+
 class ExcitationLaw:
     """Base class: one generator's control law with explicit state.
 
-    Subclasses set ``name``, ``output`` ('vss' or 'efd'), ``state_names`` and implement
-    ``compute(meas, est) -> float``.  ``get_state``/``set_state`` expose the dynamic state as a
-    flat float vector (used by the linearization, which perturbs it).
+    Subclasses set ``name``, ``output`` ('vss' or 'efd'), ``state_names`` (their own dynamic
+    states) and implement ``compute(meas, est) -> float``, which reads and updates the state
+    vector ``self._z``.  ``get_state``/``set_state`` expose the dynamic state as a flat float
+    vector (used by the linearization, which perturbs it): a law must be a deterministic
+    function of (state, measurement, estimate) with every memory inside that vector.
+
+    ``step`` wraps ``compute`` with the documented switches (``limits.CommandLimits``): the AVR
+    fallback for a missing / invalid / stale estimate or a bad PMU frame (mode 'vss', value 0,
+    ``fallback=True``), the optional Efd rate limit (adds the state ``efd_prev``) and the
+    optional Efd (or Vss) saturation.  See docs/controllers.md.
     """
     name = "base"
     output = "vss"
     state_names: tuple = ()
+    needs_estimate = True
 
-    def __init__(self, ctx: LocalContext):
+    def __init__(self, ctx: LocalContext, limits: CommandLimits | None = None):
         self.ctx = ctx
-        self._z = np.zeros(len(self.state_names))
+        self.limits = limits or CommandLimits()
+        core = tuple(getattr(self, "_core_names", type(self).state_names))
+        self._n_core = len(core)
+        self._rate = self.output == "efd" and self.limits.efd_rate is not None
+        self.state_names = core + (("efd_prev",) if self._rate else ())
+        z0 = np.asarray(self.initial_state(), dtype=float).reshape(-1)
+        if len(z0) != self._n_core:
+            raise ValueError(f"{self.name}: initial_state has {len(z0)} entries, expected {self._n_core}")
+        self._z = np.concatenate([z0, [ctx.Efd0]]) if self._rate else z0
+        self._recover = False
+        self.last_fallback_reason: str | None = None
+
+    def initial_state(self) -> np.ndarray:
+        """Controller state at the pre-disturbance equilibrium (default zeros)."""
+        return np.zeros(self._n_core)
 
     def get_state(self) -> np.ndarray:
         return self._z.copy()
 
     def set_state(self, z):
-        self._z = np.asarray(z, dtype=float).copy()
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if len(z) != len(self.state_names):
+            raise ValueError(f"{self.name}: state vector has {len(z)} entries, expected {len(self.state_names)}")
+        self._z = z.copy()
 
     def compute(self, meas: LocalMeasurement, est: LocalEstimate) -> float:
         raise NotImplementedError
 
+    def on_recover(self, meas: LocalMeasurement, est: LocalEstimate):
+        """Called on the first good frame after a fallback (re-seed memories).  Default: nothing."""
+
+    def _fallback(self, meas, why):
+        self.last_fallback_reason = why
+        self._recover = True
+        return LocalCommand(step=meas.step if meas is not None else -1, mode="vss", value=0.0,
+                            law=self.name, fallback=True)
+
     def step(self, meas: LocalMeasurement, est: LocalEstimate) -> LocalCommand:
-        return LocalCommand(step=meas.step, mode=self.output, value=float(self.compute(meas, est)), law=self.name)
+        why = measurement_problem(meas)
+        if why is None and self.needs_estimate:
+            why = estimate_problem(meas, est, self.limits)
+        if why is not None:
+            return self._fallback(meas, why)
+        if self._recover:
+            self.on_recover(meas, est)
+        value = float(self.compute(meas, est))
+        if not math.isfinite(value):
+            return self._fallback(meas, "non-finite command")
+        lim = self.limits
+        if self.output == "efd":
+            if self._rate:
+                if not self._recover:
+                    value = rate_limit(value, self._z[-1], lim.efd_rate, self.ctx.Ts)
+                self._z[-1] = value
+            if lim.efd_limits:
+                value = saturate(value, lim.efd_min, lim.efd_max)
+        elif self.output == "vss" and lim.vss_limits:
+            value = saturate(value, lim.vss_min, lim.vss_max)
+        self._recover = False
+        self.last_fallback_reason = None
+        return LocalCommand(step=meas.step, mode=self.output, value=value, law=self.name)
 
 
 class AVRLaw(ExcitationLaw):
     """ST1A alone: no supplementary signal (Vss = 0)."""
     name = "AVR"
     output = "vss"
+    needs_estimate = False
 
     def compute(self, meas, est):
         return 0.0

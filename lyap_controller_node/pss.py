@@ -21,6 +21,7 @@ from .base import ExcitationLaw
 class PSSLaw(ExcitationLaw):
     name = "PSS"
     output = "pss"
+    needs_estimate = False
 
     def step(self, meas, est):
         mode = "pss" if self.ctx.pss is not None else "vss"

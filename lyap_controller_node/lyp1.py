@@ -1,0 +1,85 @@
+"""LYP1: third-order feedback linearization of the terminal voltage (paper eq. 1, from [6]).
+
+Derivation and every sign/unit choice: docs/controllers.md, section "LYP1" (NOTES 4.1).
+
+Design model: flux-decay model (A11)-(A13) in the paper frame (d leads q),
+``Vd = -x'q Iq``, ``Vq = E'q + x'd Id``, ``T'd0 dE'q/dt = Efd - Eq``.  Then
+
+    dVt/dt = C1 + C2 Efd,   C2 = Vq/(Vt T'd0),
+    C1 = [-Vd x'q dIq/dt + Vq (x'd dId/dt - Eq/T'd0)]/Vt           ([fix]: -Eq/T'd0, not +E'q/T'd0)
+
+and Efd = (v - C1)/C2 = Eq + T'd0 [(Vt v + Vd x'q dIq/dt)/Vq - x'd dId/dt] makes dVt/dt = v, with
+
+    v = -k1 dPe - k2 dw - k3 dVt,   k = [17, -18, 65]   (i.e. -17 dPe + 18 dw - 65 dVt).
+
+Signals: Vq + jVd and Iq + jId are the PMU phasors rotated by the estimated rotor angle;
+dId/dt, dIq/dt come from the approximate derivative filter (filters.py, N = 100 rad/s);
+dw = OMEGA_S * omega_hat in rad/s ([choice], ``omega_unit``); dPe on the machine's own MVA base
+([choice], ``pe_base``); Eq by [choice R] ``|V + j xq I|`` (default, reproduces the paper's
+equilibrium shift) or [choice P] ``E'q_hat - (xd - x'd) Id`` (``eq_choice='P'``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from machine_models import OMEGA_S
+
+from .base import ExcitationLaw, rotor_frame
+from .filters import DERIV_N, deriv_step
+
+LYP_GAINS = (17.0, -18.0, 65.0)
+
+
+class LYP1Law(ExcitationLaw):
+    name = "LYP1"
+    output = "efd"
+    state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
+
+    def __init__(self, ctx, limits=None, gains=LYP_GAINS, eq_choice="R", omega_unit="rad/s",
+                 pe_base="machine", N=DERIV_N, vq_min=0.1):
+        if eq_choice not in ("R", "P"):
+            raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
+        if omega_unit not in ("rad/s", "pu"):
+            raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
+        if pe_base not in ("machine", "system"):
+            raise ValueError(f"pe_base must be 'machine' or 'system', got {pe_base!r}")
+        self.k1, self.k2, self.k3 = (float(g) for g in gains)
+        self.eq_choice, self.omega_unit, self.pe_base = eq_choice, omega_unit, pe_base
+        self.N, self.vq_min = float(N), float(vq_min)
+        super().__init__(ctx, limits)
+        p = ctx.machine
+        self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
+        self._pscale = 100.0 / p.mva_base if pe_base == "machine" else 1.0
+        self.last = {}
+
+    def initial_state(self):
+        return np.array([self.ctx.eq["Id"], self.ctx.eq["Iq"]])
+
+    def virtual_input(self, meas, est):
+        """v = -k1 dPe - k2 dw - k3 dVt (the commanded dVt/dt, pu/s)."""
+        ctx = self.ctx
+        dP = ((meas.V * meas.I.conjugate()).real - ctx.Pe0) * self._pscale
+        dw = est.x[1] * self._wscale
+        dV = abs(meas.V) - ctx.Vt0
+        return -self.k1 * dP - self.k2 * dw - self.k3 * dV
+
+    def third_order_eq(self, meas, est, Id):
+        p = self.ctx.machine
+        if self.eq_choice == "R":
+            return abs(meas.V + 1j * p.xq * meas.I)
+        return est.x[3] - (p.xd - p.xd1) * Id
+
+    def compute(self, meas, est):
+        p, z = self.ctx.machine, self._z
+        delta = est.x[0]
+        Vq, Vd = rotor_frame(meas.V, delta)
+        Iq, Id = rotor_frame(meas.I, delta)
+        z[0], dId = deriv_step(z[0], Id, self.N, self.ctx.Ts)
+        z[1], dIq = deriv_step(z[1], Iq, self.N, self.ctx.Ts)
+        Vt = abs(meas.V)
+        v = self.virtual_input(meas, est)
+        Eq = self.third_order_eq(meas, est, Id)
+        Vqg = max(Vq, self.vq_min)
+        efd = Eq + p.Td10 * ((Vt * v + Vd * p.xq1 * dIq) / Vqg - p.xd1 * dId)
+        self.last = dict(v=v, Eq=Eq, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd)
+        return efd

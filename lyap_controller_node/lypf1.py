@@ -1,0 +1,76 @@
+"""LYPF1: sixth-order feedback linearization of the terminal voltage (paper eqs. 3-11).
+
+Derivation and every sign/unit choice: docs/controllers.md, section "LYPF1" (NOTES 4.3).
+
+Design model: IEEE Model 2.2 (machine_models.sixth_order, NOTES 1.1) with the stator equations
+``Vd = Kq1 E'd - Kq2 psi2q - x''q Iq`` and ``Vq = Kd1 E'q + Kd2 psi1d + x''d Id`` (A9*), so
+
+    dVt/dt = S1 + S2 Efd,     S2 = Kd1 Vq/(Vt T'd0)
+    S1 = [Vd (Kq1 dE'd - Kq2 dpsi2q - x''q dIq) + Vq (Kd2 dpsi1d + x''d dId + Kd1 F_q)]/Vt
+    F_q = dE'q/dt without its Efd term   (machine_models.field_voltage_free_dEq)
+    Efd = (v - S1)/S2,   v = -17 dPe + 18 dw - 65 dVt   (same v as LYP1)
+
+dE'd, dpsi1d, dpsi2q and F_q are analytic (A3*), (A5), (A6*), (A4) at the estimate with Id, Iq
+from the measured current rotated by delta_hat; dId, dIq from the approximate derivative filter.
+At the equilibrium Efd = -T'd0 F_q = E'q - (xd - x'd) Id = Efd0 exactly: no base-case shift.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from machine_models import OMEGA_S
+from machine_models.sixth_order import field_voltage_free_dEq
+
+from .base import ExcitationLaw, rotor_frame
+from .filters import DERIV_N, deriv_step
+from .lyp1 import LYP_GAINS
+
+
+class LYPF1Law(ExcitationLaw):
+    name = "LYPF1"
+    output = "efd"
+    state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
+
+    def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="machine",
+                 N=DERIV_N, vq_min=0.1):
+        if omega_unit not in ("rad/s", "pu"):
+            raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
+        if pe_base not in ("machine", "system"):
+            raise ValueError(f"pe_base must be 'machine' or 'system', got {pe_base!r}")
+        self.k1, self.k2, self.k3 = (float(g) for g in gains)
+        self.N, self.vq_min = float(N), float(vq_min)
+        super().__init__(ctx, limits)
+        p = ctx.machine
+        self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
+        self._pscale = 100.0 / p.mva_base if pe_base == "machine" else 1.0
+        self.last = {}
+
+    def initial_state(self):
+        return np.array([self.ctx.eq["Id"], self.ctx.eq["Iq"]])
+
+    def virtual_input(self, meas, est):
+        ctx = self.ctx
+        dP = ((meas.V * meas.I.conjugate()).real - ctx.Pe0) * self._pscale
+        dw = est.x[1] * self._wscale
+        dV = abs(meas.V) - ctx.Vt0
+        return -self.k1 * dP - self.k2 * dw - self.k3 * dV
+
+    def compute(self, meas, est):
+        p, z = self.ctx.machine, self._z
+        delta, _, Ed, Eq, psi1d, psi2q = est.x
+        Vq, Vd = rotor_frame(meas.V, delta)
+        Iq, Id = rotor_frame(meas.I, delta)
+        z[0], dId = deriv_step(z[0], Id, self.N, self.ctx.Ts)
+        z[1], dIq = deriv_step(z[1], Iq, self.N, self.ctx.Ts)
+        # analytic state derivatives (A3*), (A5), (A6*) and F_q of (A4) at the estimate
+        dEd = (-Ed - (p.xq - p.xq1) * (p.Kq1 * Iq + p.Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
+        dpsi1d = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
+        dpsi2q = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
+        Fq = field_voltage_free_dEq(p, Eq, psi1d, Id)
+        Vt = abs(meas.V)
+        v = self.virtual_input(meas, est)
+        dVd = p.Kq1 * dEd - p.Kq2 * dpsi2q - p.xq2 * dIq
+        Vqg = max(Vq, self.vq_min)
+        efd = (p.Td10 / p.Kd1) * ((Vt * v - Vd * dVd) / Vqg - p.Kd2 * dpsi1d - p.xd2 * dId) - p.Td10 * Fq
+        self.last = dict(v=v, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd, Fq=Fq)
+        return efd

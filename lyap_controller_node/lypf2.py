@@ -1,0 +1,242 @@
+"""LYPF2: nonlinear optimal (adaptive-critic) supplementary excitation control (eqs. 12-25, App. B).
+
+Derivation and every sign/unit choice: docs/controllers.md, section "LYPF2" (NOTES 4.4).
+
+Local state (n_x = 7; E'dc is absent because x''d = x''q):
+
+    x~ = [delta - delta0, dw, E'd - E'd0, E'q - E'q0, psi1d - psi1d0, psi2q - psi2q0, Vr - Vr0]
+    dw = OMEGA_S * omega_hat in rad/s ([choice], ``omega_unit``), angles in rad, the rest in pu
+    x~' = f(x~) + g mu~ + l dVt,   g = [0, 0, 0, KA/T'd0, 0, 0, 0]'   (12)
+
+f: the local Model 2.2 + ST1A transducer with Vss = 0 and Tm = Tm_hat (or Tm0), evaluated at
+the estimate, the local Vr replica and the **measured** terminal phasor ([choice C11]).
+
+    V(x~) = gamma' M(x~),  M = [x_i x_j, i <= j] (28 terms, row-major upper triangle)    (22)
+    mu'  = -R^-1 g' V_x / 2 = -(KA/(2 T'd0)) dV/dx~_4                                   (20)
+    mu'' = -rho dVt,  rho = (g'g)^-1 g' l = (xd - x'd) Kd1 cos(delta - theta)/(x''d KA)  (15)
+    (B.1) gamma' = -alpha1 varrho e/(varrho'varrho + alpha2)^2,
+          varrho = (dM/dx~)(f + g mu'),  e = varrho'gamma + x~'x~ + mu'^2 (HJB residual),
+          alpha1 = 7.6, alpha2 = 1, Q = I_7, R = 1, Euler step at the exchange interval.
+    Vss = washout_{Tw = 10 s}(mu' + mu'')  into the ST1A: Efd = KA (Vref + Vss - Vr)    (23)-(25)
+
+gamma(0) [choice C12]: LQR of the local linearization A = df/dx~ at the equilibrium with the
+terminal phasor held (scipy.linalg.solve_continuous_are), gamma_ii = P_ii, gamma_ij = 2 P_ij.
+``freeze()`` stops adaptation; frozen gamma is a parameter, not part of the state vector.
+Vr is a local replica of the ST1A transducer filter of the measured Vt (state ``Vr_hat``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from machine_models import OMEGA_S
+from machine_models.sixth_order import stator_currents_from_v
+
+from .base import ExcitationLaw
+from .filters import lag_coefficient, lag_step, washout_step
+
+NX = 7
+IU, JU = np.triu_indices(NX)
+NM = len(IU)  # 28
+X_NAMES = ("ddelta", "dw", "dEd", "dEq", "dpsi1d", "dpsi2q", "dVr")
+GAMMA_NAMES = tuple(f"gamma_m{i + 1}{j + 1}" for i, j in zip(IU, JU))
+
+
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def gamma_to_P(gamma):
+    """Symmetric P with V = x'Px = gamma'M(x): P_ii = gamma_ii, P_ij = P_ji = gamma_ij/2."""
+    P = np.zeros((NX, NX))
+    P[IU, JU] = gamma
+    return 0.5 * (P + P.T)          # diagonal: (g_ii + g_ii)/2 = g_ii; off-diagonal g_ij/2
+
+
+def P_to_gamma(P):
+    P = 0.5 * (P + P.T)
+    g = 2.0 * P[IU, JU]
+    g[IU == JU] *= 0.5
+    return g
+
+
+def basis(x):
+    """M(x): the 28 quadratic monomials x_i x_j, i <= j."""
+    return x[IU] * x[JU]
+
+
+def basis_rate(x, F):
+    """varrho = (dM/dx) F: d(x_i x_j)/dt along x' = F."""
+    return x[IU] * F[JU] + x[JU] * F[IU]
+
+
+class LYPF2Law(ExcitationLaw):
+    name = "LYPF2"
+    output = "vss"
+    state_names = ("Vr_hat", "w_wash") + GAMMA_NAMES
+
+    def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="rad/s",
+                 gamma0=None, adapt=True, gamma_bound=10.0, use_tm_estimate=True, design_x_ext=None,
+                 angle_ref="terminal"):
+        if omega_unit not in ("rad/s", "pu"):
+            raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
+        self.alpha1, self.alpha2, self.Tw = float(alpha1), float(alpha2), float(Tw)
+        self.wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
+        self.use_tm_estimate = bool(use_tm_estimate)
+        p, ex, eq = ctx.machine, ctx.exciter, ctx.eq
+        self.KA = float(ex.KA)
+        self.TR = float(ex.TR)
+        self.g4 = self.KA / p.Td10
+        self.x0 = np.array([eq["delta"], 0.0, eq["Ed"], eq["Eq"], eq["psi1d"], eq["psi2q"], ctx.Vt0])
+        self.Tm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
+        self._lag_a = lag_coefficient(self.TR, ctx.Ts)
+        self.design_x_ext = None if design_x_ext is None else float(design_x_ext)
+        if angle_ref not in ("absolute", "terminal"):
+            raise ValueError(f"angle_ref must be 'absolute' or 'terminal', got {angle_ref!r}")
+        self.angle_ref = angle_ref
+        self.theta0 = float(np.angle(ctx.V0))
+        self.ctx = ctx  # needed by f_model before the base initializer runs
+        self.A_loc = self.local_jacobian(ctx)
+        if gamma0 is None:
+            B = np.zeros((NX, 1))
+            B[3, 0] = self.g4
+            self.P_lqr = solve_continuous_are(self.A_loc, B, np.eye(NX), np.eye(1))
+            gamma0 = P_to_gamma(self.P_lqr)
+        self.gamma0 = np.asarray(gamma0, dtype=float).copy()
+        if self.gamma0.shape != (NM,):
+            raise ValueError(f"gamma0 must have {NM} entries")
+        self.gamma_max = float(gamma_bound) * float(np.linalg.norm(self.gamma0))
+        self.frozen = not adapt
+        self._gamma_fixed = self.gamma0.copy()
+        if self.frozen:
+            self._core_names = LYPF2Law.state_names[:2]
+        super().__init__(ctx, limits)
+        self.last = {}
+
+    # ------------------------------------------------------------------ model
+    def f_model(self, xt, V, Tm=None):
+        """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary."""
+        p = self.ctx.machine
+        x = self.x0 + xt
+        delta, Ed, Eq, psi1d, psi2q, Vr = x[0], x[2], x[3], x[4], x[5], x[6]
+        Id, Iq, I = stator_currents_from_v(p, delta, Ed, Eq, psi1d, psi2q, V)
+        Te = (V * np.conj(I)).real + p.ra * abs(I) ** 2
+        Tm = self.Tm0 if Tm is None else Tm
+        w_pu = xt[1] / self.wscale
+        efd = self.KA * (self.ctx.Vref - Vr)
+        F = np.empty(NX)
+        F[0] = OMEGA_S * w_pu
+        F[1] = self.wscale * (Tm - Te - p.D * w_pu) / (2.0 * p.H)
+        F[2] = (-Ed - (p.xq - p.xq1) * (p.Kq1 * Iq + p.Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
+        F[3] = (efd - Eq + (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10
+        F[4] = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
+        F[5] = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
+        F[6] = (abs(V) - Vr) / self.TR
+        return F
+
+    def design_voltage(self, xt):
+        """Terminal phasor of the design model: held at V0, or behind x_ext from a fixed source."""
+        ctx = self.ctx
+        if self.design_x_ext is None:
+            return ctx.V0
+        p = ctx.machine
+        xe = self.design_x_ext
+        Eb = ctx.V0 - 1j * xe * ctx.I0
+        x = self.x0 + xt
+        Epp = (p.Kd1 * x[3] + p.Kd2 * x[4] + 1j * (p.Kq1 * x[2] - p.Kq2 * x[5])) * np.exp(1j * x[0])
+        I = (Epp - Eb) / (p.ra + 1j * (p.xd2 + xe))
+        return Eb + 1j * xe * I
+
+    def local_jacobian(self, ctx, h=1e-6):
+        """A_loc = df/dx~ at the equilibrium of the design model (central differences).
+
+        Default (NOTES C12): terminal phasor held at V0.  With ``design_x_ext`` the machine is
+        connected to a fixed source through x_ext (chosen so that the operating point is V0, I0).
+        """
+        A = np.zeros((NX, NX))
+        for k in range(NX):
+            e = np.zeros(NX)
+            e[k] = h
+            A[:, k] = (self.f_model(e, self.design_voltage(e)) - self.f_model(-e, self.design_voltage(-e))) / (2 * h)
+        return A
+
+    def rho(self, delta, V):
+        p = self.ctx.machine
+        return (p.xd - p.xd1) * p.Kd1 * math.cos(delta - np.angle(V)) / (p.xd2 * self.KA)
+
+    # ------------------------------------------------------------------ critic
+    @property
+    def gamma(self):
+        return self._gamma_fixed.copy() if self.frozen else self._z[2:2 + NM].copy()
+
+    def initial_state(self):
+        z = [self.ctx.Vt0, 0.0]
+        if not self.frozen:
+            z += list(self.gamma0)
+        return np.array(z)
+
+    def freeze(self, gamma=None):
+        """Stop adaptation; keep the current gamma (or the one given) as a fixed parameter."""
+        g = self.gamma if gamma is None else np.asarray(gamma, float)
+        head = self._z[:2].copy()
+        self._gamma_fixed = g.copy()
+        self.frozen = True
+        self.state_names = LYPF2Law.state_names[:2]
+        self._n_core = 2
+        self._z = head
+
+    def unfreeze(self):
+        head = self._z[:2].copy()
+        self.frozen = False
+        self.state_names = LYPF2Law.state_names
+        self._n_core = len(self.state_names)
+        self._z = np.concatenate([head, self._gamma_fixed])
+
+    def mu_prime(self, xt, gamma):
+        return -self.g4 * float(gamma_to_P(gamma)[3] @ xt)
+
+    def hjb_residual(self, xt, V, gamma, Tm=None):
+        """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20))."""
+        mu = self.mu_prime(xt, gamma)
+        F = self.f_model(xt, V, Tm)
+        F[3] += self.g4 * mu
+        r = basis_rate(xt, F)
+        return float(r @ gamma + xt @ xt + mu * mu), r, mu
+
+    def adapt_step(self, gamma, xt, V, Tm=None, dt=None):
+        """One Euler step of (B.1); returns (new gamma, residual e)."""
+        dt = self.ctx.Ts if dt is None else dt
+        e, r, _ = self.hjb_residual(xt, V, gamma, Tm)
+        den = (r @ r + self.alpha2) ** 2
+        g = gamma - dt * self.alpha1 * r * e / den
+        nrm = np.linalg.norm(g)
+        if nrm > self.gamma_max:          # projection onto ||gamma|| <= gamma_max [choice]
+            g *= self.gamma_max / nrm
+        return g, e
+
+    # ------------------------------------------------------------------ law
+    def compute(self, meas, est):
+        z = self._z
+        Vt = abs(meas.V)
+        z[0] = lag_step(z[0], Vt, self._lag_a)
+        x = est.x
+        d1 = x[0] - self.x0[0]
+        Vm = meas.V
+        if self.angle_ref == "terminal":      # load angle: (delta - theta) - (delta0 - theta0)
+            d1 -= _wrap(np.angle(meas.V) - self.theta0)
+            Vm = Vt * complex(math.cos(self.theta0), math.sin(self.theta0))  # same delta - theta
+        xt = np.array([d1, self.wscale * x[1], x[2] - self.x0[2], x[3] - self.x0[3],
+                       x[4] - self.x0[4], x[5] - self.x0[5], z[0] - self.x0[6]])
+        gamma = self.gamma
+        Tm = est.Tm if (self.use_tm_estimate and est.Tm is not None) else None
+        mu1 = self.mu_prime(xt, gamma)
+        mu2 = -self.rho(x[0], meas.V) * (Vt - self.ctx.Vt0)
+        z[1], vss = washout_step(z[1], mu1 + mu2, self.Tw, self.ctx.Ts)
+        e = None
+        if not self.frozen:
+            gnew, e = self.adapt_step(gamma, xt, Vm, Tm)
+            z[2:2 + NM] = gnew
+        self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt)
+        return vss
