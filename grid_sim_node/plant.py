@@ -122,7 +122,7 @@ class Plant:
         self.tm_dist = np.zeros(self.n)
         self.X0 = X.copy()
         self._sol = self.net.solution(self.topology)
-        self._n_dyn = len(self.state_rows)
+        self._build_linear()
 
     # ------------------------------------------------------------------ topology
     def set_topology(self, topo: Topology):
@@ -162,13 +162,22 @@ class Plant:
         out = y1 + a2 * p3
         if self.cfg.pss_limits:
             out = np.clip(out, pp.Vs_min, pp.Vs_max)
+        out = np.where(self.pss_on, out, 0.0)
         return p1, p2, p3, out
 
-    def efd(self, X, pss_out=None):
-        """Field voltage at state X; ``pss_out`` reuses PSS outputs already computed for X."""
+    def pss_output(self, X):
+        """Vss of the analog PSS at state X (zero where off): the closed form of pss_signals' output."""
+        r, k = self.row, self._pss_out
+        out = k[0] * X[1] - k[1] * X[r["ps1"]] - k[2] * X[r["ps2"]] - k[3] * X[r["ps3"]]
+        if self.cfg.pss_limits:
+            out = np.clip(out, self.pss.Vs_min, self.pss.Vs_max)
+        return out
+
+    def efd(self, X):
+        """Field voltage at state X (ST1A with Vss and PSS, or the direct command; optional limits)."""
         vss = self.vss
         if self._any_pss:
-            vss = vss + (self.pss_signals(X)[3] if pss_out is None else pss_out)
+            vss = vss + self.pss_output(X)
         e = self.ex.KA * (self.Vref + vss - X[self.row["Vr"]])
         if self._any_direct:
             e = np.where(self.efd_direct, self.efd_cmd, e)
@@ -176,16 +185,88 @@ class Plant:
             e = np.clip(e, self.ex.Efd_min, self.ex.Efd_max)
         return e
 
+    # Input channels of the linear part: U = [Id, Iq, Te, Vt, Efd] (see _build_linear).
+    _U = ("Id", "Iq", "Te", "Vt", "efd")
+
+    def _build_linear(self):
+        """Per-machine matrices A_g with dx_g/dt = A_g [x_g; u_g] (+ Tm step, + Pc/T_SV).
+
+        Everything in the plant ODE except the network solution and Efd is linear in the states
+        and in u = (Id, Iq, Te, Vt, Efd): (A2)-(A6*), (A7), the ST1A transducer, TGOV1 and the PSS.
+        Evaluating it as one batched matrix product is what makes the RHS cheap; the matrices
+        are rebuilt when the PSS is switched.  ``rhs_reference`` keeps the term-by-term form."""
+        c, r, n = self._c, self.row, self.n
+        R = len(self.state_rows)
+        u = {k: R + j for j, k in enumerate(self._U)}
+        A = np.zeros((n, R, R + len(self._U)))
+        A[:, 0, 1] = OMEGA_S
+        A[:, 1, 1] = -c["D"] * c["inv2H"]
+        A[:, 1, r["Tm"]] = c["inv2H"]
+        A[:, 1, u["Te"]] = -c["inv2H"]
+        A[:, 2, 2] = -c["cEd"] - c["aEd"] * c["bEd"]
+        A[:, 2, 5] = -c["aEd"] * c["bEd"]
+        A[:, 2, u["Iq"]] = -c["aEd"] * c["Kq1"]
+        A[:, 3, 3] = -c["cEq"] - c["aEq"] * c["bEq"]
+        A[:, 3, 4] = c["aEq"] * c["bEq"]
+        A[:, 3, u["Id"]] = c["aEq"] * c["Kd1"]
+        A[:, 3, u["efd"]] = c["cEq"]
+        A[:, 4, 3] = c["c1d"]
+        A[:, 4, 4] = -c["c1d"]
+        A[:, 4, u["Id"]] = c["a1d"] * c["c1d"]
+        A[:, 5, 2] = -c["c2q"]
+        A[:, 5, 5] = -c["c2q"]
+        A[:, 5, u["Iq"]] = c["a2q"] * c["c2q"]
+        if self.dummy_coil:
+            p = self.p
+            A[:, r["Edc"], r["Edc"]] = -1.0 / p.Tc
+            A[:, r["Edc"], u["Iq"]] = (p.xd2 - p.xq2) / p.Tc
+        A[:, r["Vr"], r["Vr"]] = -c["invTR"]
+        A[:, r["Vr"], u["Vt"]] = c["invTR"]
+        if self.cfg.governors:
+            A[:, r["Tm"], r["Tm"]] = -1.0 / self.gov.TCH
+            A[:, r["Tm"], r["Psv"]] = 1.0 / self.gov.TCH
+            A[:, r["Psv"], r["Psv"]] = -1.0 / self.gov.TSV
+            A[:, r["Psv"], 1] = -1.0 / (self.gov.R * self.gov.TSV)
+        # PSS (B.2)-(B.6); rows are zero (states frozen) where the PSS is off.
+        pp = self.pss
+        a1 = self._pss_lead[0]
+        on = self.pss_on.astype(float)
+        K = pp.K * on
+        i1, i2, i3 = r["ps1"], r["ps2"], r["ps3"]
+        A[:, i1, 1] = K / pp.Tw
+        A[:, i1, i1] = -on / pp.Tw
+        A[:, i2, 1] = K / pp.T12
+        A[:, i2, i1] = -on / pp.T12
+        A[:, i2, i2] = -on / pp.T12
+        A[:, i3, 1] = (1 + a1) * K / pp.T22
+        A[:, i3, i1] = -(1 + a1) * on / pp.T22
+        A[:, i3, i2] = -a1 * on / pp.T22
+        A[:, i3, i3] = -on / pp.T22
+        self._A = A
+        a2 = self._pss_lead[1]
+        self._pss_out = ((1 + a2) * (1 + a1) * K, (1 + a2) * (1 + a1) * on, (1 + a2) * a1 * on, a2 * on)
+
     def rhs(self, X):
-        # Same equations as machine_models.sixth_order_rhs, with precomputed coefficients.
+        """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs)."""
+        V, I, Id, Iq, Te, _ = self.algebraic(X)
+        efd = self.efd(X)
+        Z = np.concatenate((X, (Id, Iq, Te, np.abs(V), efd)), axis=0)
+        dX = np.matmul(self._A, Z.T[:, :, None])[:, :, 0].T
+        dX[1] += self.tm_dist * self._c["inv2H"]
+        if self.cfg.governors:
+            dX[self.row["Psv"]] += self.Pc / self.gov.TSV
+        return dX
+
+    def rhs_reference(self, X):
+        """Term-by-term RHS (slow); kept to test the batched form against."""
         c = self._c
         r = self.row
         V, I, Id, Iq, Te, _ = self.algebraic(X)
         omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
         Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
         pss = self.pss_signals(X) if self._any_pss else None
-        efd = self.efd(X, None if pss is None else pss[3])
-        dX = np.empty_like(X)
+        efd = self.efd(X)
+        dX = np.zeros_like(X)
         dX[0] = OMEGA_S * omega
         dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
         dX[2] = -Ed * c["cEd"] - c["aEd"] * (c["Kq1"] * Iq + c["bEd"] * (psi2q + Ed))
@@ -199,17 +280,12 @@ class Plant:
         if self.cfg.governors:
             dX[r["Tm"]] = (Psv - Tm) / self.gov.TCH
             dX[r["Psv"]] = (self.Pc - omega / self.gov.R - Psv) / self.gov.TSV
-        else:
-            dX[r["Tm"]] = 0.0
-            dX[r["Psv"]] = 0.0
         if pss is not None:
             p1, p2, p3, _ = pss
-            pp = self.pss
-            dX[r["ps1"]] = p1 / pp.Tw
-            dX[r["ps2"]] = p2 / pp.T12
-            dX[r["ps3"]] = p3 / pp.T22
-        else:
-            dX[r["ps1"]] = dX[r["ps2"]] = dX[r["ps3"]] = 0.0
+            on = self.pss_on
+            dX[r["ps1"]] = np.where(on, p1 / self.pss.Tw, 0.0)
+            dX[r["ps2"]] = np.where(on, p2 / self.pss.T12, 0.0)
+            dX[r["ps3"]] = np.where(on, p3 / self.pss.T22, 0.0)
         return dX
 
     def integrate(self, h: float):
@@ -247,6 +323,7 @@ class Plant:
         self.pss_on = np.asarray(on, dtype=bool).copy()
         self._pss_gain = np.where(self.pss_on, self.pss.K, 0.0)
         self._any_pss = bool(self.pss_on.any())
+        self._build_linear()
 
     def set_excitation(self, vss=None, efd_direct=None, efd_cmd=None, pss_on=None):
         """Apply the controllers' commands (held until the next call)."""

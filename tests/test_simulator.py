@@ -230,3 +230,16 @@ def test_cli_powerflow_and_simulate_json(tmp_path):
     assert z["X"].shape[1] == len(z["state_names"])
     for f in ("slips.png", "terminal_voltages.png", "intertie_60_61.png"):
         assert (tmp_path / "run" / f).stat().st_size > 1000
+
+
+def test_batched_rhs_equals_term_by_term_equations(grid, pf):
+    pl = Plant(grid, pf)
+    rng = np.random.default_rng(1)
+    for on in (np.zeros(16, bool), np.arange(16) < 12, np.arange(16) % 3 == 0):
+        pl.set_pss(on)
+        pl.tm_dist = rng.normal(size=16) * 0.01
+        pl.set_excitation(vss=rng.normal(size=16) * 0.01, efd_direct=np.arange(16) % 4 == 0,
+                          efd_cmd=rng.normal(size=16) + 2)
+        X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
+        assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
+        assert np.max(np.abs(pl.pss_output(X) - np.where(on, pl.pss_signals(X)[3], 0.0))) < 1e-12
