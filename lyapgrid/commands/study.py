@@ -22,7 +22,7 @@ def add_arguments(p):
 def strip_arrays(d):
     """Drop bulky trajectories from a result before printing it as JSON."""
     if isinstance(d, dict):
-        return {k: strip_arrays(v) for k, v in d.items() if k != "traj"}
+        return {k: strip_arrays(v) for k, v in d.items() if k != "traj" and not k.startswith("_")}
     if isinstance(d, list):
         return [strip_arrays(v) for v in d]
     return d

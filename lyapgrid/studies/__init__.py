@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 
-STUDY_MODULES = ("cost", "cct", "vr", "noise", "oppoints")
+STUDY_MODULES = ("cost", "cct", "vr", "noise", "oppoints", "dse", "modes")
 
 
 def study(name: str):

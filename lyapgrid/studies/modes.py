@@ -1,0 +1,107 @@
+"""Inter-area modes of the closed loop for every controller (Tables I-II, Figs. 6-7).
+
+Uses ``lyapgrid.linearize.closed_loop_modes`` (linearization of the sampled one-step map).  Each
+configuration is analysed twice: with the TGOV1 governors of the time simulations, and with Tm
+held constant, which is how the paper's eigen-analysis appears to have been done (our PSS modes
+then match its Table I; docs/modal.md).  LYP1/LYP2 are linearized at their shifted equilibrium
+(base case run first), LYPF2 with gamma frozen at its initial (LQR) value.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from .common import available_laws, md_table, workers
+
+NAME = "modes"
+TITLE = "Inter-area modes and participation factors (Tables I-II, Figs. 6-7)"
+CONFIGS = ("AVR", "PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
+SETTLE = {"LYP1": 60.0, "LYP2": 60.0}
+PAPER_TABLE_I = {
+    "AVR": [(-0.44, 0.40), (0.94, 0.53), (-3.86, 0.61), (3.32, 0.78)],
+    "PSS": [(15.72, 0.35), (14.78, 0.52), (4.69, 0.54), (3.50, 0.77)],
+    "LYP1": [(83.17, 0.06), (35.35, 0.10), (32.59, 0.14), (26.26, 0.24)],
+    "LYP2": [(99.48, 0.09), (99.90, 0.10), (32.13, 0.66)],
+    "LYPF1": [(83.17, 0.06), (37.66, 0.10), (33.53, 0.14), (27.60, 0.24)],
+    "LYPF2": [(36.01, 0.31), (20.21, 0.49), (24.58, 0.52), (19.63, 0.73)],
+}
+LABEL = {"AVR": "Open loop (AVR)"}
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append", help="configuration(s); default AVR, PSS and the four laws")
+    p.add_argument("--band", type=float, nargs=2, default=(0.1, 1.0))
+
+
+def _one(args):
+    ctrl, governors, band = args
+    from dataclasses import replace
+    from grid_sim_node.plant import PlantConfig
+    from lyapgrid.linearize import closed_loop_modes
+    try:
+        res = closed_loop_modes(ctrl, "none", band=tuple(band), config=replace(PlantConfig(), governors=governors),
+                                settle=SETTLE.get(ctrl))
+    except Exception as e:  # a law that cannot be linearized is reported, not hidden
+        return ctrl, governors, {"error": str(e).splitlines()[0]}
+    return ctrl, governors, {"table": [{k: v for k, v in r.items() if k != "top_npf_short"} | {"top": r["top_npf_short"]}
+                                       for r in res.table_rows(5)],
+                             "unstable": res.unstable_counts(), "zero_modes": len(res.zero_modes),
+                             "least_damped": [(m.freq_hz, m.damping_pct) for m in res.least_damped(3)],
+                             "warning": res.meta.get("warning")}
+
+
+def run(opts, progress):
+    confs = opts.get("controller") or (["AVR"] + available_laws(CONFIGS[1:]))
+    band = opts.get("band", (0.1, 1.0))
+    jobs = [(c, g, band) for c in confs for g in (True, False)]
+    res = {"configs": confs, "with_governors": {}, "tm_constant": {}}
+    with ProcessPoolExecutor(max_workers=workers()) as ex:
+        for k, (c, g, r) in enumerate(ex.map(_one, jobs)):
+            res["with_governors" if g else "tm_constant"][c] = r
+            progress(f"{k + 1}/{len(jobs)} {c} {'with' if g else 'without'} governors")
+    return res
+
+
+def _cells(entry):
+    if "error" in entry:
+        return ["error: " + entry["error"]]
+    return [f"{r['damping_pct']:.2f} / {r['freq_hz']:.3f}" for r in entry["table"]]
+
+
+def render(res) -> str:
+    out = []
+    for key, title in (("tm_constant", "Tm constant (no governor dynamics; comparable with the paper's eigen-analysis)"),
+                       ("with_governors", "with TGOV1 governors (the model of the time simulations)")):
+        rows = []
+        for c in res["configs"]:
+            e = res[key][c]
+            cells = _cells(e)
+            rows.append([LABEL.get(c, c) + " ours"] + cells + [""] * (4 - len(cells)) +
+                        [e.get("unstable", {}).get("unstable_eigenvalues", "")])
+            pap = PAPER_TABLE_I.get(c, [])
+            rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)) + [""])
+        out += [f"Table I, inter-area modes, damping % / frequency Hz, {title}",
+                md_table(["controller", "mode 1", "mode 2", "mode 3", "mode 4", "unstable eigenvalues"], rows), ""]
+    rows = []
+    for c in res["configs"]:
+        e = res["tm_constant"][c]
+        for r in e.get("table", []):
+            rows.append([c, r["mode"], ", ".join(f"{n} {v:.2f}" for n, v in r["top"])])
+    out += ["Table II, top-5 normalized participation factors (Tm constant)",
+            md_table(["controller", "mode", "state NPF"], rows)]
+    return "\n".join(out)
+
+
+def figures(res, out):
+    """One eigenvalue plot per configuration (governors on), via the modes command's plotter."""
+    from dataclasses import replace
+    from grid_sim_node.plant import PlantConfig
+    from lyapgrid.commands.modes import eigen_plot
+    from lyapgrid.linearize import closed_loop_modes
+    files = []
+    for c in res["configs"]:
+        if "error" in res["tm_constant"][c]:
+            continue
+        r = closed_loop_modes(c, "none", config=replace(PlantConfig(), governors=False), settle=SETTLE.get(c))
+        files.append(eigen_plot(r, Path(out) / f"eigenvalues_{c}.png", f"closed-loop eigenvalues, {c} (Tm constant)"))
+    return files
