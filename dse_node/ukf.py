@@ -185,6 +185,10 @@ class LocalUKF:
             if Pz_inv is not None and nis > self.gate and self.consecutive_rejects < self.tuning.max_consecutive_rejects:
                 self.n_rejected += 1
                 self.consecutive_rejects += 1
+                finite = False          # the frame's V is not trusted either: not held, not kept
+                if self.V_last is not None and Vh != self.V_last:
+                    # the rejected V must not drive the prediction: redo it with the last good V
+                    S, x_pred, P_pred = self.predict(dt, self.V_last, eh)
                 self._log(step, t, f"frame rejected by the innovation gate (NIS {nis:.1f} > {self.gate:.1f})", logging.DEBUG)
             elif Pz_inv is not None:
                 if nis > self.gate:

@@ -1,0 +1,193 @@
+"""Decentralized DSE (issue 4): tracking through the bus-54 fault, sixth vs third order, TVE scaling,
+bad data, covariance health, locality (no grid_sim_node import)."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dse_node import DSETuning, make_estimator, make_estimator_for_context, wrap_angle
+from lyapgrid.dse_study import rmse, run_tracking
+from machine_models import SIXTH_STATES
+from machine_models.signals import LocalEstimate, LocalMeasurement
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Per-state RMSE bounds at 0.1 % TVE over 0-10 s of the fault54 case, all 16 machines, sixth order.
+# Measured worst cases (docs/dse.md, all on G8, the machine nearest the fault, or G1/G9): delta 8.3e-3
+# rad, omega 3.2e-4 pu, Ed 5.8e-3, Eq 4.9e-3, psi1d 7.0e-3, psi2q 7.9e-3 pu.  The bounds are about
+# 1.5-2x those, and the speed RMSE must also stay under 10 % of each machine's own speed excursion
+# (measured: at most 4.5 %), i.e. the estimate follows the swing rather than sitting at equilibrium.
+BOUNDS_01 = {"delta": 1.5e-2, "omega": 6e-4, "Ed": 1.2e-2, "Eq": 1e-2, "psi1d": 1.5e-2, "psi2q": 1.5e-2}
+
+
+@pytest.fixture(scope="module")
+def fault54_01():
+    return run_tracking("fault54", tve_pct=0.1, seed=1, duration=10.0)
+
+
+def test_sixth_order_tracks_all_16_machines(fault54_01):
+    r = fault54_01
+    tab = rmse(r, "sixth")
+    for g, row in tab.items():
+        for s, v in row.items():
+            assert v < BOUNDS_01[s], f"G{g} {s} RMSE {v:.2e} >= {BOUNDS_01[s]:.1e}"
+    # the estimate follows the swing: error much smaller than the excursion of the true speed
+    t = r["true"][:, :, 1]
+    span = t.max(axis=0) - t.min(axis=0)
+    w_rmse = np.array([tab[g]["omega"] for g in range(1, 17)])
+    assert np.all(w_rmse < 0.1 * span)
+    assert all(e.n_cov_repairs == 0 for e in r["estimators"]["sixth"])
+
+
+def test_third_order_speed_error_clearly_larger_on_g13(fault54_01):
+    r6 = rmse(fault54_01, "sixth")[13]["omega"]
+    r3 = rmse(fault54_01, "third")[13]["omega"]
+    assert r3 > 2.5 * r6, (r3, r6)
+
+
+def test_rmse_grows_with_tve_and_is_reproducible():
+    vals = []
+    for tve in (1.0, 1.5, 2.0):
+        r = run_tracking("fault54", tve_pct=tve, seed=0, duration=10.0, gens=[13], models=("sixth",))
+        vals.append(rmse(r, "sixth")[13])
+    for s in ("delta", "omega", "Eq", "psi1d", "psi2q"):
+        assert vals[0][s] < vals[1][s] < vals[2][s], (s, [v[s] for v in vals])
+    r = run_tracking("fault54", tve_pct=1.0, seed=0, duration=10.0, gens=[13], models=("sixth",))
+    assert rmse(r, "sixth")[13] == vals[0]
+
+
+def test_bad_data_rejected_and_counted():
+    bad = {300: "I20", 350: "V20", 400: "nan"}
+
+    def corrupt(k, g, V, I):
+        kind = bad.get(k)
+        if kind == "I20":
+            return V, I * 1.2
+        if kind == "V20":
+            return V * 1.2, I
+        if kind == "nan":
+            return complex(float("nan"), 0.0), I
+        return V, I
+
+    clean = run_tracking("fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",))
+    dirty = run_tracking("fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",),
+                         corrupt=corrupt)
+    ec, ed = clean["estimators"]["sixth"][0], dirty["estimators"]["sixth"][0]
+    assert ed.n_nonfinite == 1 and ec.n_nonfinite == 0
+    assert ed.n_rejected >= ec.n_rejected + 2
+    assert ed.n_gate_released == ec.n_gate_released
+    assert any("innovation gate" in e[2] for e in ed.events)
+    # the estimate stays within its normal error band (the clean run's worst error after the fault)
+    true, est_c, est_d = clean["true"][:, 12], clean["est"]["sixth"][:, 0], dirty["est"]["sixth"][:, 0]
+    err_c = np.abs(est_c - true)
+    err_c[:, 0] = np.abs(wrap_angle(est_c[:, 0] - true[:, 0]))
+    err_d = np.abs(est_d - true)
+    err_d[:, 0] = np.abs(wrap_angle(est_d[:, 0] - true[:, 0]))
+    band = err_c[200:].max(axis=0)
+    assert np.all(err_d[295:420].max(axis=0) <= band), (err_d[295:420].max(axis=0), band)
+    assert np.all(np.isfinite(est_d))
+
+
+def _ctx13():
+    from lyapgrid.closed_loop import build_run
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import load_grid
+    sim, loop = build_run(load_scenario("none", load_grid()), "PSS", states="true", tve_pct=0.1, seed=0)
+    return sim, loop, loop.ctx[12]
+
+
+def test_covariance_spd_and_repair():
+    sim, loop, ctx = _ctx13()
+    for model in ("sixth", "third"):
+        e = make_estimator_for_context(ctx, model=model)
+        rng = np.random.default_rng(0)
+        for k in range(200):
+            n = 1e-3 * (rng.normal(size=2) + 1j * rng.normal(size=2))
+            est = e.update(LocalMeasurement(k, 0.01 * k, ctx.V0 * (1 + n[0]), ctx.I0 * (1 + n[1])), efd=ctx.Efd0)
+            assert isinstance(est, LocalEstimate) and est.x.shape == (6,) and est.Tm is not None
+            assert np.allclose(e.P, e.P.T)
+            np.linalg.cholesky(e.P)
+        assert e.n_cov_repairs == 0
+        # a broken covariance is repaired (reset to P0) and the event logged
+        e.P = -np.eye(e.n)
+        e.update(LocalMeasurement(200, 2.0, ctx.V0, ctx.I0), efd=ctx.Efd0)
+        assert e.n_cov_repairs == 1 and any("covariance reset" in ev[2] for ev in e.events)
+        np.linalg.cholesky(e.P)
+
+
+def test_steady_state_and_offset_start_converge():
+    sim, loop, ctx = _ctx13()
+    e = make_estimator(ctx, "sixth", tuning=DSETuning(tve_pct=0.1))
+    est = e.update(LocalMeasurement(0, 0.0, ctx.V0, ctx.I0), efd=ctx.Efd0)
+    x0 = np.array([ctx.eq[s] for s in SIXTH_STATES])
+    # the power-flow start is an equilibrium: the first update moves it only by the second-order
+    # (sigma-point) bias of the predicted measurement mean with P0
+    assert np.max(np.abs(est.x - x0)) < 2e-4
+    off = make_estimator(ctx, "sixth", tuning=DSETuning(tve_pct=0.1),
+                         x0_offset=[0.05, 0.0, 0.02, 0.03, 0.03, 0.0, 0.0])
+    for k in range(300):
+        est = off.update(LocalMeasurement(k, 0.01 * k, ctx.V0, ctx.I0), efd=ctx.Efd0)
+    assert abs(wrap_angle(est.delta - x0[0])) < 5e-3 and abs(est.Eq - x0[3]) < 5e-3
+
+
+def test_angle_wrapping():
+    sim, loop, ctx = _ctx13()
+    x0 = make_estimator(ctx).x.copy()
+    x0[0] += 4 * math.pi
+    e = make_estimator(ctx, x0=x0)
+    est = e.update(LocalMeasurement(0, 0.0, ctx.V0, ctx.I0), efd=ctx.Efd0)
+    assert -math.pi < est.delta <= math.pi
+    assert abs(wrap_angle(est.delta - ctx.eq["delta"])) < 1e-3
+    assert abs(wrap_angle(3.5 * math.pi) + 0.5 * math.pi) < 1e-12
+
+
+def test_tuning_validation():
+    with pytest.raises(ValueError):
+        DSETuning(hold_v="middle")
+    with pytest.raises(ValueError):
+        DSETuning(substeps=0)
+    sim, loop, ctx = _ctx13()
+    with pytest.raises(ValueError):
+        make_estimator(ctx, model="fifth")
+    with pytest.raises(ValueError):
+        make_estimator(ctx, tuning=DSETuning(q_sixth=(1e-4,) * 6))
+
+
+def test_estimator_never_imports_grid_sim_node():
+    code = ("import sys, numpy as np\n"
+            "from dse_node import make_estimator\n"
+            "from machine_models import MachineParams\n"
+            "from machine_models.signals import LocalMeasurement\n"
+            "p = MachineParams(gen=13, bus=13, mva_base=200, xl=0.0075, ra=0.0, xd=0.148, xd1=0.0131,"
+            " xd2=0.002, Td10=14.0, Td20=0.05, xq=0.1505, xq1=0.0221, xq2=0.002, Tq10=1.5, Tq20=0.035,"
+            " H=496.0, D=0.0)\n"
+            "e = make_estimator(p, V0=1.0 + 0.1j, I0=30 - 5j)\n"
+            "e.update(LocalMeasurement(0, 0.0, 1.0 + 0.1j, 30 - 5j), efd=2.0)\n"
+            "assert not any(m.startswith('grid_sim_node') for m in sys.modules), 'grid_sim_node imported'\n"
+            "assert not any(m.startswith('lyapgrid') for m in sys.modules), 'lyapgrid imported'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    import re
+    sim_pat = re.compile(r"^\s*(from|import)\s+grid_sim_node\b", re.M)
+    cli_pat = re.compile(r"^\s*(from|import)\s+lyapgrid\b", re.M)
+    for f in (ROOT / "dse_node").glob("*.py"):
+        src = f.read_text()
+        assert not sim_pat.search(src), f"{f} imports the simulator"
+        if f.name != "node.py":      # the ROS node may use the launcher's host helpers; the core may not
+            assert not cli_pat.search(src), f"{f} imports lyapgrid"
+
+
+def test_closed_loop_runs_on_estimates():
+    from lyapgrid.closed_loop import build_run
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import load_grid
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="estimated", tve_pct=0.1, seed=0)
+    sim.run(1.5, loop, record=False)
+    assert len(loop.estimates_log) == 150 and loop.estimates_log[0].shape == (16, 6)
+    X = sim.plant.X
+    err = loop.estimates_log[-1][:, 1] - X[1]
+    assert np.max(np.abs(err)) < 2e-3
