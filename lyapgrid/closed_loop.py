@@ -84,12 +84,19 @@ class ClosedLoop:
         efd = np.zeros(n)
         pss = np.zeros(n, dtype=bool)
         est_row = []
+        Vs, Is = frame.V.tolist(), frame.I.tolist()
+        if self.estimators is None:
+            X = sim.plant.X
+            xs = X[self._rows].T.copy()
+            tms = X[sim.plant.row["Tm"]].tolist()
+        else:
+            efd_now = sim.plant.efd(sim.plant.X).tolist()
         for i, law in enumerate(self.laws):
-            meas = LocalMeasurement(step=frame.step, t=frame.t, V=complex(frame.V[i]), I=complex(frame.I[i]))
+            meas = LocalMeasurement(frame.step, frame.t, Vs[i], Is[i])
             if self.estimators is None:
-                est = self.true_estimate(i, frame.step, frame.t)
+                est = LocalEstimate(frame.step, frame.t, xs[i], True, tms[i])
             else:
-                est = self.estimators[i].update(meas, efd=float(sim.plant.efd(sim.plant.X)[i]))
+                est = self.estimators[i].update(meas, efd=efd_now[i])
             est_row.append(est.x)
             cmd = law.step(meas, est)
             if cmd.mode == "efd":

@@ -1,6 +1,7 @@
 """The local signals one generator's estimator and controller exchange (in-process form).
 
-These are the plain-Python counterparts of the ROS messages in ``msgs_schema``: a controller
+They are slotted (not frozen) dataclasses because 16 of each are made every 10 ms; treat them as
+read-only.  These are the plain-Python counterparts of the ROS messages in ``msgs_schema``: a controller
 or estimator core sees only these, for its own machine.
 
 Phasors are in the GPS-synchronous network frame; V in pu, I (stator current into the network)
@@ -15,7 +16,7 @@ import numpy as np
 from .sixth_order import SIXTH_STATES
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class LocalMeasurement:
     """One PMU frame at this generator's terminal bus."""
     step: int
@@ -45,7 +46,7 @@ class LocalEstimate:
             raise AttributeError(name) from None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class LocalCommand:
     """Excitation command: ``mode`` 'vss' (into the ST1A) or 'efd' (field voltage directly)."""
     step: int
