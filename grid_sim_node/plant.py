@@ -78,6 +78,7 @@ class Plant:
             aEq=(p.xd - p.xd1) / p.Td10, bEq=p.Kd2 / (p.xd1 - p.xl), cEq=1.0 / p.Td10,
             a1d=(p.xd1 - p.xl), c1d=1.0 / p.Td20, a2q=(p.xq1 - p.xl), c2q=1.0 / p.Tq20,
             ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
+        self._has_ra = bool(np.any(self._c["ra"] != 0))
         self.initialize(pf)
 
     # ------------------------------------------------------------------ initialization
@@ -147,8 +148,9 @@ class Plant:
         V = self._sol.Zgg @ IN
         I = IN - V * self.y_gen
         Ir = I * ejd.conj()
-        S = V * I.conj()
-        Te = S.real + c["ra"] * (I.real**2 + I.imag**2)
+        Te = (V * I.conj()).real
+        if self._has_ra:
+            Te = Te + c["ra"] * (I.real**2 + I.imag**2)
         return V, I, Ir.imag, Ir.real, Te, E
 
     def pss_signals(self, X):
