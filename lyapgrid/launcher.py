@@ -1,0 +1,741 @@
+"""Launch the ROS 2 node graph for one run, record every topic into a rosbag, shut down cleanly.
+
+    python -m lyapgrid.launcher --scenario fault54 --duration 5 --controller PSS --record bags/run1
+    lyapgrid launch ...            (same options)
+
+Run folder (``--record DIR``)::
+
+    DIR/bag/            rosbag2 bag (sqlite3 or mcap), written with rosbags from raw subscriptions
+    DIR/config/         run_config.json (simulator) and gNN.json (each generator's own context)
+    DIR/graph.json      domain id, transport, node list, pids: what ``lyapgrid set-controller`` reads
+    DIR/logs/           one log per child process; DIR/ros_home/ (ROS_HOME, ROS_LOG_DIR)
+    DIR/sim_summary.json, DIR/sim_trajectory.npz   the simulator's own dump
+    DIR/launch_summary.json
+
+While a run is live, ``~/.lyapgrid/current_run`` (override with ``LYAPGRID_STATE_DIR``) holds the
+path of its graph.json; ``set-controller`` uses it when no ``--run`` is given.
+
+Isolation: each run takes a free ROS_DOMAIN_ID in 1..232 (an flock'ed file per id in
+``/tmp/lyapgrid-domains``), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, and by default
+FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (no shared-memory files).  Children are in their own process
+groups, die with the launcher (PR_SET_PDEATHSIG), get SIGINT then SIGKILL after a grace period;
+Fast DDS shared-memory files that appeared during the run and that no live process maps are
+removed at the end.
+
+``host`` sub-mode (used for the children): ``python -m lyapgrid.launcher host --run-dir DIR --spec
+dse:1,2+ctrl:1,2`` runs the listed nodes in one process with one EventsExecutor.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import fcntl
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgs_schema as ms
+
+REPO = Path(__file__).resolve().parent.parent
+LAYOUTS = ("per-node", "per-generator", "grouped")
+
+
+class LaunchError(RuntimeError):
+    pass
+
+
+# ============================================================================ child processes
+def parse_spec(spec: str) -> list:
+    """'sim' | 'dse:1,2' | 'ctrl:1-16' joined by '+' -> [(role, [gens])]."""
+    out = []
+    for part in spec.split("+"):
+        role, _, gens = part.partition(":")
+        if role == "sim":
+            out.append(("sim", []))
+            continue
+        if role not in ("dse", "ctrl"):
+            raise LaunchError(f"bad process spec part {part!r}")
+        gl = []
+        for item in gens.split(","):
+            a, _, b = item.partition("-")
+            gl += list(range(int(a), int(b or a) + 1))
+        out.append((role, gl))
+    return out
+
+
+def _spin_until_shutdown(executor, rclpy, context):
+    from rclpy.executors import ExternalShutdownException
+    try:
+        while context.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+def host_main(roles_or_spec, argv=None, run_dir: str | None = None):
+    """Run nodes in this process.  ``roles_or_spec``: a spec list from parse_spec, or ['dse'] etc.
+    for a standalone node configured by ``--ros-args``."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    argv = sys.argv if argv is None else argv
+    rclpy.init(args=argv)
+    context = rclpy.get_default_context()
+    executor = EventsExecutor(context=context)
+    nodes, sim_node = [], None
+    rd = Path(run_dir) if run_dir else None
+    cfg = json.loads((rd / "config" / "run_config.json").read_text()) if rd else {}
+    try:
+        for item in roles_or_spec:
+            role, gens = item if isinstance(item, tuple) else (item, [None])
+            for g in (gens or [None]):
+                ctxf = str(rd / "config" / f"g{g:02d}.json") if rd and g else None
+                if role == "sim":
+                    from grid_sim_node.node import SimNode
+                    sim_node = SimNode(str(rd / "config" / "run_config.json") if rd else None)
+                    nodes.append(sim_node)
+                elif role == "dse":
+                    from dse_node.node import DSENode
+                    nodes.append(DSENode(g, ctxf, cfg.get("model_order") if rd else None))
+                elif role == "ctrl":
+                    from lyap_controller_node.node import ControllerNode
+                    nodes.append(ControllerNode(g, ctxf, cfg["controllers"][g - 1] if rd else None))
+        for n in nodes:
+            executor.add_node(n.node)
+        if sim_node is not None:
+            try:
+                sim_node.run(executor)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                sim_node.node.get_logger().warning("interrupted; writing what was simulated")
+                sim_node.write_outputs(time.perf_counter() - (sim_node.t0_wall or time.perf_counter()), [])
+        else:
+            _spin_until_shutdown(executor, rclpy, context)
+    finally:
+        for n in nodes:
+            try:
+                executor.remove_node(n.node)
+                n.node.destroy_node()
+            except Exception:
+                pass
+        try:
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:
+            pass
+        if context.ok():
+            rclpy.shutdown()
+    return 0
+
+
+# ============================================================================ launcher
+def _git_describe():
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=REPO, capture_output=True,
+                              text=True, timeout=5).stdout.strip() or "unknown"
+    except Exception:
+        return "unknown"
+
+
+def state_dir() -> Path:
+    return Path(os.environ.get("LYAPGRID_STATE_DIR", Path.home() / ".lyapgrid"))
+
+
+class DomainLock:
+    """A free ROS_DOMAIN_ID: an flock'ed file per id, held for the run."""
+
+    def __init__(self, domain_id: int | None = None):
+        d = Path("/tmp/lyapgrid-domains")
+        d.mkdir(exist_ok=True)
+        ids = [domain_id] if domain_id is not None else random.sample(range(1, 233), 232)
+        for i in ids:
+            f = open(d / f"{i}.lock", "w")
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                continue
+            self.id, self._f = i, f
+            return
+        raise LaunchError("no free ROS_DOMAIN_ID (all 1..232 locked)" if domain_id is None
+                          else f"ROS_DOMAIN_ID {domain_id} is in use by another lyapgrid run")
+
+    def release(self):
+        try:
+            fcntl.flock(self._f, fcntl.LOCK_UN)
+            self._f.close()
+        except Exception:
+            pass
+
+
+def _preexec():
+    os.setpgid(0, 0)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
+SHM_PATTERNS = ("fastrtps_", "sem.fastrtps_", "fast_datasharing", "sem.fast_datasharing")
+
+
+def _shm_entries():
+    try:
+        return {p for p in os.listdir("/dev/shm") if p.startswith(SHM_PATTERNS)}
+    except OSError:
+        return set()
+
+
+def _shm_in_use():
+    used = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/maps") as f:
+                for line in f:
+                    if "/dev/shm/" in line:
+                        used.add(line.rsplit("/dev/shm/", 1)[1].strip().replace(" (deleted)", ""))
+        except OSError:
+            continue
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                tgt = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if tgt.startswith("/dev/shm/"):
+                    used.add(tgt[9:])
+        except OSError:
+            continue
+    return used
+
+
+def clean_shm(before: set) -> list:
+    """Remove Fast DDS shm files created since ``before`` that no live process uses."""
+    new = _shm_entries() - before
+    if not new:
+        return []
+    used = _shm_in_use()
+    removed = []
+    for name in sorted(new):
+        base = name[:-3] if name.endswith("_el") or name.endswith("_sl") else name
+        if name in used or base in used:
+            continue
+        try:
+            os.unlink(f"/dev/shm/{name}")
+            removed.append(name)
+        except OSError:
+            pass
+    return removed
+
+
+@dataclass
+class LaunchOptions:
+    scenario: object                 # Scenario
+    duration: float
+    controllers: list                # 16 names
+    record: str
+    seed: int = 0
+    tve_pct: float = 0.1
+    exchange_dt: float = 0.01
+    plant: dict = field(default_factory=lambda: {"dt": 0.005, "efd_limits": False, "governors": True})
+    mode: str = "lockstep"
+    layout: str = "per-node"
+    separate: tuple = ()             # node ids ('ctrl:7') to run in a process of their own
+    storage: str = "sqlite3"
+    transport: str = "udp"           # udp (FASTDDS_BUILTIN_TRANSPORTS=UDPv4) or default (SHM + UDP)
+    command_timeout_s: float | None = None
+    retransmit_s: float = 0.25
+    connect_timeout_s: float = 60.0
+    grace_s: float = 3.0
+    wall_timeout_s: float | None = None
+    domain_id: int | None = None
+    model_order: int = 0
+    overwrite: bool = False
+    quiet: bool = False
+    stop_on_loss_of_sync: bool = True
+
+
+def process_specs(layout: str, n: int = ms.N_GEN, separate=()) -> dict:
+    """Process name -> spec string for a layout."""
+    sep = set(separate)
+    if layout == "per-node":
+        procs = {"sim": "sim"}
+        procs.update({f"dse{g:02d}": f"dse:{g}" for g in range(1, n + 1)})
+        procs.update({f"ctrl{g:02d}": f"ctrl:{g}" for g in range(1, n + 1)})
+        return procs
+    if layout == "per-generator":
+        procs = {"sim": "sim"}
+        for g in range(1, n + 1):
+            parts = [p for p in (f"dse:{g}", f"ctrl:{g}") if p not in sep]
+            if parts:
+                procs[f"gen{g:02d}"] = "+".join(parts)
+        for s in sep:
+            procs[s.replace(":", "")] = s
+        return procs
+    if layout == "grouped":
+        procs = {"sim": "sim"}
+        for role in ("dse", "ctrl"):
+            gl = [g for g in range(1, n + 1) if f"{role}:{g}" not in sep]
+            if gl:
+                procs[f"{role}_group"] = f"{role}:" + ",".join(map(str, gl))
+        for s in sorted(sep):
+            procs[s.replace(":", "")] = s
+        return procs
+    raise LaunchError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+
+
+class Recorder:
+    """Raw subscriptions on every topic of the graph, written straight into a rosbag2 bag."""
+
+    def __init__(self, node, bag_dir: Path, storage: str):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+        self.node = node
+        self.ts = get_typestore(Stores.ROS2_JAZZY)
+        plug = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
+        self.writer = Writer(bag_dir, version=9, storage_plugin=plug)
+        self.writer.open()
+        self.conns, self.subs, self.counts = {}, {}, {}
+        self.last_step = -1
+        self.finished = None
+        self.events = []
+        self._last_commit = time.monotonic()
+        self.closed = False
+
+    def add(self, topic: str, msgtype: str):
+        import importlib
+        if topic in self.subs:
+            return
+        pkg, _, name = msgtype.split("/")
+        cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+        self.conns[topic] = self.writer.add_connection(topic, msgtype, typestore=self.ts)
+        self.counts[topic] = 0
+        self.subs[topic] = self.node.create_subscription(cls, topic, lambda raw, t=topic: self._on(t, raw),
+                                                         ms.qos_recorder(topic), raw=True)
+
+    def write_now(self, topic: str, msgtype: str, msg):
+        """Serialize a rosbags message object and write it (for messages the launcher itself makes)."""
+        if topic not in self.conns:
+            self.add(topic, msgtype)
+        self.writer.write(self.conns[topic], time.time_ns(), self.ts.serialize_cdr(msg, msgtype))
+
+    def _on(self, topic, raw):
+        if self.closed:
+            return
+        self.writer.write(self.conns[topic], time.time_ns(), raw)
+        self.counts[topic] += 1
+        if topic == ms.STEP_STATS_TOPIC:
+            try:
+                m = self.ts.deserialize_cdr(raw, ms.ARRAY_TYPE)
+                self.last_step = max(self.last_step, int(m.data[0]))
+            except Exception:
+                pass
+        elif topic == ms.EVENTS_TOPIC:
+            try:
+                d = json.loads(self.ts.deserialize_cdr(raw, ms.STRING_TYPE).data)
+                self.events.append(d)
+                if d.get("kind") == "finished":
+                    self.finished = d
+            except Exception:
+                pass
+        now = time.monotonic()
+        if now - self._last_commit > 1.0:
+            self.commit()
+            self._last_commit = now
+
+    def commit(self):
+        """Make what is written so far durable (sqlite3), so a killed launcher leaves a readable bag."""
+        conn = getattr(getattr(self.writer, "storage", None), "conn", None)
+        if conn is not None and hasattr(conn, "commit"):
+            try:
+                conn.commit()
+            except Exception:
+                pass
+
+    def discover(self):
+        """Subscribe to topics that appeared in the graph and have a type the typestore knows."""
+        for topic, types in self.node.get_topic_names_and_types():
+            if topic not in self.subs and len(types) == 1 and types[0] in self.ts.types:
+                try:
+                    self.add(topic, types[0])
+                except Exception:
+                    pass
+
+    def close(self, custom: dict):
+        self.closed = True
+        for k, v in custom.items():
+            self.writer.set_custom_data(k, v)
+        self.writer.close()
+
+
+class Launch:
+    def __init__(self, opts: LaunchOptions, hooks=()):
+        self.o = opts
+        self.hooks = sorted(hooks, key=lambda h: h[0])     # [(step, fn(launch))]
+        self.run_dir = Path(opts.record).resolve()
+        self.procs: dict = {}
+        self.exit_codes: dict = {}
+        self.node = None
+        self.recorder = None
+        self.timings = {}
+
+    # ---------------------------------------------------------------- setup
+    def log(self, msg):
+        if not self.o.quiet:
+            print(f"[launch] {msg}", file=sys.stderr, flush=True)
+
+    def prepare(self):
+        o = self.o
+        if o.mode not in ("lockstep", "realtime"):
+            raise LaunchError(f"unknown mode {o.mode!r}; choose lockstep or realtime")
+        if self.run_dir.exists() and any(self.run_dir.iterdir()):
+            if not o.overwrite:
+                raise LaunchError(f"{self.run_dir} exists and is not empty (choose another --record or --overwrite)")
+            import shutil
+            shutil.rmtree(self.run_dir)
+        from grid_sim_node.node import build_simulation
+        from lyap_controller_node.registry import make_law
+        from lyapgrid.closed_loop import local_contexts
+        (self.run_dir / "config").mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "logs").mkdir(exist_ok=True)
+        timeout = o.command_timeout_s if o.command_timeout_s is not None else (1.0 if o.mode == "lockstep" else 0.2)
+        self.cfg = dict(scenario=o.scenario.to_dict(), duration=o.duration, exchange_dt=o.exchange_dt,
+                        tve_pct=o.tve_pct, seed=o.seed, plant=o.plant, mode=o.mode, command_timeout_s=timeout,
+                        retransmit_s=o.retransmit_s, expected_pmu_subscribers=3, output_dir=str(self.run_dir),
+                        controllers=list(o.controllers), model_order=o.model_order,
+                        stop_on_loss_of_sync=o.stop_on_loss_of_sync)
+        (self.run_dir / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
+        sim = build_simulation({**self.cfg})
+        self.bus_numbers = [int(b) for b in sim.grid.bus_numbers]
+        for ctx in local_contexts(sim):
+            make_law(o.controllers[ctx.gen - 1], ctx)       # unknown names fail here, before any process
+            (self.run_dir / "config" / f"g{ctx.gen:02d}.json").write_text(json.dumps(ms.context_record(ctx)))
+
+    def env(self):
+        e = dict(os.environ)
+        e.update(ROS_DOMAIN_ID=str(self.domain.id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                 ROS_HOME=str(self.run_dir / "ros_home"), ROS_LOG_DIR=str(self.run_dir / "ros_home" / "log"),
+                 OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1",
+                 PYTHONPATH=os.pathsep.join([str(REPO)] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else [])))
+        e.pop("ROS_LOCALHOST_ONLY", None)
+        if self.o.transport == "udp":
+            e["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+        elif self.o.transport != "default":
+            raise LaunchError(f"unknown transport {self.o.transport!r} (udp or default)")
+        return e
+
+    def metadata(self) -> dict:
+        o = self.o
+        return {"kind": "run_metadata", "v": ms.JSON_VERSION, "step": 0, "t": 0.0,
+                "scenario": o.scenario.to_dict(), "controllers": list(o.controllers), "seed": o.seed,
+                "tve_pct": o.tve_pct, "exchange_dt": o.exchange_dt, "duration": o.duration, "plant": o.plant,
+                "mode": o.mode, "layout": o.layout, "separate": list(o.separate), "transport": o.transport,
+                "command_timeout_s": self.cfg["command_timeout_s"], "code_version": _git_describe(),
+                "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
+                "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
+                "bus_numbers": self.bus_numbers, "plant_state_rows": list(ms.PLANT_STATE_ROWS),
+                "law_codes": list(ms.LAW_CODES), "modes": list(ms.MODES), "domain_id": self.domain.id,
+                "started_unix": time.time()}
+
+    # ---------------------------------------------------------------- run
+    def start_children(self, env):
+        for name, spec in process_specs(self.o.layout, ms.N_GEN, self.o.separate).items():
+            logf = open(self.run_dir / "logs" / f"{name}.log", "w")
+            cmd = [sys.executable, "-m", "lyapgrid.launcher", "host", "--run-dir", str(self.run_dir), "--spec", spec]
+            self.procs[name] = subprocess.Popen(cmd, env=env, cwd=str(REPO), stdout=logf, stderr=subprocess.STDOUT,
+                                                stdin=subprocess.DEVNULL, preexec_fn=_preexec)
+            self.procs[name].spec = spec
+            logf.close()
+
+    def expected_nodes(self):
+        names = {"/grid/sim"}
+        for g in range(1, ms.N_GEN + 1):
+            names.add(f"/g{g:02d}/dse")
+            names.add(f"/g{g:02d}/controller")
+        return names
+
+    def graph_connected(self):
+        nd = self.node
+        have = {(ns.rstrip("/") + "/" + n) for n, ns in nd.get_node_names_and_namespaces()}
+        if not self.expected_nodes() <= have:
+            miss = sorted(self.expected_nodes() - have)
+            return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
+        for g in range(1, ms.N_GEN + 1):
+            for topic, npub, nsub in ((ms.pmu_topic(g), 1, 3), (ms.estimate_topic(g), 1, 2),
+                                      (ms.excitation_topic(g), 1, 2)):
+                if nd.count_publishers(topic) < npub or nd.count_subscribers(topic) < nsub:
+                    return False, f"{topic} not connected"
+        return True, "connected"
+
+    def spin(self, dt=0.05):
+        self.executor.spin_once(timeout_sec=dt)
+
+    def control(self, command: str, **kw):
+        self.ctl_pub.publish(ms.encode_json("run_control", max(self.recorder.last_step, 0), 0.0, command=command, **kw))
+
+    def pause(self):
+        self.control("pause")
+
+    def resume(self):
+        self.control("resume")
+
+    def child_of(self, node_id: str):
+        """The process running node ``node_id`` ('ctrl:7', 'dse:3', 'sim')."""
+        role, _, g = node_id.partition(":")
+        for name, p in self.procs.items():
+            for r, gens in parse_spec(p.spec):
+                if r == role and (role == "sim" or int(g) in gens):
+                    return name, p
+        raise LaunchError(f"no process runs {node_id}")
+
+    def event(self, kind, **kw):
+        self.events_pub.publish(ms.encode_json(kind, max(self.recorder.last_step, 0), 0.0, node="/run/launcher", **kw))
+
+    def run(self) -> dict:
+        o = self.o
+        t_launch = time.perf_counter()
+        self.prepare()
+        self.domain = DomainLock(o.domain_id)
+        env = self.env()
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_HOME", "ROS_LOG_DIR",
+                  "FASTDDS_BUILTIN_TRANSPORTS"):
+            if k in env:
+                os.environ[k] = env[k]
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        shm_before = _shm_entries()
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+        from std_msgs.msg import String
+        self.context = rclpy.Context()
+        from rclpy.signals import SignalHandlerOptions
+        rclpy.init(context=self.context, domain_id=self.domain.id, signal_handler_options=SignalHandlerOptions.NO)
+        self.executor = EventsExecutor(context=self.context)
+        from rclpy.node import Node
+        self.node = Node(ms.RECORDER_NODE[1], namespace=ms.RECORDER_NODE[0], context=self.context)
+        self.executor.add_node(self.node)
+        status = "ok"
+        summary = {}
+        interrupted = False
+        current = state_dir() / "current_run"
+        try:
+            self.recorder = rec = Recorder(self.node, self.run_dir / "bag", o.storage)
+            for topic, typ in ms.all_topics().items():
+                rec.add(topic, typ)
+            rec.add("/rosout", "rcl_interfaces/msg/Log")
+            rec.add("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
+            meta = self.metadata()
+            self.meta_json = json.dumps(meta)
+            self.ctl_pub = self.node.create_publisher(String, ms.RUN_CONTROL_TOPIC, ms.qos_latched())
+            self.meta_pub = self.node.create_publisher(String, ms.RUN_METADATA_TOPIC, ms.qos_latched())
+            self.events_pub = self.node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+            self.meta_pub.publish(String(data=self.meta_json))
+            t_spawn = time.perf_counter()
+            self.start_children(env)
+            graph = {"domain_id": self.domain.id, "run_dir": str(self.run_dir), "launcher_pid": os.getpid(),
+                     "transport": o.transport, "discovery_range": "LOCALHOST", "mode": o.mode, "layout": o.layout,
+                     "controllers": list(o.controllers),
+                     "controller_nodes": [f"/g{g:02d}/controller" for g in range(1, ms.N_GEN + 1)],
+                     "processes": {n: {"pid": p.pid, "spec": p.spec} for n, p in self.procs.items()}}
+            (self.run_dir / "graph.json").write_text(json.dumps(graph, indent=1))
+            current.parent.mkdir(parents=True, exist_ok=True)
+            current.write_text(str(self.run_dir / "graph.json"))
+            self.log(f"domain {self.domain.id}: {len(self.procs)} processes ({o.layout}), waiting for the graph")
+            deadline = time.monotonic() + o.connect_timeout_s
+            why = ""
+            while True:
+                self.spin(0.05)
+                ok, why = self.graph_connected()
+                if ok:
+                    break
+                dead = {n: p.poll() for n, p in self.procs.items() if p.poll() is not None}
+                if dead:
+                    raise LaunchError(f"process(es) exited before the graph connected: {dead} (see {self.run_dir}/logs)")
+                if time.monotonic() > deadline:
+                    raise LaunchError(f"graph not connected after {o.connect_timeout_s} s: {why}")
+            self.timings["startup_s"] = time.perf_counter() - t_spawn
+            rec.discover()
+            settle = time.monotonic() + 0.5
+            while time.monotonic() < settle:
+                self.spin(0.05)
+            self.log(f"graph connected in {self.timings['startup_s']:.1f} s; starting")
+            self.control("start")
+            t_run = time.perf_counter()
+            wall_to = o.wall_timeout_s or (60.0 + 20.0 * o.duration + (o.duration if o.mode == "realtime" else 0))
+            hooks = list(self.hooks)
+            last_disc = time.monotonic()
+            sim_proc = self.procs["sim"]
+            reported_dead = set()
+            while True:
+                self.spin(0.05)
+                while hooks and rec.last_step >= hooks[0][0]:
+                    _, fn = hooks.pop(0)
+                    fn(self)
+                for n, p in self.procs.items():
+                    if n != "sim" and n not in reported_dead and p.poll() is not None:
+                        reported_dead.add(n)
+                        self.exit_codes[n] = p.returncode
+                        self.log(f"child {n} ({p.spec}) exited with {p.returncode}")
+                        self.event("child_exited", process=n, spec=p.spec, returncode=p.returncode)
+                if rec.finished is not None or sim_proc.poll() is not None:
+                    break
+                if time.perf_counter() - t_run > wall_to:
+                    status = "wall timeout"
+                    self.log(f"wall timeout {wall_to:.0f} s: stopping")
+                    break
+                if time.monotonic() - last_disc > 2.0:
+                    rec.discover()
+                    last_disc = time.monotonic()
+            # wait for the sim to exit (it lingers briefly to flush), draining the recorder
+            end = time.monotonic() + 5.0
+            while sim_proc.poll() is None and time.monotonic() < end:
+                self.spin(0.05)
+            self.timings["run_wall_s"] = time.perf_counter() - t_run
+            if rec.finished is None and status == "ok":
+                status = f"simulator exited ({sim_proc.poll()}) before finishing"
+        except KeyboardInterrupt:
+            interrupted = True
+            status = "interrupted"
+            self.log("interrupted: shutting down")
+        except LaunchError as e:
+            status = f"error: {e}"
+            self.log(status)
+        finally:
+            self.shutdown_children()
+            try:
+                end = time.monotonic() + 0.3
+                while time.monotonic() < end:
+                    self.spin(0.05)
+            except Exception:
+                pass
+            if self.recorder is not None:
+                try:
+                    self.recorder.close({"lyapgrid.metadata": self.meta_json, "lyapgrid.status": status})
+                except Exception as e:
+                    self.log(f"bag close failed: {e}")
+            try:
+                self.executor.shutdown(timeout_sec=1.0)
+                self.node.destroy_node()
+            except Exception:
+                pass
+            try:
+                rclpy.shutdown(context=self.context)
+            except Exception:
+                pass
+            removed = clean_shm(shm_before)
+            try:
+                if current.exists() and current.read_text().strip() == str(self.run_dir / "graph.json"):
+                    current.unlink()
+            except OSError:
+                pass
+            self.domain.release()
+            sim_summary = {}
+            p = self.run_dir / "sim_summary.json"
+            if p.exists():
+                sim_summary = json.loads(p.read_text())
+            summary = {"status": status, "run_dir": str(self.run_dir), "bag": str(self.run_dir / "bag"),
+                       "domain_id": self.domain.id, "layout": o.layout, "mode": o.mode, "processes": len(self.procs),
+                       **self.timings, "total_wall_s": time.perf_counter() - t_launch,
+                       "exit_codes": {n: p.returncode for n, p in self.procs.items()},
+                       "messages_recorded": sum(self.recorder.counts.values()) if self.recorder else 0,
+                       "shm_removed": removed, "sim": sim_summary}
+            (self.run_dir / "launch_summary.json").write_text(json.dumps(summary, indent=1, default=str))
+        if interrupted:
+            raise KeyboardInterrupt
+        return summary
+
+    def shutdown_children(self):
+        alive = {n: p for n, p in self.procs.items() if p.poll() is None}
+        for p in alive.values():
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + self.o.grace_s
+        while time.monotonic() < end and any(p.poll() is None for p in alive.values()):
+            time.sleep(0.05)
+        for n, p in alive.items():
+            if p.poll() is None:
+                self.log(f"{n} did not stop on SIGINT; SIGKILL")
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+            try:                               # the whole group: nothing of ours left behind
+                os.killpg(p.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+# ============================================================================ command line
+def add_launch_arguments(p):
+    from lyapgrid.commands._common import add_run_arguments
+    add_run_arguments(p, default_scenario="fault54", default_duration=None)
+    p.add_argument("--record", required=True, help="run folder (bag in RECORD/bag)")
+    p.add_argument("--layout", choices=LAYOUTS, default="per-node",
+                   help="one process per node (default), per generator, or grouped (sim, all DSEs, all controllers)")
+    p.add_argument("--separate", default="", help="comma list of nodes in their own process, e.g. ctrl:7")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
+    p.add_argument("--transport", choices=["udp", "default"], default="udp",
+                   help="udp: FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (default); default: Fast DDS SHM + UDP")
+    p.add_argument("--command-timeout", type=float, default=None,
+                   help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
+    p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
+    p.add_argument("--model-order", type=int, default=0, help="DSE model order passed to the factory (0: default)")
+    p.add_argument("--overwrite", action="store_true")
+
+
+def options_from_args(args) -> LaunchOptions:
+    from lyapgrid.closed_loop import controller_assignment
+    from lyapgrid.commands._common import resolve_run
+    r = resolve_run(args)
+    pc = r["config"]
+    return LaunchOptions(
+        scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
+        record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
+        plant={"dt": pc.dt, "efd_limits": bool(pc.exciter.limits), "governors": bool(pc.governors)},
+        mode=args.mode, layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
+        storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
+        connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model_order=args.model_order,
+        overwrite=args.overwrite, quiet=getattr(args, "json", False))
+
+
+def launch_from_args(args) -> dict:
+    o = options_from_args(args)
+    return Launch(o).run()
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["host"]:
+        ap = argparse.ArgumentParser(prog="lyapgrid.launcher host")
+        ap.add_argument("--run-dir", required=True)
+        ap.add_argument("--spec", required=True)
+        a, rest = ap.parse_known_args(argv[1:])
+        return host_main(parse_spec(a.spec), [sys.argv[0]] + rest, run_dir=a.run_dir)
+    ap = argparse.ArgumentParser(prog="python -m lyapgrid.launcher", description="launch the ROS 2 node graph")
+    ap.add_argument("--json", action="store_true")
+    add_launch_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        out = launch_from_args(args)
+    except (LaunchError, ValueError, FileNotFoundError) as e:
+        print(f"lyapgrid.launcher: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(json.dumps(out, indent=None if args.json else 1, default=str))
+    return 0 if out["status"] == "ok" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
