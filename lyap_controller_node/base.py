@@ -61,6 +61,22 @@ def rotor_frame(X: complex, delta: float):
     return r.real, r.imag
 
 
+def unit_rating(ctx) -> float:
+    """The unit's MW rating in pu of 100 MVA: max(Pm0/0.9, mva/100) (the plant's governor choice, NOTES 2.2)."""
+    return max(ctx.Pe0 / 0.9, ctx.machine.mva_base / 100.0)
+
+
+def power_scale(ctx, base: str) -> float:
+    """Factor from system-base power to the base named by ``base``: 'system', 'machine', 'rating'."""
+    if base == "system":
+        return 1.0
+    if base == "machine":
+        return 100.0 / ctx.machine.mva_base
+    if base == "rating":
+        return 1.0 / unit_rating(ctx)
+    raise ValueError(f"unknown power base {base!r}")
+
+
 class ExcitationLaw:
     """Base class: one generator's control law with explicit state.
 

@@ -24,10 +24,11 @@ import numpy as np
 
 from machine_models import OMEGA_S
 
-from .base import ExcitationLaw, rotor_frame
+from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 
 LYP_GAINS = (17.0, -18.0, 65.0)
+LYP1_DERIV_N = 20.0   # rad/s: N = 100 leaves a G11 8.4 Hz mode unstable at Ts = 10 ms (docs)
 
 
 class LYP1Law(ExcitationLaw):
@@ -36,20 +37,20 @@ class LYP1Law(ExcitationLaw):
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, eq_choice="R", omega_unit="rad/s",
-                 pe_base="machine", N=DERIV_N, vq_min=0.1):
+                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
-        if pe_base not in ("machine", "system"):
-            raise ValueError(f"pe_base must be 'machine' or 'system', got {pe_base!r}")
+        if pe_base not in ("machine", "system", "rating"):
+            raise ValueError(f"pe_base must be 'machine', 'system' or 'rating', got {pe_base!r}")
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.eq_choice, self.omega_unit, self.pe_base = eq_choice, omega_unit, pe_base
         self.N, self.vq_min = float(N), float(vq_min)
         super().__init__(ctx, limits)
         p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
-        self._pscale = 100.0 / p.mva_base if pe_base == "machine" else 1.0
+        self._pscale = power_scale(ctx, pe_base)
         self.last = {}
 
     def initial_state(self):

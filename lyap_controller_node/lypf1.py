@@ -21,7 +21,7 @@ import numpy as np
 from machine_models import OMEGA_S
 from machine_models.sixth_order import field_voltage_free_dEq
 
-from .base import ExcitationLaw, rotor_frame
+from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 from .lyp1 import LYP_GAINS
 
@@ -31,18 +31,18 @@ class LYPF1Law(ExcitationLaw):
     output = "efd"
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
-    def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="machine",
+    def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="rating",
                  N=DERIV_N, vq_min=0.1):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
-        if pe_base not in ("machine", "system"):
-            raise ValueError(f"pe_base must be 'machine' or 'system', got {pe_base!r}")
+        if pe_base not in ("machine", "system", "rating"):
+            raise ValueError(f"pe_base must be 'machine', 'system' or 'rating', got {pe_base!r}")
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.N, self.vq_min = float(N), float(vq_min)
         super().__init__(ctx, limits)
         p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
-        self._pscale = 100.0 / p.mva_base if pe_base == "machine" else 1.0
+        self._pscale = power_scale(ctx, pe_base)
         self.last = {}
 
     def initial_state(self):
