@@ -7,7 +7,7 @@ configuration is its generator's context file (own machine data and pre-disturba
 phasors, written by the launcher; see docs/ros_graph.md).
 
 Parameters: ``generator`` (1..16), ``context_file`` (JSON, ``msgs_schema.context_record``),
-``model_order`` (0 = the factory's default; 6 or 3 passed to the factory if it accepts it).
+``model`` ('' = the factory's default, 'sixth'; or 'third'), passed to the factory.
 
 Lock-step protocol: a PMU frame for a step already processed is answered by re-publishing the
 cached estimate (the simulator retransmits when an answer is missing), an older one is ignored.
@@ -17,29 +17,19 @@ Standalone: ``python -m dse_node.node --ros-args -p generator:=7 -p context_file
 """
 from __future__ import annotations
 
-import inspect
 import json
 import sys
 
 import msgs_schema as ms
 
 
-def _make_estimator(ctx, model_order: int):
+def _make_estimator(ctx, model: str):
     """(estimator, reason): the estimator core, or None and why there is none."""
     try:
         from dse_node.factory import make_estimator_for_context
     except ImportError as e:
         return None, f"no estimator core: dse_node.factory.make_estimator_for_context unavailable ({e})"
-    kw = {}
-    if model_order:
-        params = inspect.signature(make_estimator_for_context).parameters
-        for name in ("model_order", "order", "model"):
-            if name in params:
-                kw[name] = model_order
-                break
-        else:
-            return None, f"estimator factory takes no model order; cannot honour model_order={model_order}"
-    return make_estimator_for_context(ctx, **kw), ""
+    return (make_estimator_for_context(ctx, model=model) if model else make_estimator_for_context(ctx)), ""
 
 
 def load_context(path: str):
@@ -51,7 +41,7 @@ def load_context(path: str):
 class DSENode:
     """Wraps an rclpy Node (built lazily so the module imports without a ROS context)."""
 
-    def __init__(self, generator: int | None = None, context_file: str | None = None, model_order: int | None = None,
+    def __init__(self, generator: int | None = None, context_file: str | None = None, model: str | None = None,
                  context=None):
         from rclpy.node import Node
         from rclpy.parameter import Parameter
@@ -61,18 +51,18 @@ class DSENode:
         self.node = node = Node(name, namespace=ns, context=context, parameter_overrides=[
             p for p in [Parameter("generator", value=gen) if gen else None,
                         Parameter("context_file", value=context_file) if context_file else None,
-                        Parameter("model_order", value=int(model_order)) if model_order is not None else None] if p])
+                        Parameter("model", value=str(model)) if model else None] if p])
         node.declare_parameter("generator", 0)
         node.declare_parameter("context_file", "")
-        node.declare_parameter("model_order", 0)
+        node.declare_parameter("model", "")
         self.gen = int(node.get_parameter("generator").value)
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
         self.ctx = load_context(node.get_parameter("context_file").value)
         if self.ctx.gen != self.gen:
             raise SystemExit(f"dse node G{self.gen}: context file is for G{self.ctx.gen}")
-        self.model_order = int(node.get_parameter("model_order").value)
-        self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model_order)
+        self.model = node.get_parameter("model").value
+        self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model)
         self.pub = node.create_publisher(Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
         self.sub = node.create_subscription(Float64MultiArray, ms.pmu_topic(self.gen), self._on_pmu, ms.qos_stream())
@@ -85,7 +75,7 @@ class DSENode:
         if self.estimator is None:
             node.get_logger().error(f"G{self.gen}: {self.no_estimator_reason}; publishing valid=0 estimates")
         self._event("node_started", role="dse", gen=self.gen, estimator=type(self.estimator).__name__,
-                    model_order=self.model_order, no_estimator=self.no_estimator_reason,
+                    model=self.model or 'default', no_estimator=self.no_estimator_reason,
                     imports_simulator="grid_sim_node" in sys.modules)
 
     def _event(self, kind, **kw):

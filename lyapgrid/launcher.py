@@ -102,7 +102,7 @@ def host_main(roles_or_spec, argv=None, run_dir: str | None = None):
                     nodes.append(sim_node)
                 elif role == "dse":
                     from dse_node.node import DSENode
-                    nodes.append(DSENode(g, ctxf, cfg.get("model_order") if rd else None))
+                    nodes.append(DSENode(g, ctxf, cfg.get("model") if rd else None))
                 elif role == "ctrl":
                     from lyap_controller_node.node import ControllerNode
                     nodes.append(ControllerNode(g, ctxf, cfg["controllers"][g - 1] if rd else None))
@@ -252,7 +252,7 @@ class LaunchOptions:
     grace_s: float = 3.0
     wall_timeout_s: float | None = None
     domain_id: int | None = None
-    model_order: int = 0
+    model: str = ""
     overwrite: bool = False
     quiet: bool = False
     stop_on_loss_of_sync: bool = True
@@ -405,7 +405,7 @@ class Launch:
         self.cfg = dict(scenario=o.scenario.to_dict(), duration=o.duration, exchange_dt=o.exchange_dt,
                         tve_pct=o.tve_pct, seed=o.seed, plant=o.plant, mode=o.mode, command_timeout_s=timeout,
                         retransmit_s=o.retransmit_s, expected_pmu_subscribers=3, output_dir=str(self.run_dir),
-                        controllers=list(o.controllers), model_order=o.model_order,
+                        controllers=list(o.controllers), model=o.model,
                         stop_on_loss_of_sync=o.stop_on_loss_of_sync)
         (self.run_dir / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
         sim = build_simulation({**self.cfg})
@@ -690,7 +690,7 @@ def add_launch_arguments(p):
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
     p.add_argument("--connect-timeout", type=float, default=60.0)
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
-    p.add_argument("--model-order", type=int, default=0, help="DSE model order passed to the factory (0: default)")
+    p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
     p.add_argument("--overwrite", action="store_true")
 
 
@@ -705,7 +705,7 @@ def options_from_args(args) -> LaunchOptions:
         plant={"dt": pc.dt, "efd_limits": bool(pc.exciter.limits), "governors": bool(pc.governors)},
         mode=args.mode, layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
-        connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model_order=args.model_order,
+        connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model=args.dse_model or "",
         overwrite=args.overwrite, quiet=getattr(args, "json", False))
 
 
