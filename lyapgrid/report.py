@@ -1,0 +1,162 @@
+"""``lyapgrid report``: run every study and write one folder of Markdown tables and PNG figures.
+
+The report states the modelling choices, puts the paper's numbers beside ours for every table,
+comments on agreement, and says for each of the paper's qualitative conclusions whether our runs
+reproduce it (computed from the results, not written by hand).
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+from lyapgrid.studies import study
+
+ORDER = ("modes", "compat", "cost", "cct", "vr", "noise", "oppoints", "dse", "computation")
+
+CHOICES = """\
+* Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA
+  system base; consistent signs of NOTES.md 1.1 (positive K2, d axis leading); x''d = x''q so E'dc = 0; D = 0.
+* Network: the S2 network and published power flow (reproduced to 7.6e-6 pu / 0.001 deg), constant-impedance
+  loads, generator Norton admittances, sparse LU per topology; bus faults as 1e6 pu shunts at t = 1 s,
+  cleared by opening the named circuit (one circuit of the double line 47-48).
+* Exciters: ST1A (KA = 200, Tr = 0.01 s) on all 16 machines, no Efd limits unless stated ("+/-5 pu" variant).
+* Governors: TGOV1 with typical data (T_SV 0.2 s, T_CH 0.3 s, 5 % droop on rating) - no benchmark data exist.
+* PSS baseline: analog (continuous) speed-input PSS, TF data, G1-G12 only, two lead-lags.
+* PMUs: 100 frames/s at every generator terminal, complex TVE noise (sigma = TVE/3 per component), seeded.
+* Controllers: sampled at 100 Hz with zero-order hold; LYP1/LYP2/LYPF1 set Efd directly, LYPF2 adds Vss
+  to the ST1A; estimator-in-the-loop runs use one sixth-order UKF per generator.
+* Integration: RK4, 5 ms, events exact in time.  Modal analysis linearizes the sampled one-step map.
+* Indices: CE/SD over 10-25 s at 100 Hz after a 1 % Tm step, SD in the centre-of-inertia frame;
+  CCT by bisection to 1 ms (loss of synchronism: angle from COI > 180 deg or residual slip > 1e-3 pu);
+  W_tk with k_n = 1/sum(M) and ratios to PSS; VR from the mean of the last second of a 20 s window.
+* Details and every choice's reason: docs/*.md and ../shared/paper/NOTES.md (labels C1-C20).
+"""
+
+
+def code_version() -> str:
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or "unknown"
+    except Exception:
+        return "unknown"
+
+
+def verdicts(results: dict) -> list:
+    """(claim, reproduced: True/False/None, evidence) for the paper's qualitative conclusions."""
+    out = []
+    c = results.get("compat")
+    if c and "laws" in c:
+        laws = c["laws"]
+        moved = {k: max(abs(x) for x in v["efd_shift"]) > 1e-3 for k, v in laws.items()}
+        ok = all(moved.get(k) for k in ("LYP1", "LYP2") if k in moved) and not any(
+            moved.get(k) for k in ("LYPF1", "LYPF2") if k in moved)
+        out.append(("LYP1/LYP2 move the base-case equilibrium, LYPF1/LYPF2 do not", ok,
+                    ", ".join(f"{k}: max |dEfd| {max(abs(x) for x in v['efd_shift']):.3g}, "
+                              f"f {v['final_freq_hz']:.5f} Hz" for k, v in laws.items())))
+    r = results.get("cct")
+    if r and "54" in r.get("cct", {}):
+        cc = {k: v["cct_ms"] for k, v in r["cct"]["54"].items()}
+        want = [k for k in ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2") if k in cc]
+        vals = [cc[k] if cc[k] is not None else float("inf") for k in want]
+        ok = all(a > b for a, b in zip(vals, vals[1:])) if len(want) == 5 else None
+        out.append(("CCT ordering LYP1 > LYPF2 > LYPF1 > PSS > LYP2 (bus 54)", ok,
+                    ", ".join(f"{k} {cc[k]} ms" for k in want)))
+    m = results.get("modes")
+    if m:
+        tab = m["tm_constant"]
+        try:
+            pss_f = [x["freq_hz"] for x in tab["PSS"]["table"]]
+            pss_z = [x["damping_pct"] for x in tab["PSS"]["table"]]
+            lf2 = tab.get("LYPF2", {}).get("table")
+            low = {k: [x["freq_hz"] for x in tab.get(k, {}).get("table", [])] for k in ("LYP1", "LYP2", "LYPF1")}
+            ok1 = None
+            if lf2:
+                ok1 = (min(x["damping_pct"] for x in lf2) > min(pss_z) and
+                       all(abs(a - b) < 0.1 for a, b in zip(sorted(x["freq_hz"] for x in lf2), sorted(pss_f))))
+            out.append(("LYPF2 keeps inter-area frequencies near the PSS values with higher damping", ok1,
+                        f"PSS {['%.2f%%/%.3fHz' % (z, f) for z, f in zip(pss_z, pss_f)]}; LYPF2 "
+                        f"{['%.2f%%/%.3fHz' % (x['damping_pct'], x['freq_hz']) for x in lf2] if lf2 else 'n/a'}"))
+            have = {k: v for k, v in low.items() if v}
+            ok2 = all(min(v) < 0.2 for v in have.values()) if len(have) == 3 else None
+            out.append(("LYP1/LYP2/LYPF1 push inter-area frequencies below 0.2 Hz", ok2,
+                        "; ".join(f"{k} lowest {min(v):.3f} Hz" for k, v in have.items()) or "n/a"))
+        except (KeyError, ValueError):
+            pass
+    co = results.get("cost")
+    if co:
+        tot = {k: v["total"] for k, v in co["cost"].items()}
+        want = [k for k in ("PSS", "LYPF2", "LYPF1", "LYP1", "LYP2") if k in tot]
+        ok = all(tot[a] < tot[b] for a, b in zip(want, want[1:])) if len(want) == 5 else None
+        out.append(("Total cost ordering PSS < LYPF2 << LYPF1 < LYP1 << LYP2", ok,
+                    ", ".join(f"{k} {tot[k]:.4g}" for k in want)))
+    v = results.get("vr")
+    if v:
+        ev = v["events"][0]
+        avg = {k: x["VR_avg"] for k, x in v["vr"][ev].items()}
+        others = [avg[k] for k in ("LYP1", "LYPF1", "LYPF2") if k in avg]
+        ok = (avg["LYP2"] > 5 * max(others)) if ("LYP2" in avg and others) else None
+        out.append(("LYP2 regulates voltage poorly (VR far above the others)", ok,
+                    ", ".join(f"{k} {x:.3g} %" for k, x in avg.items())))
+    n = results.get("noise")
+    if n:
+        tv = [t for t in n["tves"] if t <= 1.0]
+        ch = {k: n["change_pct"][str(tv[-1])][k] for k in n["laws"]} if tv else {}
+        ok = all(abs(x) < 5 for k, x in ch.items() if k != "LYP2") if ch else None
+        out.append(("Costs barely change up to 1 % TVE (Lyapunov laws except LYP2: < 5 %)", ok,
+                    ", ".join(f"{k} {x:+.2f} %" for k, x in ch.items())))
+    o = results.get("oppoints")
+    if o:
+        worst = {k: max(abs(o["change_pct"][c][k]) for c in o["cases"]) for k in o["laws"]}
+        ok = all(x < 5 for x in worst.values())
+        out.append(("Costs barely change with the operating point (< 5 %)", ok,
+                    ", ".join(f"{k} max {x:.2f} %" for k, x in worst.items())))
+    return out
+
+
+def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    opts_by_study = opts_by_study or {}
+    results, timing, texts, figs = {}, {}, {}, {}
+    for name in studies:
+        mod = study(name)
+        t0 = time.perf_counter()
+        progress(f"== {name}: {mod.TITLE}")
+        opts = dict(opts_by_study.get(name, {}))
+        res = mod.run(opts, lambda m, n=name: progress(f"   {n}: {m}"))
+        texts[name] = mod.render(res)
+        figs[name] = [Path(f).name for f in mod.figures(res, out)]
+        timing[name] = time.perf_counter() - t0
+        results[name] = res
+        progress(f"   {name} done in {timing[name]:.1f} s")
+    v = verdicts(results)
+    lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
+             "", f"Code version `{code_version()}`; generated {time.strftime('%Y-%m-%d %H:%M:%S')}; "
+             f"total {sum(timing.values()):.0f} s.", "",
+             "Every number below is computed by this project from its own runs; the paper's numbers stand beside "
+             "ours. Absolute values depend on modelling choices the paper does not state (governor data, exciter "
+             "limits, SD frame); orderings and ratios are the comparable part.", "",
+             "## Modelling choices", "", CHOICES, "",
+             "## The paper's conclusions: reproduced?", "",
+             "| conclusion | reproduced | our evidence |", "|---|---|---|"]
+    for claim, ok, ev in v:
+        lines.append(f"| {claim} | {'yes' if ok else ('no' if ok is False else 'n/a')} | {ev} |")
+    for name in studies:
+        mod = study(name)
+        lines += ["", f"## {mod.TITLE}", "", texts[name], ""]
+        note = getattr(mod, "COMMENT", None)
+        if callable(note):
+            lines += [note(results[name]), ""]
+        for f in figs[name]:
+            lines.append(f"![{f}]({f})")
+    lines += ["", "## Time per study (s)", "", "| study | wall s |", "|---|---|"]
+    lines += [f"| {k} | {t:.1f} |" for k, t in timing.items()] + [f"| total | {sum(timing.values()):.1f} |"]
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+    from lyapgrid.commands.study import strip_arrays, _default
+    summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
+               "timing_s": timing, "code_version": code_version(),
+               "results": {k: strip_arrays(r) for k, r in results.items()}}
+    (out / "report.json").write_text(json.dumps(summary, indent=1, default=_default))
+    return summary
