@@ -9,7 +9,16 @@ Derivation, what is printed and what is reconstructed: docs/controllers.md, sect
     z1 = x1, z2 = x2 + q1 z1,  u2 = -(q2 z2 + z1 + (a1 + q1) x2)/a2,  z3 = x3 - u2
     u  = -a2 z2 - q3 z3 - th'xi - S(b'eta z3) b'eta,   S(s) = rho1 atan(rho2 s)
     th' = xi z3,   b' = |eta z3| - alpha b,   xi = [x2, x3],  eta = [1, |x2|, |x3|]
-    Efd = Eq + T'd0 u / Iq          ([recon]: invert the known input gain Iq/T'd0 of x3')
+    Efd = Eq + T'd0 u / Iq0         ([recon]: invert the input gain Iq/T'd0 of x3' at its design
+                                     value Iq0, the pre-disturbance rotor-frame current)
+
+Input gain ([choice], ``input_gain``): 'nominal' (default) divides by Iq0; 'measured' divides by
+the present Iq (|Iq| >= iq_min, sign kept), the exact inverse of the design model.  During a
+close-in fault Iq of G1-G9 passes through zero and reverses (Iq/Iq0 from -3 to +5 measured on the
+bus-54 fault), so the exact inverse commands sign-flipping Efd of 1e3-1e6 pu and the simulation
+explodes (speed ~1e4 pu at 1.2 s, even for a 100 ms fault); with the gain frozen at Iq0 the
+mismatch Iq/Iq0 becomes part of the bounded uncertainty the robust term is designed for.
+docs/controllers.md, "LYP2".
 
 q1 = q2 = q3 = 5, rho1 = 1, rho2 = 156 [paper]; alpha = 0.1, th(0) = th*, b(0) = 0 [choice C10].
 Eq by [choice R] |V + j xq I| (default) or [choice P] E'q_hat - (xd - x'd) Id.
@@ -42,11 +51,15 @@ class LYP2Law(ExcitationLaw):
     state_names = ("theta1", "theta2", "beta1", "beta2", "beta3")
 
     def __init__(self, ctx, limits=None, q=(5.0, 5.0, 5.0), rho1=1.0, rho2=156.0, alpha=0.1,
-                 eq_choice="R", x3_source="pe", iq_min=0.1, N=DERIV_N, adapt_gain=1.0):
+                 eq_choice="R", x3_source="pe", iq_min=0.1, N=DERIV_N, adapt_gain=1.0,
+                 input_gain="nominal"):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if x3_source not in ("pe", "wdot"):
             raise ValueError(f"x3_source must be 'pe' or 'wdot', got {x3_source!r}")
+        if input_gain not in ("nominal", "measured"):
+            raise ValueError(f"input_gain must be 'nominal' or 'measured', got {input_gain!r}")
+        self.input_gain = input_gain
         self.q1, self.q2, self.q3 = (float(v) for v in q)
         self.rho1, self.rho2, self.alpha = float(rho1), float(rho2), float(alpha)
         self.eq_choice, self.x3_source = eq_choice, x3_source
@@ -61,6 +74,7 @@ class LYP2Law(ExcitationLaw):
         super().__init__(ctx, limits)
         self.delta0 = ctx.eq["delta"]
         self.Pm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
+        self.Iq0 = ctx.eq["Iq"]
         self.last = {}
 
     def initial_state(self):
@@ -99,7 +113,10 @@ class LYP2Law(ExcitationLaw):
         Vq, Vd = rotor_frame(meas.V, delta)
         Iq, Id = rotor_frame(meas.I, delta)
         Eq = abs(meas.V + 1j * p.xq * meas.I) if self.eq_choice == "R" else est.x[3] - (p.xd - p.xd1) * Id
-        Iqg = Iq if abs(Iq) >= self.iq_min else math.copysign(self.iq_min, Iq if Iq != 0 else 1.0)
+        if self.input_gain == "nominal":
+            Iqg = self.Iq0
+        else:
+            Iqg = Iq if abs(Iq) >= self.iq_min else math.copysign(self.iq_min, Iq if Iq != 0 else 1.0)
         efd = Eq + p.Td10 * u / Iqg
-        self.last = dict(z1=z1, z2=z2, z3=z3, u=u, x1=x1, x2=x2, x3=x3, Eq=Eq, efd=efd)
+        self.last = dict(z1=z1, z2=z2, z3=z3, u=u, x1=x1, x2=x2, x3=x3, Eq=Eq, efd=efd, Iq=Iq)
         return efd

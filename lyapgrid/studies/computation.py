@@ -1,0 +1,204 @@
+"""Computational requirement of the laws (Section VI-J): time and floating-point operations per step.
+
+* ``us_per_step``: wall time of one generator's control step (``law.step(meas, est)``: input
+  checks + the law + limits), timed over many steps on RECORDED inputs: the 16 machines' PMU
+  frames and true states of a bus-54 fault run (180 ms, TVE 0.1 %), replayed through a fresh set
+  of 16 laws; best of ``--repeat`` passes, divided by (frames x 16).  Pure Python + numpy on one
+  core, so this measures the interpreter more than the arithmetic.
+* ``flops_per_step``: floating-point operations of one generator's step, ESTIMATED FROM THE CODE
+  LINE BY LINE (not measured by hardware counters): ``FLOP_COUNTS`` lists every line item of the
+  law as implemented (``lyap_controller_node/*.py``), one add/sub/mul/div/compare = 1 flop, a
+  complex multiply = 6, a complex divide = 11, |z| = 3 + one sqrt; elementary functions (sqrt, sin,
+  cos, atan, atan2, exp) are counted separately (``special_per_step``) and enter ``flops_per_step``
+  with weight ``SPECIAL_WEIGHT`` (= 1: as one operation each, the convention of hardware flop
+  counters; the per-line table lets a reader apply another weight).  The input-validity checks of
+  ``ExcitationLaw.step`` (finite tests, staleness) are listed as one line item for every law.
+* ``s_per_sim_s``: the whole in-process closed loop (plant RK4 + network + 16 laws, true states,
+  TVE 0) per simulated second, undisturbed base case.
+
+Paper (VI-J): every Lyapunov design uses fewer than 1e5 FLOPS; a 100 s simulation with DSEs and
+controllers took 29.4, 32.8, 32.9 and 38.7 s (LYP1, LYP2, LYPF1, LYPF2) on a PC, i.e. 0.29-0.39 s per
+simulated second; LYPF2 ran in real time on an OP5600 core.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+NAME = "computation"
+TITLE = "Computation per control step: microseconds and floating-point operations (Section VI-J)"
+LAWS = ("LYP1", "LYP2", "LYPF1", "LYPF2")
+PAPER_S_PER_100S = {"LYP1": 29.4, "LYP2": 32.8, "LYPF1": 32.9, "LYPF2": 38.7}
+PAPER_FLOPS_BOUND = 1e5
+SPECIAL_WEIGHT = 1
+
+# (line item, arithmetic flops, elementary-function calls); the code they count is quoted.
+_GUARDS = ("ExcitationLaw.step input checks (4 + 6 isfinite, |V| >= 1e-3, staleness)", 16, 1)
+_ROT2 = ("rotor_frame x2: X * (cos d - j sin d), 2 complex multiplies", 12, 4)
+_DER2 = ("deriv_step x2: (xf + N Ts u)/(1 + N Ts), N (u - xf)", 14, 0)
+_VIRT = ("virtual_input: dP = Re(V I*) - Pe0 scaled, dw, dVt = |V| - Vt0, v = -k.y", 18, 1)
+_EQR = ("Eq choice R: |V + j xq I|", 7, 1)
+_K4 = ("Model 2.2 coefficients Kd1, Kd2, Kq1, Kq2 (properties, 3 flops each, 8 evaluations)", 24, 0)
+FLOP_COUNTS = {
+    "LYP1": [
+        _GUARDS, _ROT2, _DER2,
+        ("Vt = |V|", 3, 1),
+        _VIRT, _EQR,
+        ("Vq guard max(Vq, 0.1)", 1, 0),
+        ("Efd = Eq + T'd0 [(Vt v + Vd x'q dIq)/Vq - x'd dId]", 9, 0),
+    ],
+    "LYP2": [
+        _GUARDS,
+        ("x1 = delta - delta0, x2 = w_s omega, x3 = Re(V I*) - Pm0", 9, 0),
+        ("errors: z2 = x2 + q1 z1, u2 = -(q2 z2 + z1 + (a1 + q1) x2)/a2, z3 = x3 - u2", 10, 0),
+        ("eta = [1, sabs(x2), sabs(x3)] (sabs: sqrt(x^2 + eps^2) - eps)", 8, 2),
+        ("s = (beta . eta) z3", 6, 0),
+        ("u = -a2 z2 - q3 z3 - theta.xi - rho1 atan(rho2 s) beta.eta", 17, 1),
+        ("theta += g xi z3", 7, 0),
+        ("beta = (beta + g sabs(eta z3))/(1 + g alpha)", 26, 3),
+        _ROT2, _EQR,
+        ("Efd = Eq + T'd0 u/Iq0", 3, 0),
+    ],
+    "LYPF1": [
+        _GUARDS, _ROT2, _DER2, _K4,
+        ("dE'd/dt (A3*)", 11, 0),
+        ("dpsi1d/dt (A5)", 5, 0),
+        ("dpsi2q/dt (A6*)", 6, 0),
+        ("F_q = dE'q/dt without Efd (A4)", 11, 0),
+        ("Vt = |V|", 3, 1),
+        _VIRT,
+        ("dVd = Kq1 dE'd - Kq2 dpsi2q - x''q dIq", 5, 0),
+        ("Vq guard", 1, 0),
+        ("Efd = (T'd0/Kd1)[(Vt v - Vd dVd)/Vq - Kd2 dpsi1d - x''d dId] - T'd0 F_q", 12, 0),
+    ],
+    "LYPF2": [
+        _GUARDS,
+        ("Vr replica lag a y + (1 - a) Vt, Vt = |V|", 7, 1),
+        ("load angle: delta - delta0 - wrap(angle V - theta0); V at theta0", 8, 3),
+        ("x~ (7 deviations)", 7, 0),
+        ("mu' = -g4 P[3].x~, P = (G + G')/2 built from gamma (7x7)", 113, 0),
+        ("rho = (xd - x'd) Kd1 cos(delta - theta)/(x''d KA), mu'' = -rho dVt", 13, 2),
+        ("washout of mu' + mu''", 7, 0),
+        ("(B.1) again mu' at x~ for the residual", 113, 0),
+        ("f(x~): x = x0 + x~, E'' (Model 2.2), I = (E'' - V)/(j x''d), Id, Iq", 51, 6),
+        ("f(x~): Te = Re(V I*) + ra |I|^2, Efd = KA (Vref - Vr), 7 state rates (A1)-(A6*), Tr", 78, 3),
+        ("varrho = dM/dx (f + g mu'): 28 x (2 mul + 1 add), + g4 mu'", 86, 0),
+        ("e = varrho.gamma + x~.x~ + mu'^2", 71, 0),
+        ("den = (varrho.varrho + alpha2)^2", 57, 0),
+        ("gamma -= Ts alpha1 varrho e/den (28 entries)", 113, 0),
+        ("projection ||gamma|| <= gamma_max", 56, 1),
+    ],
+}
+
+
+def flop_count(law: str) -> dict:
+    items = FLOP_COUNTS[law]
+    arith = sum(a for _, a, _ in items)
+    special = sum(s for _, _, s in items)
+    return {"arithmetic": arith, "special": special, "flops_per_step": arith + SPECIAL_WEIGHT * special,
+            "items": [{"item": n, "arith": a, "special": s} for n, a, s in items]}
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append", help="law(s); default LYP1, LYP2, LYPF1, LYPF2")
+    p.add_argument("--frames", type=int, default=300, help="recorded frames replayed per pass (default 300)")
+    p.add_argument("--repeat", type=int, default=3, help="timing passes, best taken (default 3)")
+    p.add_argument("--sim-seconds", type=float, default=5.0,
+                   help="simulated seconds of the closed-loop timing run per law (default 5)")
+
+
+def record_inputs(frames=300, tve_pct=0.1, seed=0):
+    """PMU frames and true-state estimates of all 16 machines over a bus-54 fault run (t = 0.5 s on)."""
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    from machine_models.signals import LocalEstimate, LocalMeasurement
+    sim, loop = build_run(load_scenario("fault54"), controllers="LYPF2", states="true", tve_pct=tve_pct,
+                          seed=seed, stop_on_loss_of_sync=False)
+    rec = []
+    k_start = int(round(0.5 / sim.T))
+    while len(rec) < frames:
+        fr = sim.frame()
+        if sim.k >= k_start:
+            row = []
+            for i in range(16):
+                e = loop.true_estimate(i, fr.step, fr.t)
+                row.append((LocalMeasurement(fr.step, fr.t, complex(fr.V[i]), complex(fr.I[i])), e))
+            rec.append(row)
+        sim.apply(loop(fr, sim))
+        sim.advance()
+    return loop.ctx, rec
+
+
+def time_law(law_name, ctxs, rec, repeat=3) -> float:
+    """Best-of-``repeat`` microseconds per generator step over the recorded inputs."""
+    from lyap_controller_node.registry import make_law
+    best = float("inf")
+    for _ in range(repeat):
+        laws = [make_law(law_name, c) for c in ctxs]
+        t0 = time.perf_counter()
+        for row in rec:
+            for law, (m, e) in zip(laws, row):
+                law.step(m, e)
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best / (len(rec) * len(ctxs))
+
+
+def closed_loop_speed(law, sim_seconds=5.0) -> float:
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("none"), controllers=law, states="true", tve_pct=0.0)
+    t0 = time.perf_counter()
+    sim.run(sim_seconds, loop, record=False)
+    return (time.perf_counter() - t0) / sim_seconds
+
+
+def run(opts, progress):
+    from .common import available_laws
+    laws = opts.get("controller") or available_laws(LAWS)
+    frames, repeat = int(opts.get("frames", 300) or 300), int(opts.get("repeat", 3) or 3)
+    sim_s = float(opts.get("sim_seconds", 5.0) or 5.0)
+    ctxs, rec = record_inputs(frames)
+    progress(f"recorded {len(rec)} frames x 16 machines")
+    res = {"laws": {}, "order": list(laws), "frames": len(rec), "repeat": repeat,
+           "flop_method": "estimated from the code line by line (FLOP_COUNTS), elementary functions weighted "
+                          f"{SPECIAL_WEIGHT}", "exchange_rate_hz": 100.0,
+           "paper": {"flops_bound": PAPER_FLOPS_BOUND, "s_per_100_s": PAPER_S_PER_100S}}
+    for law in laws:
+        us = time_law(law, ctxs, rec, repeat)
+        fc = flop_count(law) if law in FLOP_COUNTS else {"flops_per_step": None, "arithmetic": None,
+                                                          "special": None, "items": []}
+        sps = closed_loop_speed(law, sim_s)
+        res["laws"][law] = {"us_per_step": us, "us_per_frame_16": 16 * us,
+                            "flops_per_step": fc["flops_per_step"], "arithmetic_flops": fc["arithmetic"],
+                            "special_calls": fc["special"],
+                            "flops_per_s_at_100hz": None if fc["flops_per_step"] is None else 100.0 * fc["flops_per_step"],
+                            "s_per_sim_s": sps, "flop_items": fc["items"],
+                            "paper_s_per_sim_s": PAPER_S_PER_100S.get(law, float("nan")) / 100.0}
+        progress(f"{law}: {us:.1f} us/step, {fc['flops_per_step']} flops/step, {sps:.3f} s per simulated s")
+    base = res["laws"].get("LYP1", {}).get("s_per_sim_s")
+    if base:
+        for law, v in res["laws"].items():
+            v["closed_loop_ratio_to_LYP1"] = v["s_per_sim_s"] / base
+            v["paper_ratio_to_LYP1"] = PAPER_S_PER_100S.get(law, float("nan")) / PAPER_S_PER_100S["LYP1"]
+    return res
+
+
+def render(res) -> str:
+    from .common import md_table
+    rows = []
+    for law in res["order"]:
+        v = res["laws"][law]
+        rows.append([law, v["us_per_step"], v["flops_per_step"], v["special_calls"], v["flops_per_s_at_100hz"],
+                     v["s_per_sim_s"], v.get("closed_loop_ratio_to_LYP1", ""), v["paper_s_per_sim_s"],
+                     v.get("paper_ratio_to_LYP1", "")])
+    t = md_table(["law", "us per step (1 machine)", "flops per step", "of which elem. functions",
+                  "flops/s at 100 Hz", "closed loop s per sim s (true states)", "ratio to LYP1",
+                  "paper s per sim s (with DSE)", "paper ratio"], rows)
+    return (f"{t}\n\nTiming: {res['frames']} recorded frames x 16 machines, best of {res['repeat']}.  "
+            f"FLOPs: {res['flop_method']}.\n"
+            "paper: all Lyapunov designs below 1e5 FLOPS; 0.29-0.39 s per simulated second on a PC (with DSEs).")
+
+
+def figures(res, out):
+    return []
