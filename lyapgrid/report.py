@@ -14,6 +14,7 @@ from pathlib import Path
 from lyapgrid.studies import study
 
 ORDER = ("modes", "compat", "cost", "cct", "vr", "noise", "oppoints", "dse", "computation")
+DEFAULT_OPTS = {"cct": {"limits_variant": True}}   # the report also shows the bus-54 CCT with Efd ceilings
 
 CHOICES = """\
 * Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA
@@ -124,7 +125,7 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -
         mod = study(name)
         t0 = time.perf_counter()
         progress(f"== {name}: {mod.TITLE}")
-        opts = dict(opts_by_study.get(name, {}))
+        opts = {**DEFAULT_OPTS.get(name, {}), **opts_by_study.get(name, {})}
         res = mod.run(opts, lambda m, n=name: progress(f"   {n}: {m}"))
         texts[name] = mod.render(res)
         figs[name] = [Path(f).name for f in mod.figures(res, out)]

@@ -37,6 +37,9 @@ def run(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     text = mod.render(res)
+    note = getattr(mod, "COMMENT", None)
+    if callable(note):
+        text += "\n\n" + note(res)
     (out / f"{args.study}.md").write_text(f"# {mod.TITLE}\n\n{text}\n")
     files = [str(f) for f in mod.figures(res, out)]
     clean = strip_arrays(res)

@@ -34,6 +34,8 @@ def add_arguments(p):
     p.add_argument("--efd-limits", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
+    p.add_argument("--limits-variant", action="store_true",
+                   help="also bisect the bus-54 fault with Efd limits +/-5 pu on every machine (all laws)")
 
 
 def is_stable(fault_bus, controller, duration, states="true", efd_limits=False, seed=0, post=10.0):
@@ -76,9 +78,9 @@ def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, l
 
 def _job(args):
     kind = args[0]
-    if kind == "cct":
+    if kind in ("cct", "cct_lim"):
         _, fb, c, states, lim, seed, tol = args
-        return ("cct", fb, c, bisect_cct(fb, c, states, lim, seed, tol_ms=tol))
+        return (kind, fb, c, bisect_cct(fb, c, states, lim, seed, tol_ms=tol))
     _, c, states, lim, seed = args
     from lyapgrid.metrics import transient_energy, block
     r = execute(RunSpec(scenario="fault54", controller=c, duration=30.0, states=states, fault_start=1.0,
@@ -102,15 +104,23 @@ def run(opts, progress):
     jobs = [("cct", fb, c, states, lim, seed, float(opts.get("tol_ms", 1.0))) for fb in faults for c in laws]
     if not opts.get("no_wtk") and 54 in faults:
         jobs += [("wtk", c, states, lim, seed) for c in laws]
+    variant = bool(opts.get("limits_variant")) and not lim
+    if variant:
+        jobs += [("cct_lim", 54, c, states, True, seed, float(opts.get("tol_ms", 1.0))) for c in laws]
     res = {"cct": {str(fb): {} for fb in faults}, "wtk": {}, "laws": laws, "states": states,
            "efd_limits": lim, "criterion": "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing",
            "fault_admittance_pu": 1e6}
+    if variant:
+        res["cct_limits_variant"] = {"54": {}}
     n = workers()
     with ProcessPoolExecutor(max_workers=n) as ex:
         futs = [ex.submit(_job, j) for j in jobs]
         for k, f in enumerate(as_completed(futs)):
             kind, fb, c, val = f.result()
-            if kind == "cct":
+            if kind == "cct_lim":
+                res["cct_limits_variant"]["54"][c] = val
+                progress(f"{k + 1}/{len(jobs)} CCT fault 54, Efd +/-5 pu, {c}: {val['cct_ms']} ms")
+            elif kind == "cct":
                 res["cct"][str(fb)][c] = val
                 progress(f"{k + 1}/{len(jobs)} CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)")
             else:
@@ -133,8 +143,17 @@ def render(res) -> str:
         line = FAULTS[int(fb)][1]
         rows.append([f"bus {fb}, line {line} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws])
         rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
-    txt = ["CCT (ms), " + ("Efd limits +/-5 pu" if res["efd_limits"] else "no Efd limits") + f", states {res['states']}",
-           md_table(["case"] + laws, rows)]
+    txt = ["CCT (ms), " + ("Efd limits +/-5 pu" if res["efd_limits"] else "no Efd limits") + f", states {res['states']}"
+           + "; '-' = no bracket (see notes below)", md_table(["case"] + laws, rows)]
+    notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
+    if "cct_limits_variant" in res:
+        per = res["cct_limits_variant"]["54"]
+        txt += ["", "Variant: Efd limited to +/-5 pu on every machine (the ST1A ceiling, applied to direct Efd commands too)",
+                md_table(["case"] + laws, [["bus 54, line 53-54, Efd +/-5 pu (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
+                                           ["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws]])]
+        notes += [f"{c} bus 54 with limits: {v['note']}" for c, v in per.items() if v.get("note")]
+    if notes:
+        txt += ["", "Notes: " + "; ".join(notes) + "."]
     if res["wtk"]:
         rows = [["W_tk raw (k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws],
                 ["W_tk scaled to PSS = 1.531"] + [res["wtk"].get(c, {}).get("W_tk_paper_scale") for c in laws],
@@ -143,6 +162,40 @@ def render(res) -> str:
         txt += ["", "Transient energy W_tk, 180 ms fault at bus 54 cleared by opening 53-54, 30 s",
                 md_table(["index"] + laws, rows)]
     return "\n".join(txt)
+
+
+def COMMENT(res) -> str:
+    """Agreement with Tables IV-V in words, computed from the result."""
+    per = res["cct"].get("54", {})
+    cc = {c: v.get("cct_ms") for c, v in per.items()}
+    fin = {c: v for c, v in cc.items() if v is not None}
+    out = []
+    if fin:
+        order = sorted(fin, key=fin.get, reverse=True)
+        paper = sorted(PAPER_CCT[54], key=PAPER_CCT[54].get, reverse=True)
+        paper = [c for c in paper if c in fin]
+        out.append(f"Bus-54 CCT ordering, ours: {' > '.join(order)}; paper: {' > '.join(paper)}.")
+        lyap = [c for c in ("LYP1", "LYPF1", "LYPF2") if c in fin]
+        if lyap:
+            out.append("Lyapunov laws vs paper: " + ", ".join(
+                f"{c} {fin[c]:.0f} ms ({100 * (fin[c] / PAPER_CCT[54][c] - 1):+.0f} %)" for c in lyap) + ".")
+    if "PSS" in fin and not res["efd_limits"]:
+        out.append(f"Without Efd limits the PSS+AVR (KA = 200) CCT is {fin['PSS']:.0f} ms against the paper's 190 ms: "
+                   "unbounded field forcing of all 16 ST1A exciters holds the machines together; the paper's PSS "
+                   "figure is only approached with an exciter ceiling (variant table).")
+    lv = res.get("cct_limits_variant", {}).get("54", {})
+    bad = [c for c, v in lv.items() if v.get("cct_ms") is None and c != "PSS"]
+    if bad:
+        out.append(f"With the +/-5 pu ceiling on direct Efd commands, {', '.join(bad)} saturate and fall into a "
+                   "sustained bang-bang oscillation even for short faults (residual slip above the 1e-3 pu criterion): "
+                   "the feedback-linearizing laws assume an unbounded Efd, which the paper does not discuss.")
+    if res["wtk"]:
+        r = {c: v.get("ratio_to_pss") for c, v in res["wtk"].items()}
+        fin_r = {c: v for c, v in r.items() if v is not None and np.isfinite(v)}
+        if fin_r:
+            out.append("W_tk relative to PSS, ours: " + ", ".join(f"{c} {v:.3g}" for c, v in fin_r.items())
+                       + "; paper: " + ", ".join(f"{c} {PAPER_WTK[c] / PAPER_WTK['PSS']:.3g}" for c in fin_r if c in PAPER_WTK) + ".")
+    return " ".join(out)
 
 
 def figures(res, out):

@@ -104,7 +104,11 @@ def md_table(header, rows) -> str:
 
 
 def _fmt(c):
+    if c is None:
+        return "-"
     if isinstance(c, float):
+        if c != c:
+            return "n/a"
         if c == 0 or (1e-3 <= abs(c) < 1e5):
             return f"{c:.4g}"
         return f"{c:.3e}"

@@ -34,10 +34,18 @@ def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0):
             for c in laws]
 
 
-def score(r) -> dict:
+def score(r, t0=10.0, t1=25.0) -> dict:
+    """CE, SD and total over [t0, t1]; NaN (with the reason) when the run did not reach t1 in synchronism."""
     from lyapgrid.metrics import cost
-    c = cost(r, 10.0, 25.0)
-    lit = cost(r, 10.0, 25.0, frame="literal")
+    t_end = float(r["t"][-1]) if len(r["t"]) else 0.0
+    if not r["in_synchronism"] or t_end < t1 - 1e-6:
+        nan = float("nan")
+        why = (f"lost synchronism at {r['lost_sync_time']:.2f} s" if not r["in_synchronism"]
+               else f"run ended at {t_end:.2f} s")
+        return {"CE": nan, "SD": nan, "total": nan, "SD_literal": nan, "in_synchronism": r["in_synchronism"],
+                "note": why}
+    c = cost(r, t0, t1)
+    lit = cost(r, t0, t1, frame="literal")
     return {"CE": c["CE"], "SD": c["SD"], "total": c["total"], "SD_literal": lit["SD"],
             "in_synchronism": r["in_synchronism"]}
 
@@ -53,9 +61,19 @@ def run(opts, progress):
         from lyapgrid.metrics import window_mask
         m = window_mask(r["t"], 8.0, 25.0)
         res["traj"][c] = {"t": r["t"][m], "efd_dev": r["efd"][m] - r["efd"][int(np.argmax(r["t"] >= 10.0 - 1e-9)) - 1]}
-    totals = {c: v["total"] for c, v in res["cost"].items()}
-    res["ordering_total"] = sorted(totals, key=totals.get)
+    res["ordering_total"] = ordering(res["cost"])
     return res
+
+
+def ordering(costs: dict) -> list:
+    """Laws by increasing total cost; laws without a finite cost (lost synchronism) last."""
+    fin = {c: v["total"] for c, v in costs.items() if np.isfinite(v["total"])}
+    return sorted(fin, key=fin.get) + [c for c in costs if c not in fin]
+
+
+def change_pct(new: float, ref: float) -> float:
+    """100 (new/ref - 1), NaN when either is not a finite positive number."""
+    return 100.0 * (new / ref - 1.0) if np.isfinite(new) and np.isfinite(ref) and ref > 0 else float("nan")
 
 
 def render(res) -> str:
@@ -68,6 +86,23 @@ def render(res) -> str:
     order = " < ".join(res["ordering_total"])
     return (f"states: {res['states']}, TVE {res['tve_pct']} %\n\n{t}\n\nour total-cost ordering: {order}\n"
             f"paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2")
+
+
+def COMMENT(res) -> str:
+    """Agreement with Table III in words, computed from the result."""
+    tot = {c: v["total"] for c, v in res["cost"].items()}
+    lost = [f"{c} ({v['note']})" for c, v in res["cost"].items() if v.get("note")]
+    paper = sorted((c for c in PAPER if c in tot), key=lambda c: PAPER[c][2])
+    out = [f"Total-cost ordering, ours: {' < '.join(res['ordering_total'])}; paper: {' < '.join(paper)}."]
+    if "PSS" in tot and np.isfinite(tot["PSS"]) and tot["PSS"] > 0:
+        out.append("Totals relative to PSS, ours / paper: " + ", ".join(
+            f"{c} {tot[c] / tot['PSS']:.3g} / {PAPER[c][2] / PAPER['PSS'][2]:.3g}"
+            for c in tot if c in PAPER and np.isfinite(tot[c])) + ".")
+    if lost:
+        out.append("No cost for " + ", ".join(lost) + ".")
+    out.append("Absolute values differ from the paper's because the paper does not state its SD units or frame "
+               "and its governor data; we use the COI frame (NOTES C18) and typical TGOV1 data.")
+    return " ".join(out)
 
 
 def figures(res, out):

@@ -68,6 +68,41 @@ def _cells(entry):
     return [f"{r['damping_pct']:.2f} / {r['freq_hz']:.3f}" for r in entry["table"]]
 
 
+def COMMENT(res) -> str:
+    """Agreement with Tables I-II in words, computed from the result."""
+    out = []
+    tab = res.get("tm_constant", {})
+    for c in ("AVR", "PSS"):
+        e = tab.get(c, {})
+        if "table" in e and c in PAPER_TABLE_I:
+            ours = sorted(r["freq_hz"] for r in e["table"])
+            pap = sorted(f for _, f in PAPER_TABLE_I[c])
+            if len(ours) == len(pap):
+                dev = max(abs(a - b) for a, b in zip(ours, pap))
+                out.append(f"{LABEL.get(c, c)}: {len(ours)} inter-area modes, frequencies within {dev:.3f} Hz of Table I.")
+            else:
+                out.append(f"{LABEL.get(c, c)}: {len(ours)} inter-area modes found, the paper lists {len(pap)}.")
+    e = tab.get("AVR", {})
+    if "table" in e:
+        neg = [r for r in e["table"] if r["damping_pct"] < 0]
+        out.append(f"Open loop: {len(neg)} of the inter-area modes negatively damped (paper: 2 of 4); the total count of "
+                   f"unstable eigenvalues is {e.get('unstable', {}).get('unstable_eigenvalues')} (local and exciter modes "
+                   "included), so every controller has unstable modes to fix.")
+    for c in ("LYP1", "LYP2", "LYPF1", "LYPF2"):
+        e = tab.get(c, {})
+        if "error" in e:
+            out.append(f"{c}: not linearized ({e['error']}).")
+        elif "table" in e:
+            u = e.get("unstable", {}).get("unstable_eigenvalues")
+            fr = [r["freq_hz"] for r in e["table"]]
+            out.append(f"{c}: {u} unstable eigenvalues, {len(fr)} inter-area modes in the band"
+                       + (f", lowest {min(fr):.3f} Hz" if fr else " (all electromechanical modes outside 0.1-1 Hz or overdamped)") + ".")
+    out.append("The paper's eigen-analysis shows four modes per Lyapunov law between 0.06 and 0.73 Hz; ours identifies "
+               "fewer because strongly damped modes often lose the clear area-against-area speed shape the "
+               "identification requires (docs/modal.md).")
+    return " ".join(out)
+
+
 def render(res) -> str:
     out = []
     for key, title in (("tm_constant", "Tm constant (no governor dynamics; comparable with the paper's eigen-analysis)"),

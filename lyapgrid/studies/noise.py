@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .common import available_laws, md_table, run_many
-from .cost import cost_specs, score
+from .cost import change_pct, cost_specs, score
 
 NAME = "noise"
 TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
@@ -34,7 +34,7 @@ def run(opts, progress):
     for s, r in zip(specs, runs):
         res["cost"].setdefault(str(s.tve_pct), {})[s.controller] = score(r)
     base = str(tves[0])
-    res["change_pct"] = {str(tv): {c: 100 * (res["cost"][str(tv)][c]["total"] / res["cost"][base][c]["total"] - 1)
+    res["change_pct"] = {str(tv): {c: change_pct(res["cost"][str(tv)][c]["total"], res["cost"][base][c]["total"])
                                    for c in laws} for tv in tves}
     return res
 
@@ -47,6 +47,19 @@ def render(res) -> str:
             rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c],
                          PAPER.get(tv, {}).get(c)])
     return md_table(["TVE", "controller", "CE", "SD", "total", f"change vs {res['tves'][0]} % (%)", "total paper"], rows)
+
+
+def COMMENT(res) -> str:
+    """Agreement with Table VIII in words."""
+    last = str(res["tves"][-1])
+    ch = res["change_pct"][last]
+    parts = [f"{c} {v:+.1f} %" if v == v else f"{c} n/a" for c, v in ch.items()]
+    lost = [f"{c} at {tv} % TVE ({v['note']})" for tv, per in res["cost"].items() for c, v in per.items() if v.get("note")]
+    out = [f"Change of the total cost from {res['tves'][0]} % to {last} % TVE: " + ", ".join(parts)
+           + " (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)."]
+    if lost:
+        out.append("No cost for " + "; ".join(lost) + ".")
+    return " ".join(out)
 
 
 def figures(res, out):

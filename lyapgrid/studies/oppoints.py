@@ -5,7 +5,7 @@ re-initialized, design constants kept; NOTES 6.7)."""
 from __future__ import annotations
 
 from .common import available_laws, md_table, run_many
-from .cost import cost_specs, score
+from .cost import change_pct, cost_specs, score
 
 NAME = "oppoints"
 TITLE = "Control cost at three operating points (Table IX)"
@@ -34,9 +34,22 @@ def run(opts, progress):
         for c in laws:
             res["cost"].setdefault(label, {})[c] = score(runs[k]); k += 1
     base = CASES[0][0]
-    res["change_pct"] = {lab: {c: 100 * (res["cost"][lab][c]["total"] / res["cost"][base][c]["total"] - 1) for c in laws}
+    res["change_pct"] = {lab: {c: change_pct(res["cost"][lab][c]["total"], res["cost"][base][c]["total"]) for c in laws}
                          for lab in res["cases"]}
     return res
+
+
+def COMMENT(res) -> str:
+    """Agreement with Table IX in words."""
+    worst = {c: max((abs(res["change_pct"][lab][c]) for lab in res["cases"] if res["change_pct"][lab][c] == res["change_pct"][lab][c]),
+                    default=float("nan")) for c in res["laws"]}
+    lost = [f"{c} in {lab} ({v['note']})" for lab, per in res["cost"].items() for c, v in per.items() if v.get("note")]
+    out = ["Largest change of the total cost across the operating points: "
+           + ", ".join(f"{c} {v:.1f} %" for c, v in worst.items())
+           + " (paper: at most 3.3 % for every law)."]
+    if lost:
+        out.append("No cost for " + "; ".join(lost) + ".")
+    return " ".join(out)
 
 
 def render(res) -> str:

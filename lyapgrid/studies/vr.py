@@ -62,6 +62,21 @@ def render(res) -> str:
     return md_table(["event", "controller", "VR_avg (%)", "VR_max (%)", "VR_avg paper", "VR_max paper", "stable"], rows)
 
 
+def COMMENT(res) -> str:
+    """Agreement with Table VI in words."""
+    out = []
+    for ev in res["events"]:
+        per = res["vr"][ev]
+        fin = {c: v["VR_avg"] for c, v in per.items() if v["in_synchronism"]}
+        if fin:
+            best = min(fin, key=fin.get); worst = max(fin, key=fin.get)
+            out.append(f"{ev}: best {best} ({fin[best]:.3g} %), worst {worst} ({fin[worst]:.3g} %)"
+                       + (f", lost synchronism: {', '.join(c for c, v in per.items() if not v['in_synchronism'])}"
+                          if len(fin) < len(per) else "") + ".")
+    out.append("Paper: LYP2 worst by two orders of magnitude (2-3 %), the other laws 0.005-0.03 %.")
+    return " ".join(out)
+
+
 def figures(res, out):
     import matplotlib
     matplotlib.use("Agg")
