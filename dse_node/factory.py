@@ -58,3 +58,15 @@ def make_estimator(ctx_or_params, model: str = "sixth", tuning: DSETuning | None
 def make_estimator_for_context(ctx, model: str = "sixth", tuning: DSETuning | None = None) -> LocalUKF:
     """The closed-loop hook: one estimator for generator ``ctx.gen`` from its own context."""
     return make_estimator(ctx, model=model, tuning=tuning)
+
+
+def make_bank(ctxs, model: str = "sixth", tuning: DSETuning | None = None, **kw):
+    """A :class:`dse_node.bank.UKFBank` of one filter per context, each built exactly as
+    :func:`make_estimator` builds it (``kw`` is passed to it: x0, x0_offset, ... apply to every member)."""
+    from .bank import UKFBank
+    return UKFBank([make_estimator(c, model=model, tuning=tuning, **kw) for c in ctxs])
+
+
+def make_bank_for_contexts(ctxs, model: str = "sixth", tuning: DSETuning | None = None):
+    """The in-process closed-loop hook: one bank holding every generator's own filter."""
+    return make_bank(ctxs, model=model, tuning=tuning)

@@ -289,3 +289,280 @@ def make_model(name: str, params):
     except KeyError:
         raise ValueError(f"unknown DSE process model {name!r}; choose one of {sorted(MODELS)}") from None
     return cls(params)
+
+
+# ------------------------------------------------------------------------------------------------
+# Batched forms for the estimator bank (dse_node.bank): an extra generator axis.
+#
+# State tensor X of shape (n_states, n_gen, m), state-major so that one state of every generator and
+# sigma point, X[k] (n_gen, m), is contiguous (the elementwise kernels are then fast): generator g's
+# sigma points are X[:, g, :], one column per sigma point as above.  Inputs Vr, Vi, Efd have shape
+# (n_gen, 1) and every coefficient is a per-generator array of shape (n_gen, 1) (or (n_gen, a, b) for
+# matrices) taken from that generator's own model object.  Every operation is elementwise along the
+# generator axis or a product of generator g's coefficient matrix with generator g's states
+# (np.matmul on stacks): no number of one generator ever enters another generator's result.  The
+# batching is a computational device only.
+# ------------------------------------------------------------------------------------------------
+
+
+class _BatchModel:
+    """Stack of one per-generator model (all of the same class) with a generator axis."""
+    cls = _Model
+
+    def __init__(self, models):
+        models = list(models)
+        if not models:
+            raise ValueError("a model batch needs at least one generator")
+        if any(type(m) is not self.cls for m in models):
+            raise TypeError(f"{type(self).__name__} needs {self.cls.__name__} objects only")
+        self.models = models
+        m0 = models[0]
+        self.G = len(models)
+        self.name, self.state_names, self.n = m0.name, m0.state_names, m0.n
+        self.i_delta, self.i_omega, self.i_tm = m0.i_delta, m0.i_omega, m0.i_tm
+
+    def _col(self, attr):
+        return np.array([float(getattr(m, attr)) for m in self.models]).reshape(-1, 1)
+
+    def propagate(self, X, Vr, Vi, Efd, dt, substeps):
+        """RK4 over ``dt`` in ``substeps`` steps for every generator and sigma point (same scheme as
+        :meth:`_Model.propagate`); X (n, G, m), inputs (G, 1)."""
+        h = dt / substeps
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        f = self.rhs
+        for _ in range(substeps):
+            k1 = f(X, Vr, Vi, Efd)
+            k2 = f(X + h2 * k1, Vr, Vi, Efd)
+            k3 = f(X + h2 * k2, Vr, Vi, Efd)
+            k4 = f(X + h * k3, Vr, Vi, Efd)
+            X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+        return X
+
+
+class SixthOrderBatch(_BatchModel):
+    """``SixthOrderModel`` for a set of generators; coefficient arrays stacked from each one's model."""
+    cls = SixthOrderModel
+
+    def __init__(self, models):
+        super().__init__(models)
+        ms = self.models
+        self.ra = self._col("ra")
+        self.x2 = self._col("x2")
+        self.inv2H = self._col("inv2H")
+        self.D = self._col("D")
+        self.bE = self._col("bE")
+        self.cTe = self._col("cTe")
+        self.cIa = np.array([m.cI[0] for m in ms]).reshape(-1, 1)
+        self.cIb = np.array([m.cI[1] for m in ms]).reshape(-1, 1)
+        K = np.stack([m.K for m in ms])                 # (G, 2, 4)
+        self.Kd1, self.Kd2 = K[:, 0, 1:2].copy(), K[:, 0, 2:3].copy()
+        self.Kq1, self.Kq2 = K[:, 1, 0:1].copy(), -K[:, 1, 3:4]
+        A = np.stack([m.A for m in ms])                 # (G, 4, 6)
+        self.A4 = np.ascontiguousarray(A[:, :, :4])
+        self.A_id = A[:, :, 4].T[:, :, None].copy()     # (4, G, 1)
+        self.A_iq = A[:, :, 5].T[:, :, None].copy()
+        self.M = np.stack([m.M for m in ms])            # (G, n+2, n+3)
+        self.fast = bool(np.all(self.ra == 0.0))
+        self.z = np.array([1.0 / (m.ra + 1j * m.x2) for m in ms]).reshape(-1, 1)
+
+    def _epp(self, X):
+        """E''q, E''d (G, m) from X (n, G, m)."""
+        return (self.Kd1 * X[3] + self.Kd2 * X[4], self.Kq1 * X[2] - self.Kq2 * X[5])
+
+    def rhs(self, X, Vr, Vi, Efd):
+        """Right-hand side for X (n, G, m) (the general form, any Ra; ``propagate`` has the Ra = 0 path)."""
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Vq = Vr * c + Vi * s
+        Vd = Vi * c - Vr * s
+        Eq2, Ed2 = self._epp(X)
+        a, b = self.cIa, self.cIb
+        eD = Ed2 - Vd
+        eQ = Eq2 - Vq
+        Id, Iq = a * eD - b * eQ, b * eD + a * eQ
+        Te = Eq2 * Iq + Ed2 * Id + self.ra * (Id * Id + Iq * Iq)
+        dX = np.empty_like(X)
+        dX[0] = OMEGA_S * X[1]
+        dX[1] = (X[6] - Te - self.D * X[1]) * self.inv2H
+        lin = np.matmul(self.A4, X[2:6].transpose(1, 0, 2)).transpose(1, 0, 2)
+        dX[2:6] = lin + self.A_id * Id + self.A_iq * Iq
+        dX[3] += self.bE * Efd
+        dX[6] = 0.0
+        return dX
+
+    def _input_matrix(self, Vr, Vi, Efd):
+        """Ra = 0 fast path: the right-hand side with the held inputs folded into one matrix per generator.
+
+        With [Vq; Vd] = R(V) [cos delta; sin delta], R = [[Vr, Vi], [Vi, -Vr]], the linear part
+        M [X; Vq; Vd; Efd] of ``SixthOrderModel.rhs`` (``SixthOrderModel._build_fast``) is
+        Mp [X; cos delta; sin delta; 1].  Four more rows give cTe E''q, -cTe E''d, Vd, Vq, so that the
+        air-gap torque term -cTe (E''d Vq - E''q Vd) = row(n) row(n+2) + row(n+1) row(n+3).  Built once
+        per prediction (V, Efd are held over the interval), from generator g's own coefficients and inputs.
+        """
+        G, n = self.G, self.n
+        Vr, Vi, Efd = Vr.reshape(G), Vi.reshape(G), Efd.reshape(G)
+        M = self.M
+        Mp = np.zeros((G, n + 4, n + 3))
+        Mp[:, :n + 2, :n] = M[:, :, :n]
+        R = np.empty((G, 2, 2))
+        R[:, 0, 0] = Vr; R[:, 0, 1] = Vi; R[:, 1, 0] = Vi; R[:, 1, 1] = -Vr
+        Mp[:, :n + 2, n:n + 2] = np.matmul(M[:, :, n:n + 2], R)
+        Mp[:, :n + 2, n + 2] = M[:, :, n + 2] * Efd[:, None]
+        cte = self.cTe
+        Mp[:, n] *= cte
+        Mp[:, n + 1] *= -cte
+        Mp[:, n + 2, n:n + 2] = R[:, 1]          # Vd = Vi c - Vr s
+        Mp[:, n + 3, n:n + 2] = R[:, 0]          # Vq = Vr c + Vi s
+        return Mp
+
+    def propagate(self, X, Vr, Vi, Efd, dt, substeps):
+        """RK4 as :meth:`_BatchModel.propagate`; for Ra = 0 with preallocated buffers and one stacked
+        matmul per stage (``_input_matrix``): the same right-hand side, summed in another order."""
+        if not self.fast:
+            return super().propagate(X, Vr, Vi, Efd, dt, substeps)
+        n, G, m = X.shape
+        Mp = self._input_matrix(Vr, Vi, Efd)
+        Y = np.empty((n + 3, G, m))
+        Y[n + 2] = 1.0
+        Yt = Y.transpose(1, 0, 2)
+        Xs, d0, c_, s_ = Y[:n], Y[0], Y[n], Y[n + 1]
+        O = np.empty((4, n + 4, G, m))
+        tmp = np.empty((n, G, m))
+        h = dt / substeps
+        h2 = 0.5 * h
+        h6 = h / 6.0
+
+        def f(j):
+            np.cos(d0, out=c_)
+            np.sin(d0, out=s_)
+            out = O[j]
+            np.matmul(Mp, Yt, out=out.transpose(1, 0, 2))
+            p = out[n:n + 2] * out[n + 2:n + 4]
+            out[1] += p[0]
+            out[1] += p[1]
+            return out[:n]
+
+        for _ in range(substeps):
+            Xs[...] = X
+            k1 = f(0)
+            np.multiply(k1, h2, out=tmp); np.add(X, tmp, out=Xs)
+            k2 = f(1)
+            np.multiply(k2, h2, out=tmp); np.add(X, tmp, out=Xs)
+            k3 = f(2)
+            np.multiply(k3, h, out=tmp); np.add(X, tmp, out=Xs)
+            k4 = f(3)
+            k2 += k3
+            k2 *= 2.0
+            k2 += k1
+            k2 += k4
+            k2 *= h6
+            X = X + k2
+        return X
+
+    def h(self, X, Vr, Vi):
+        """[Re I, Im I] per generator and sigma point, shape (G, m, 2)."""
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Eq2, Ed2 = self._epp(X)
+        Er = Eq2 * c - Ed2 * s - Vr
+        Ei = Eq2 * s + Ed2 * c - Vi
+        if self.fast:
+            return np.stack((Ei / self.x2, -Er / self.x2), axis=-1)
+        I = (Er + 1j * Ei) * self.z
+        return np.stack((I.real, I.imag), axis=-1)
+
+    def to_sixth(self, x, V=None):
+        """(G, n) state -> (G, 6) in SIXTH_STATES order."""
+        return np.array(x[:, :6], dtype=float)
+
+
+class ThirdOrderBatch(_BatchModel):
+    """``ThirdOrderModel`` for a set of generators; coefficient arrays stacked from each one's model."""
+    cls = ThirdOrderModel
+
+    def __init__(self, models):
+        super().__init__(models)
+        ms = self.models
+        self.ra = self._col("ra")
+        self.x1 = self._col("x1")
+        self.inv2H = self._col("inv2H")
+        self.D = self._col("D")
+        self.cEq = self._col("cEq")
+        self.aEq = self._col("aEq")
+        self.cIa = np.array([m.cI[0] for m in ms]).reshape(-1, 1)
+        self.cIb = np.array([m.cI[1] for m in ms]).reshape(-1, 1)
+        self.aEqb = np.array([m.aEq * m.cI[1] for m in ms]).reshape(-1, 1)
+        self.fast = bool(np.all(self.ra == 0.0))
+        self.z = np.array([1.0 / (m.ra + 1j * m.x1) for m in ms]).reshape(-1, 1)
+        self.delta_offset = np.array([m.delta_offset for m in ms])
+        self.xd1 = np.array([m.p.xd1 for m in ms])
+        self.xq1 = np.array([m.p.xq1 for m in ms])
+        self.xl = np.array([m.p.xl for m in ms])
+        self.ra_c = np.array([m.p.ra + 1j * m.p.xd1 for m in ms])
+
+    def rhs(self, X, Vr, Vi, Efd):
+        c, s = np.cos(X[0]), np.sin(X[0])
+        dX = np.empty_like(X)
+        dX[0] = OMEGA_S * X[1]
+        if self.fast:
+            b = self.cIb
+            Vd = Vi * c - Vr * s
+            dX[1] = (X[3] + b * X[2] * Vd - self.D * X[1]) * self.inv2H
+            Vq = Vr * c + Vi * s
+            dX[2] = (Efd - X[2]) * self.cEq + self.aEqb * (Vq - X[2])
+            dX[3] = 0.0
+            return dX
+        Vq = Vr * c + Vi * s
+        Vd = Vi * c - Vr * s
+        a, b = self.cIa, self.cIb
+        eD = -Vd
+        eQ = X[2] - Vq
+        Id, Iq = a * eD - b * eQ, b * eD + a * eQ
+        Te = X[2] * Iq + self.ra * (Id * Id + Iq * Iq)
+        dX[1] = (X[3] - Te - self.D * X[1]) * self.inv2H
+        dX[2] = (Efd - X[2]) * self.cEq + self.aEq * Id
+        dX[3] = 0.0
+        return dX
+
+    def h(self, X, Vr, Vi):
+        c, s = np.cos(X[0]), np.sin(X[0])
+        Er = X[2] * c - Vr
+        Ei = X[2] * s - Vi
+        if self.fast:
+            return np.stack((Ei / self.x1, -Er / self.x1), axis=-1)
+        I = (Er + 1j * Ei) * self.z
+        return np.stack((I.real, I.imag), axis=-1)
+
+    def to_sixth(self, x, V=None):
+        """Batched :meth:`ThirdOrderModel.to_sixth`; ``V`` (G,) complex, NaN where no voltage is known."""
+        d3, w, Eq3 = x[:, 0], x[:, 1], x[:, 2]
+        d6 = d3 + self.delta_offset
+        E = Eq3 * np.exp(1j * d3)
+        rot = np.exp(-1j * d6)
+        Er = E * rot
+        Eq6, Ed6 = Er.real, Er.imag
+        out = np.stack((d6, w, Ed6, Eq6, Eq6, -Ed6), axis=1)
+        if V is not None:
+            V = np.asarray(V, dtype=complex)
+            ok = np.isfinite(V)
+            if ok.any():
+                I = (E - np.where(ok, V, 0.0)) / self.ra_c
+                Ir = I * rot
+                Iq, Id = Ir.real, Ir.imag
+                out[:, 4] = np.where(ok, Eq6 + (self.xd1 - self.xl) * Id, out[:, 4])
+                out[:, 5] = np.where(ok, -Ed6 + (self.xq1 - self.xl) * Iq, out[:, 5])
+        return out
+
+
+BATCH_MODELS = {"sixth": SixthOrderBatch, "third": ThirdOrderBatch}
+
+
+def make_batch(models):
+    """Batched model of a list of per-generator models of one class (see ``BATCH_MODELS``)."""
+    models = list(models)
+    if not models:
+        raise ValueError("empty model list")
+    try:
+        cls = BATCH_MODELS[models[0].name]
+    except KeyError:
+        raise ValueError(f"no batched form of the DSE model {models[0].name!r}") from None
+    return cls(models)

@@ -64,10 +64,16 @@ class ClosedLoop:
         self.laws = [make_law(nm, c) for nm, c in zip(self.names, self.ctx)]
         self.states = states
         self.estimators = None
+        self.bank = None
         if states == "estimated":
             if estimator_factory is None:
-                from dse_node.factory import make_estimator_for_context as estimator_factory
-            self.estimators = [estimator_factory(c) for c in self.ctx]
+                # default: every generator's own LocalUKF, stepped together as one UKFBank (same numbers as
+                # 16 LocalUKF objects, one vectorized pass; still one independent filter per generator)
+                from dse_node.factory import make_bank_for_contexts
+                self.bank = make_bank_for_contexts(self.ctx)
+                self.estimators = self.bank.filters        # per-generator read-only views (counters, x, P)
+            else:
+                self.estimators = [estimator_factory(c) for c in self.ctx]
         self.estimates_log: list = []
         self.commands_log: list = []
         self._rows = [sim.plant.row[s] for s in SIXTH_STATES]
@@ -89,12 +95,16 @@ class ClosedLoop:
             X = sim.plant.X
             xs = X[self._rows].T.copy()
             tms = X[sim.plant.row["Tm"]].tolist()
+        elif self.bank is not None:
+            bank_est = self.bank.estimates(frame.step, frame.t, frame.V, frame.I, sim.plant.efd(sim.plant.X))
         else:
             efd_now = sim.plant.efd(sim.plant.X).tolist()
         for i, law in enumerate(self.laws):
             meas = LocalMeasurement(frame.step, frame.t, Vs[i], Is[i])
             if self.estimators is None:
                 est = LocalEstimate(frame.step, frame.t, xs[i], True, tms[i])
+            elif self.bank is not None:
+                est = bank_est[i]
             else:
                 est = self.estimators[i].update(meas, efd=efd_now[i])
             est_row.append(est.x)

@@ -191,3 +191,162 @@ def test_closed_loop_runs_on_estimates():
     X = sim.plant.X
     err = loop.estimates_log[-1][:, 1] - X[1]
     assert np.max(np.abs(err)) < 2e-3
+
+
+# ---------------------------------------------------------------------------------------------------
+# UKFBank: the 16 per-generator filters stepped as stacked arrays (dse_node/bank.py)
+
+@pytest.fixture(scope="module")
+def fault54_frames():
+    """3 s of fault54 frames (PSS on true states, 1 % TVE so that the gate works), with the contexts."""
+    from grid_sim_node.data import load_grid
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="true", tve_pct=1.0, seed=4)
+    frames = []
+    for _ in range(300):
+        fr = sim.frame()
+        frames.append([fr.step, fr.t, fr.V.copy(), fr.I.copy(), sim.plant.efd(sim.plant.X).copy()])
+        sim.apply(loop(fr, sim))
+        sim.advance()
+    return loop.ctx, frames
+
+
+def _stress(ctx, frames):
+    """Frames with bad data on some generators, and one generator turned so that its angle crosses +-pi.
+
+    G2: +30 % current outlier at 1.5 s and 2.2 s (gate rejections); G5: NaN voltage at 0.5 s and 1.05 s
+    (during the fault), inf current at 2.5 s; G6: NaN field voltage at 1.3 s; G1: its phasors rotated by
+    phi = pi - delta0 - 0.01 (the same physics in a turned frame), so that delta passes pi in the first swing.
+    """
+    phi = math.pi - ctx[0].eq["delta"] - 0.01
+    rot = complex(math.cos(phi), math.sin(phi))
+    out = []
+    for k, t, V, I, e in frames:
+        V, I, e = V.copy(), I.copy(), e.copy()
+        V[0] *= rot
+        I[0] *= rot
+        if k in (150, 220):
+            I[1] *= 1.3
+        if k in (50, 105):
+            V[4] = complex(float("nan"), 0.0)
+        if k == 250:
+            I[4] = complex(float("inf"), 0.0)
+        if k == 130:
+            e[5] = float("nan")
+        out.append((k, t, V, I, e))
+    return out, phi
+
+
+def _filters(ctx, model, phi):
+    from dataclasses import replace
+    tun = replace(DSETuning(), tve_pct=1.0)
+    ests = []
+    for i, c in enumerate(ctx):
+        e = make_estimator(c, model=model, tuning=tun)
+        if i == 0:
+            x0 = e.x.copy()
+            x0[0] += phi
+            e = make_estimator(c, model=model, tuning=tun, x0=x0)
+        ests.append(e)
+    return ests
+
+
+@pytest.mark.parametrize("model", ["sixth", "third"])
+def test_bank_reproduces_16_local_ukfs(fault54_frames, model):
+    from dse_node import UKFBank
+    ctx, frames = fault54_frames
+    frames, phi = _stress(ctx, frames)
+    ref = _filters(ctx, model, phi)
+    bank = UKFBank(_filters(ctx, model, phi))
+    worst = 0.0
+    wraps = 0
+    prev = None
+    for k, t, V, I, e in frames:
+        if k == 200:         # a broken covariance in both: repaired (reset to P0) identically
+            ref[8].P = -np.eye(ref[8].n)
+            bank.P[8] = -np.eye(bank.n)
+        r = [ref[i].update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i])) for i in range(16)]
+        b = bank.estimates(k, t, V, I, e)
+        xr = np.array([q.x for q in r])
+        xb = np.array([q.x for q in b])
+        d = np.abs(xr - xb)
+        d[:, 0] = np.abs(wrap_angle(xr[:, 0] - xb[:, 0]))
+        worst = max(worst, float(d.max()))
+        assert [q.valid for q in r] == [q.valid for q in b]
+        assert np.allclose([q.Tm for q in r], [q.Tm for q in b], rtol=0, atol=1e-9)
+        assert all(q.step == k and q.t == t for q in b)
+        if prev is not None and abs(xb[0, 0] - prev) > math.pi:
+            wraps += 1
+        prev = xb[0, 0]
+    assert worst < 1e-9, worst
+    assert wraps >= 1, "G1's angle should have crossed +-pi"
+    for f, g in zip(ref, bank.filters):
+        assert f.counters == g.counters
+        assert f.consecutive_rejects == g.consecutive_rejects
+        assert [ev[2] for ev in f.events] == [ev[2] for ev in g.events]
+        assert np.max(np.abs(f.P - g.P)) < 1e-12
+    # the stress actually exercised every path
+    assert bank.filters[1].n_rejected >= 2 and bank.filters[4].n_nonfinite == 3
+    assert bank.filters[8].n_cov_repairs == 1
+    assert sum(f.n_gate_released for f in bank.filters) > 0
+    assert sum(f.n_rejected for f in bank.filters) > 10
+
+
+def test_bank_members_are_independent(fault54_frames):
+    """Decentralization: disturbing generator j's inputs (V, I, Efd: noise, outliers, NaN) leaves every
+    other generator's estimate bit-for-bit unchanged."""
+    from dse_node import make_bank
+    ctx, frames = fault54_frames
+    j = 6
+    rng = np.random.default_rng(7)
+    a, b = make_bank(ctx, tuning=DSETuning(tve_pct=1.0)), make_bank(ctx, tuning=DSETuning(tve_pct=1.0))
+    differs = False
+    for k, t, V, I, e in frames[:200]:
+        V2, I2, e2 = V.copy(), I.copy(), e.copy()
+        V2[j] *= 1 + 0.05 * rng.normal()
+        I2[j] *= 1 + 0.05 * rng.normal()
+        e2[j] += rng.normal()
+        if k % 37 == 0:
+            V2[j] = complex(float("nan"), 1.0)
+        if k % 41 == 0:
+            e2[j] = float("inf")
+        if k == 120:
+            b.P[j] = -np.eye(b.n)            # j's covariance broken (and repaired) in one bank only
+        xa, va, ta = a.update(k, t, V, I, e)
+        xb, vb, tb = b.update(k, t, V2, I2, e2)
+        others = np.arange(16) != j
+        assert np.array_equal(xa[others], xb[others])
+        assert np.array_equal(a.P[others], b.P[others])
+        assert np.array_equal(va[others], vb[others]) and np.array_equal(ta[others], tb[others])
+        differs |= not np.array_equal(xa[j], xb[j])
+    assert differs
+    assert b.filters[j].n_nonfinite > 0 and b.filters[j].n_rejected > a.filters[j].n_rejected
+    assert b.filters[j].n_cov_repairs == 1 and a.filters[j].n_cov_repairs == 0
+    for i in range(16):
+        if i != j:
+            assert a.filters[i].counters == b.filters[i].counters
+
+
+def test_closed_loop_bank_equals_per_generator_filters():
+    """The default estimated-state loop (bank) and the custom-factory loop (16 LocalUKF) give the same run."""
+    from grid_sim_node.data import load_grid
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.simulation import Simulation
+    from lyapgrid.closed_loop import ClosedLoop
+    from dse_node import LocalUKF, UKFBank
+    logs = []
+    for factory in (None, make_estimator_for_context):
+        sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
+        loop = ClosedLoop(sim, "PSS", states="estimated", estimator_factory=factory)
+        if factory is None:
+            assert isinstance(loop.bank, UKFBank) and len(loop.estimators) == 16
+        else:
+            assert loop.bank is None and all(isinstance(e, LocalUKF) for e in loop.estimators)
+        sim.run(1.5, loop, record=False)
+        logs.append((np.array(loop.estimates_log), sim.plant.X.copy(), [e.counters for e in loop.estimators]))
+    (la, Xa, ca), (lb, Xb, cb) = logs
+    assert la.shape == (150, 16, 6)
+    assert np.max(np.abs(la - lb)) < 1e-9
+    assert np.max(np.abs(Xa - Xb)) < 1e-9
+    assert ca == cb

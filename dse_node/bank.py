@@ -1,0 +1,435 @@
+"""A bank of per-generator UKFs stepped together: the in-process fast path of the decentralized DSE.
+
+``UKFBank`` holds the states (n_gen, nx) and covariances (n_gen, nx, nx) of a set of per-generator
+filters (each one exactly a :class:`dse_node.ukf.LocalUKF`: same model, tuning, sigma points, gate,
+non-finite handling, covariance repair, counters and events) and runs predict + update for all of
+them in one vectorized numpy pass: batched Cholesky (``np.linalg.cholesky`` on the stack), the
+sigma points of filterpy's ``JulierSigmaPoints`` / ``MerweScaledSigmaPoints`` (their weights ``Wm``,
+``Wc`` come from filterpy), the process model vectorized over generators x sigma points
+(``dse_node.process_models.SixthOrderBatch`` / ``ThirdOrderBatch``) and batched unscented transforms.
+
+Still decentralized in substance.  Generator i's filter uses only generator i's machine data and
+tuning, its own PMU phasors V_i, I_i and its own field voltage Efd_i.  Every array operation is either
+elementwise along the generator axis or a product of generator i's matrices with generator i's
+vectors (``np.matmul`` / ``np.linalg.cholesky`` on stacks treat each item separately); every decision
+(gate, release, non-finite input, covariance repair) is a per-generator mask.  Nothing sums, sorts or
+normalizes across generators, so generator i's estimate is bit-for-bit the same whatever the other
+generators' inputs are (tested: tests/test_dse.py).  The bank is a computational device for the
+in-process closed loop; the ROS dse node keeps its single ``LocalUKF``.
+
+Equivalence with ``LocalUKF``: the same operations in the same order per generator, except that
+the numpy batched kernels (lower Cholesky, stacked matmul) replace scipy's upper Cholesky and
+2-D BLAS products, so results agree to rounding (~1e-15 relative; tested < 1e-9 on a fault run).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+
+import numpy as np
+from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
+
+from machine_models.signals import LocalEstimate
+
+from .process_models import make_batch
+from .ukf import LocalUKF, wrap_angle
+
+log = logging.getLogger("dse_node")
+
+# tuning fields that fix the structure of the filter: they must be the same for every member
+_STRUCTURAL = ("sigma", "kappa", "alpha", "beta", "substeps", "hold_v", "hold_efd", "max_consecutive_rejects",
+               "update_first", "max_events")
+
+
+class BankMember:
+    """Read-only view of one generator's filter inside a :class:`UKFBank` (the LocalUKF attributes)."""
+
+    __slots__ = ("bank", "i")
+
+    def __init__(self, bank, i):
+        self.bank, self.i = bank, i
+
+    gen = property(lambda s: s.bank.gens[s.i])
+    model = property(lambda s: s.bank.batch.models[s.i])
+    tuning = property(lambda s: s.bank.tunings[s.i])
+    n = property(lambda s: s.bank.n)
+    Ts = property(lambda s: s.bank.Ts)
+    x = property(lambda s: s.bank.x[s.i].copy())
+    P = property(lambda s: s.bank.P[s.i].copy())
+    Q = property(lambda s: s.bank.Q[s.i].copy())
+    P0 = property(lambda s: s.bank.P0[s.i].copy())
+    n_steps = property(lambda s: int(s.bank.n_steps[s.i]))
+    n_rejected = property(lambda s: int(s.bank.n_rejected[s.i]))
+    n_nonfinite = property(lambda s: int(s.bank.n_nonfinite[s.i]))
+    n_gate_released = property(lambda s: int(s.bank.n_gate_released[s.i]))
+    n_cov_repairs = property(lambda s: int(s.bank.n_cov_repairs[s.i]))
+    consecutive_rejects = property(lambda s: int(s.bank.consecutive_rejects[s.i]))
+    last_nis = property(lambda s: float(s.bank.last_nis[s.i]))
+    events = property(lambda s: s.bank.events[s.i])
+    t_last = property(lambda s: s.bank.t_last_of(s.i))
+    V_last = property(lambda s: complex(s.bank.V_last[s.i]) if s.bank.V_known[s.i] else None)
+    efd_last = property(lambda s: float(s.bank.efd_last[s.i]) if s.bank.efd_known[s.i] else None)
+
+    @property
+    def counters(self) -> dict:
+        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
+                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.bank.P[self.i]))
+
+    def __repr__(self):
+        return f"<BankMember G{self.gen} of {self.bank!r}>"
+
+
+class UKFBank:
+    """Per-generator UKFs (all of one process model) stepped as stacked arrays; see module docstring.
+
+    Build it from configured filters: ``UKFBank(list_of_LocalUKF)`` (``dse_node.factory.make_bank``
+    does this for a list of contexts).  The bank copies each filter's state, covariance, Q, P0, input
+    memory and counters; the LocalUKF objects are not used afterwards.
+    """
+
+    def __init__(self, filters):
+        filters = list(filters)
+        if not filters:
+            raise ValueError("UKFBank needs at least one filter")
+        if not all(isinstance(f, LocalUKF) for f in filters):
+            raise TypeError("UKFBank is built from LocalUKF objects (dse_node.factory.make_estimator)")
+        f0 = filters[0]
+        t0 = f0.tuning
+        for f in filters[1:]:
+            if f.model.name != f0.model.name:
+                raise ValueError("all filters of a bank must use the same process model")
+            for k in _STRUCTURAL:
+                if getattr(f.tuning, k) != getattr(t0, k):
+                    raise ValueError(f"all filters of a bank must share the tuning field {k!r}")
+            if f.Ts != f0.Ts:
+                raise ValueError("all filters of a bank must share the frame interval Ts")
+        self.G = G = len(filters)
+        self.batch = make_batch([f.model for f in filters])
+        self.n = n = self.batch.n
+        self.tunings = [f.tuning for f in filters]
+        self.tuning = t0
+        self.gens = [f.gen for f in filters]
+        self.Ts = float(f0.Ts)
+        self.points = f0.points                   # filterpy object: weights only (same for every member)
+        self.Wm = np.array(self.points.Wm, dtype=float)
+        self.Wc = np.array(self.points.Wc, dtype=float)
+        self.Wc_col = self.Wc[:, None]
+        if self.Wc.shape != (2 * n + 1,):
+            raise ValueError("the bank supports the 2n+1-point sigma sets (Julier, Merwe)")
+        if isinstance(self.points, MerweScaledSigmaPoints):
+            lambda_ = self.points.alpha ** 2 * (n + self.points.kappa) - n
+            self.c = lambda_ + n                  # U = sqrt((lambda + n) P), as filterpy
+        elif isinstance(self.points, JulierSigmaPoints):
+            self.c = n + self.points.kappa        # U = sqrt((n + kappa) P), as filterpy
+        else:
+            raise TypeError(f"unsupported sigma-point set {type(self.points).__name__}")
+        self.m = 2 * n + 1
+        self.x = np.array([f.x for f in filters], dtype=float)
+        self.P = np.array([f.P for f in filters], dtype=float)
+        self.Q = np.array([f.Q for f in filters], dtype=float)
+        self.P0 = np.array([f.P0 for f in filters], dtype=float)
+        self._x_good = np.array([f._x_good for f in filters], dtype=float)
+        self.z_var = np.array([f.z_var for f in filters])
+        self.r_floor2 = np.array([f.tuning.r_floor ** 2 for f in filters])
+        self.x_meas = np.array([f.model.x_meas for f in filters])
+        self.gate = np.array([f.gate for f in filters])
+        self.efd_default = np.array([f.tuning.efd_default for f in filters])
+        self.maxc = int(t0.max_consecutive_rejects)
+        self.t_last = np.array([np.nan if f.t_last is None else f.t_last for f in filters])
+        self.t_known = np.array([f.t_last is not None for f in filters])
+        self.V_last = np.array([0j if f.V_last is None else f.V_last for f in filters], dtype=complex)
+        self.V_known = np.array([f.V_last is not None for f in filters])
+        self.efd_last = np.array([np.nan if f.efd_last is None else f.efd_last for f in filters])
+        self.efd_known = np.array([f.efd_last is not None for f in filters])
+        self.n_steps = np.array([f.n_steps for f in filters], dtype=np.int64)
+        self.n_rejected = np.array([f.n_rejected for f in filters], dtype=np.int64)
+        self.n_nonfinite = np.array([f.n_nonfinite for f in filters], dtype=np.int64)
+        self.n_gate_released = np.array([f.n_gate_released for f in filters], dtype=np.int64)
+        self.n_cov_repairs = np.array([f.n_cov_repairs for f in filters], dtype=np.int64)
+        self.consecutive_rejects = np.array([f.consecutive_rejects for f in filters], dtype=np.int64)
+        self.last_nis = np.array([f.last_nis for f in filters], dtype=float)
+        self.events = [deque(f.events, maxlen=t0.max_events) for f in filters]
+        self.filters = [BankMember(self, i) for i in range(G)]
+        self.i_delta, self.i_tm = self.batch.i_delta, self.batch.i_tm
+        self._V_all_known = bool(self.V_known.all())
+        self._efd_all_known = bool(self.efd_known.all())
+        self._t_all_known = bool(self.t_known.all())
+
+    def __len__(self):
+        return self.G
+
+    def __repr__(self):
+        return f"UKFBank({self.G} x {self.batch.name}, G{self.gens[0]}..G{self.gens[-1]})"
+
+    def t_last_of(self, i):
+        return float(self.t_last[i]) if self.t_known[i] else None
+
+    # ---------------------------------------------------------------- helpers
+    def _log(self, i, step, t, text, level=logging.INFO):
+        self.events[i].append((step, t, text))
+        log.log(level, "G%s step %s t=%.3f: %s", self.gens[i], step, t, text)
+
+    def _repair(self, i, step, t, why):
+        self.n_cov_repairs[i] += 1
+        self.P[i] = self.P0[i]
+        self._log(i, step, t, f"covariance reset to P0 ({why})", logging.WARNING)
+
+    def _sigma(self):
+        """Sigma points, state-major (n, G, m), of (x, P) for every member (filterpy's scheme: centre,
+        then x + U[k], then x - U[k], U the upper Cholesky factor of c P); a member whose c P has no
+        Cholesky factor gets its covariance reset to P0 (counted and logged, as ``LocalUKF._sqrt``)."""
+        A = self.c * self.P
+        try:
+            L = np.linalg.cholesky(A)
+        except np.linalg.LinAlgError:
+            # find the members without a factor, reset them to P0, factor the whole stack again (so
+            # that no member's numbers depend on how the others were computed)
+            for i in range(self.G):
+                try:
+                    np.linalg.cholesky(A[i])
+                except np.linalg.LinAlgError:
+                    t = self.t_last[i] if self.t_known[i] else 0.0
+                    self._repair(i, int(self.n_steps[i]), t or 0.0, "Cholesky failed in sigma-point generation")
+            L = np.linalg.cholesky(self.c * self.P)
+        n = self.n
+        Ut = L.transpose(1, 0, 2)                 # [j, g, k] = U[g, k, j] (U = L^T, filterpy's U[k] rows)
+        S = np.empty((n, self.G, self.m))
+        xt = self.x.T
+        S[:, :, 0] = xt
+        xt = xt[:, :, None]
+        np.add(xt, Ut, out=S[:, :, 1:n + 1])
+        np.subtract(xt, Ut, out=S[:, :, n + 1:])
+        return S
+
+    def _ut_state(self, S, noise=None):
+        """Batched filterpy ``unscented_transform`` of state-major sigma points S (n, g, m):
+        mean (g, n), residuals (n, g, m), covariance (g, n, n) (+ noise)."""
+        x = np.matmul(S, self.Wm).T
+        dx = S - x.T[:, :, None]
+        P = np.matmul(dx.transpose(1, 0, 2), (dx * self.Wc).transpose(1, 2, 0))
+        if noise is not None:
+            P += noise
+        return x, dx, P
+
+    def _predict(self, S0, dt, Vh, eh):
+        """Propagated sigma points (n, G, m), x (G, n), residuals, P (G, n, n) of every member over dt.
+
+        Always the whole stack: a member's numbers must not depend on which other members are computed
+        with it (the SIMD kernels split an array into vector blocks and a scalar tail by its length)."""
+        if dt > 0:
+            nsub = max(self.tuning.substeps, int(math.ceil(self.tuning.substeps * dt / self.Ts - 1e-9)))
+            S = self.batch.propagate(S0, Vh.real[:, None], Vh.imag[:, None], eh[:, None], dt, nsub)
+            Q = self.Q * (dt / self.Ts)
+        else:
+            S, Q = S0, None
+        x, dx, P = self._ut_state(S, Q)
+        return S, x, dx, P
+
+    # ---------------------------------------------------------------- filter
+    def update(self, step, t, V, I, efd):
+        """One filter cycle for every member on its own frame: ``V``, ``I`` (G,) complex phasors of each
+        generator's PMU, ``efd`` (G,) each generator's measured field voltage, all at time ``t``.
+
+        Returns ``(x6, valid, Tm)``: (G, 6) estimates in SIXTH_STATES order, (G,) validity flags and
+        (G,) Tm estimates.  Same semantics, per member, as :meth:`LocalUKF.update`.
+        """
+        tun = self.tuning
+        G, n = self.G, self.n
+        t = float(t)
+        V = np.asarray(V, dtype=complex).reshape(G)
+        I = np.asarray(I, dtype=complex).reshape(G)
+        efd = np.array(efd, dtype=float).reshape(G)
+        finite = np.isfinite(V) & np.isfinite(I)
+        all_finite = bool(finite.all())
+        if not np.isfinite(efd).all():
+            bad = ~np.isfinite(efd)
+            efd[bad] = np.where(self.efd_known, self.efd_last, self.efd_default)[bad]
+        if not all_finite:
+            nonfin = ~finite
+            self.n_nonfinite += nonfin
+            for i in np.flatnonzero(nonfin):
+                self._log(i, step, t, "non-finite PMU frame rejected (prediction held)", logging.DEBUG)
+        # inputs held over the interval that ends now (tuning.hold_v, tuning.hold_efd)
+        vk_all = self._V_all_known
+        if all_finite:
+            Vh = V
+        else:
+            Vh = np.where(finite, V, np.where(self.V_known, self.V_last, 0j))
+        if tun.hold_v == "start":
+            Vh = self.V_last if vk_all else np.where(self.V_known, self.V_last, Vh)
+        elif tun.hold_v == "mean":
+            Vh = 0.5 * (Vh + self.V_last) if vk_all else np.where(self.V_known, 0.5 * (Vh + self.V_last), Vh)
+        eh = efd
+        ek_all = self._efd_all_known
+        if tun.hold_efd == "start":
+            eh = self.efd_last if ek_all else np.where(self.efd_known, self.efd_last, efd)
+        elif tun.hold_efd == "mean":
+            eh = 0.5 * (efd + self.efd_last) if ek_all else np.where(self.efd_known, 0.5 * (efd + self.efd_last), efd)
+        if self._t_all_known:
+            dt = t - self.t_last
+        else:
+            dt = np.where(self.t_known, t - self.t_last, 0.0)
+        # predict (members grouped by interval length; in a closed loop they all share one)
+        S0 = self._sigma()
+        d0 = dt[0]
+        if (dt == d0).all():
+            S, x_pred, dx, P_pred = self._predict(S0, float(d0), Vh, eh)
+        else:
+            S = np.empty_like(S0)
+            dx = np.empty_like(S0)
+            x_pred = np.empty((G, n))
+            P_pred = np.empty((G, n, n))
+            for d in np.unique(dt):
+                # always the full stack (rows taken afterwards): a member's numbers never depend on
+                # which other members share its interval (SIMD/tail splits depend on array length)
+                idx = np.flatnonzero(dt == d)
+                Sd, xd, dxd, Pd = self._predict(S0, float(d), Vh, eh)
+                S[:, idx], x_pred[idx], dx[:, idx], P_pred[idx] = Sd[:, idx], xd[idx], dxd[:, idx], Pd[idx]
+        # update through the propagated sigma points
+        upd = finite if (tun.update_first or vk_all) else finite & self.V_known
+        if upd.any():
+            if all_finite:
+                Vm, Im = V, I
+            else:
+                Vm, Im = np.where(finite, V, 0j), np.where(finite, I, 0j)
+            Z = self.batch.h(S, Vm.real[:, None], Vm.imag[:, None])          # (G, m, 2)
+            r = self.z_var * (np.abs(Im) ** 2 + (np.abs(Vm) / self.x_meas) ** 2)
+            r = np.maximum(r, self.r_floor2)
+            z_pred = np.matmul(self.Wm, Z)
+            dz = Z - z_pred[:, None, :]
+            Pz = np.matmul(dz.transpose(0, 2, 1), self.Wc_col * dz)
+            Pz[:, 0, 0] += r
+            Pz[:, 1, 1] += r
+            y = np.empty((G, 2))
+            y[:, 0] = Im.real
+            y[:, 1] = Im.imag
+            y -= z_pred
+            a, d = Pz[:, 0, 0], Pz[:, 1, 1]
+            b = 0.5 * (Pz[:, 0, 1] + Pz[:, 1, 0])
+            det = a * d - b * b
+            okinv = (det > 0) & (a > 0)
+            all_ok = bool(okinv.all())
+            Pinv = np.empty((G, 2, 2))
+            num = Pinv.reshape(G, 4)
+            num[:, 0] = d
+            num[:, 1] = -b
+            num[:, 2] = -b
+            num[:, 3] = a
+            if all_ok:
+                num /= det[:, None]
+            else:
+                np.divide(num, det[:, None], out=num, where=okinv[:, None])
+            nis = np.matmul(np.matmul(y[:, None, :], Pinv), y[:, :, None])[:, 0, 0]      # y Pz^-1 y
+            if not all_ok:
+                nis = np.where(okinv, nis, np.inf)
+            self.last_nis = nis if upd is finite and all_finite else np.where(upd, nis, self.last_nis)
+            over = nis > self.gate
+            if all_ok and not over.any():
+                accepted = upd
+            else:
+                over &= okinv
+                reject = upd & over & (self.consecutive_rejects < self.maxc)
+                accepted = upd & okinv & ~reject
+                if reject.any():
+                    self.n_rejected += reject
+                    self.consecutive_rejects += reject
+                    finite = finite & ~reject   # the frame's V is not trusted either: not held, not kept
+                    all_finite = False
+                    # the rejected V must not drive the prediction: redo it with the last good V
+                    redo = reject & self.V_known & (Vh != self.V_last)
+                    if redo.any():
+                        Vr_ = np.where(redo, self.V_last, Vh)
+                        for dd in np.unique(dt[redo]):
+                            # full stack again, rows taken afterwards (see above)
+                            idx = np.flatnonzero(redo & (dt == dd))
+                            _, xr_, _, Pr_ = self._predict(S0, float(dd), Vr_, eh)
+                            x_pred[idx], P_pred[idx] = xr_[idx], Pr_[idx]
+                    for i in np.flatnonzero(reject):
+                        self._log(i, step, t, f"frame rejected by the innovation gate (NIS {nis[i]:.1f} > "
+                                              f"{self.gate[i]:.1f})", logging.DEBUG)
+                rel = accepted & over
+                if rel.any():
+                    self.n_gate_released += rel
+                    for i in np.flatnonzero(rel):
+                        self._log(i, step, t, f"gate released after {int(self.consecutive_rejects[i])} rejections "
+                                              f"(NIS {nis[i]:.1f})", logging.DEBUG)
+            if accepted.any():
+                self.consecutive_rejects[accepted] = 0
+                Pxz = np.matmul((dx * self.Wc).transpose(1, 0, 2), dz)         # (G, n, 2)
+                K = np.matmul(Pxz, Pinv)
+                xu = np.matmul(K, y[:, :, None])[:, :, 0]
+                xu += x_pred
+                Pu = np.matmul(np.matmul(K, Pz), K.transpose(0, 2, 1))
+                np.subtract(P_pred, Pu, out=Pu)
+                if accepted.all():
+                    x_pred, P_pred = xu, Pu
+                else:
+                    x_pred = np.where(accepted[:, None], xu, x_pred)
+                    P_pred = np.where(accepted[:, None, None], Pu, P_pred)
+        # wrap, non-finite state, covariance health
+        x = x_pred
+        x[:, self.i_delta] = wrap_angle(x[:, self.i_delta])
+        if not math.isfinite(x.sum()):
+            badx = ~np.isfinite(x.sum(axis=1))
+            for i in np.flatnonzero(badx):
+                self._log(i, step, t, "non-finite state: reset to the last good estimate", logging.WARNING)
+            x[badx] = self._x_good[badx]
+            P_pred[badx] = self.P0[badx]
+            self.n_cov_repairs += badx
+        self.x = x
+        self._x_good = x.copy()
+        P = P_pred + P_pred.transpose(0, 2, 1)
+        P *= 0.5
+        if not (math.isfinite(P.sum()) and np.minimum(P[:, 0, 0], P[:, 1, 1]).min() > 0.0):
+            badP = ~np.isfinite(P.sum(axis=(1, 2))) | (P[:, 0, 0] <= 0.0) | (P[:, 1, 1] <= 0.0)
+            for i in np.flatnonzero(badP):
+                self.n_cov_repairs[i] += 1
+                self._log(i, step, t, "covariance reset to P0 (non-finite or non-positive variance)",
+                          logging.WARNING)
+            P[badP] = self.P0[badP]
+        self.P = P
+        if all_finite:
+            self.V_last = V
+            if not vk_all:
+                self.V_known[:] = True
+                self._V_all_known = True
+        else:
+            self.V_last = np.where(finite, V, self.V_last)
+            self.V_known = self.V_known | finite
+            self._V_all_known = bool(self.V_known.all())
+        self.efd_last = efd
+        if not ek_all:
+            self.efd_known[:] = True
+            self._efd_all_known = True
+        if self._t_all_known:
+            self.t_last.fill(t)
+        else:
+            self.t_last[:] = t
+            self.t_known[:] = True
+            self._t_all_known = True
+        self.n_steps += 1
+        valid = self.consecutive_rejects < self.maxc
+        Vs = None
+        if self.batch.name != "sixth":
+            Vs = self.V_last if self._V_all_known else np.where(self.V_known, self.V_last, np.nan)
+        x6 = self.batch.to_sixth(x, Vs)
+        return x6, valid, x[:, self.i_tm].copy()
+
+    def estimates(self, step, t, V, I, efd) -> list:
+        """:meth:`update`, returned as one :class:`LocalEstimate` per member (as ``LocalUKF.update``)."""
+        x6, valid, tm = self.update(step, t, V, I, efd)
+        t = float(t)
+        return [LocalEstimate(step, t, xi, bool(v), tmi) for xi, v, tmi in zip(x6, valid.tolist(), tm.tolist())]
+
+    # ---------------------------------------------------------------- introspection
+    @property
+    def counters(self) -> dict:
+        """Sum over members (per member: ``bank.filters[i].counters``)."""
+        return dict(steps=int(self.n_steps.sum()), rejected=int(self.n_rejected.sum()),
+                    nonfinite=int(self.n_nonfinite.sum()), gate_released=int(self.n_gate_released.sum()),
+                    cov_repairs=int(self.n_cov_repairs.sum()))
