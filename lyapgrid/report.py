@@ -90,8 +90,11 @@ def verdicts(results: dict) -> list:
         tot = {k: v["total"] for k, v in co["cost"].items()}
         want = [k for k in ("PSS", "LYPF2", "LYPF1", "LYP1", "LYP2") if k in tot]
         ok = all(tot[a] < tot[b] for a, b in zip(want, want[1:])) if len(want) == 5 else None
-        out.append(("Total cost ordering PSS < LYPF2 << LYPF1 < LYP1 << LYP2", ok,
-                    ", ".join(f"{k} {tot[k]:.4g}" for k in want)))
+        ev = ", ".join(f"{k} {tot[k]:.4g}" for k in want)
+        if co.get("cost_ideal"):
+            idl = {k: v["total"] for k, v in co["cost_ideal"].items()}
+            ev += "; true states, no noise: " + ", ".join(f"{k} {idl[k]:.4g}" for k in want if k in idl)
+        out.append(("Total cost ordering PSS < LYPF2 << LYPF1 < LYP1 << LYP2", ok, ev))
     v = results.get("vr")
     if v:
         ev = v["events"][0]

@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--states", choices=["true", "estimated"], default="estimated")
     p.add_argument("--tve", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-ideal", action="store_true",
+                   help="skip the reference runs with true states and noise-free PMUs")
 
 
 def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0):
@@ -54,9 +56,15 @@ def run(opts, progress):
     laws = opts.get("controller") or available_laws(LAWS)
     states = opts.get("states", "estimated")
     specs = cost_specs(laws, states=states, tve=float(opts.get("tve", 0.1)), seed=int(opts.get("seed", 0)))
+    ideal = not opts.get("no_ideal") and not (states == "true" and float(opts.get("tve", 0.1)) == 0.0)
+    if ideal:   # the law's own cost, without estimator or PMU noise: separates dynamics from noise amplification
+        specs += cost_specs(laws, states="true", tve=0.0)
     runs = run_many(specs, progress)
     res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {}}
-    for c, r in zip(laws, runs):
+    if ideal:
+        res["cost_ideal"] = {c: score(r) for c, r in zip(laws, runs[len(laws):])}
+        res["ordering_total_ideal"] = ordering(res["cost_ideal"])
+    for c, r in zip(laws, runs[:len(laws)]):
         res["cost"][c] = score(r)
         from lyapgrid.metrics import window_mask
         m = window_mask(r["t"], 8.0, 25.0)
@@ -81,11 +89,22 @@ def render(res) -> str:
     for c in res["laws"]:
         v = res["cost"][c]
         p = PAPER.get(c, (None,) * 3)
-        rows.append([LABEL.get(c, c), v["CE"], v["SD"], v["total"], p[0], p[1], p[2], v["SD_literal"]])
-    t = md_table(["controller", "CE", "SD (COI)", "total", "CE paper", "SD paper", "total paper", "SD literal"], rows)
+        row = [LABEL.get(c, c), v["CE"], v["SD"], v["total"], p[0], p[1], p[2], v["SD_literal"]]
+        if "cost_ideal" in res:
+            w = res["cost_ideal"][c]
+            row += [w["CE"], w["SD"], w["total"]]
+        rows.append(row)
+    head = ["controller", "CE", "SD (COI)", "total", "CE paper", "SD paper", "total paper", "SD literal"]
+    if "cost_ideal" in res:
+        head += ["CE ideal", "SD ideal", "total ideal"]
+    t = md_table(head, rows)
     order = " < ".join(res["ordering_total"])
-    return (f"states: {res['states']}, TVE {res['tve_pct']} %\n\n{t}\n\nour total-cost ordering: {order}\n"
-            f"paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2")
+    txt = (f"states: {res['states']}, TVE {res['tve_pct']} %" +
+           ("; 'ideal' columns: true states, noise-free PMUs" if "cost_ideal" in res else "") +
+           f"\n\n{t}\n\nour total-cost ordering: {order}\n")
+    if "cost_ideal" in res:
+        txt += f"ideal (true states, no noise): {' < '.join(res['ordering_total_ideal'])}\n"
+    return txt + "paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2"
 
 
 def COMMENT(res) -> str:
@@ -100,6 +119,13 @@ def COMMENT(res) -> str:
             for c in tot if c in PAPER and np.isfinite(tot[c])) + ".")
     if lost:
         out.append("No cost for " + ", ".join(lost) + ".")
+    ideal = res.get("cost_ideal")
+    if ideal:
+        amp = {c: tot[c] / ideal[c]["total"] for c in tot
+               if np.isfinite(tot[c]) and np.isfinite(ideal[c]["total"]) and ideal[c]["total"] > 0}
+        out.append("Cost with estimator and PMU noise over the ideal cost: " + ", ".join(f"{c} {v:.3g}x" for c, v in amp.items())
+                   + ". Where this is far above 1, the law amplifies measurement noise into Efd (the control effort "
+                   "is then mostly noise), which the paper's Table VIII does not show.")
     out.append("Absolute values differ from the paper's because the paper does not state its SD units or frame "
                "and its governor data; we use the COI frame (NOTES C18) and typical TGOV1 data.")
     return " ".join(out)
