@@ -50,12 +50,15 @@ def verdicts(results: dict) -> list:
     c = results.get("compat")
     if c and "laws" in c:
         laws = c["laws"]
-        moved = {k: max(abs(x) for x in v["efd_shift"]) > 1e-3 for k, v in laws.items()}
+        # "kept" = the criterion: every speed deviation below 1e-6 pu and no Efd shift above 1e-6 pu
+        moved = {k: (v.get("max_speed_dev_pu", 0.0) >= 1e-6 or max(abs(x) for x in v["efd_shift"]) > 1e-6)
+                 for k, v in laws.items()}
         ok = all(moved.get(k) for k in ("LYP1", "LYP2") if k in moved) and not any(
             moved.get(k) for k in ("LYPF1", "LYPF2") if k in moved)
         out.append(("LYP1/LYP2 move the base-case equilibrium, LYPF1/LYPF2 do not", ok,
-                    ", ".join(f"{k}: max |dEfd| {max(abs(x) for x in v['efd_shift']):.3g}, "
-                              f"f {v['final_freq_hz']:.5f} Hz" for k, v in laws.items())))
+                    ", ".join(f"{k}: max |dEfd| {max(abs(x) for x in v['efd_shift']):.3g} pu, max |dw| "
+                              f"{v.get('max_speed_dev_pu', float('nan')):.2g} pu, f {v['final_freq_hz']:.6f} Hz"
+                              for k, v in laws.items())))
     r = results.get("cct")
     if r and "54" in r.get("cct", {}):
         cc = {k: v["cct_ms"] for k, v in r["cct"]["54"].items()}
