@@ -231,9 +231,11 @@ class UKFBank:
         return S, x, dx, P
 
     # ---------------------------------------------------------------- filter
-    def update(self, step, t, V, I, efd):
+    def update(self, step, t, V, I, efd, efd_start=None):
         """One filter cycle for every member on its own frame: ``V``, ``I`` (G,) complex phasors of each
-        generator's PMU, ``efd`` (G,) each generator's measured field voltage, all at time ``t``.
+        generator's PMU, ``efd`` (G,) each generator's measured field voltage, all at time ``t``;
+        ``efd_start`` (G,) optional, each generator's field voltage at the start of the interval just
+        after the previous command took effect (see :meth:`LocalUKF.update`).
 
         Returns ``(x6, valid, Tm)``: (G, 6) estimates in SIXTH_STATES order, (G,) validity flags and
         (G,) Tm estimates.  Same semantics, per member, as :meth:`LocalUKF.update`.
@@ -266,10 +268,19 @@ class UKFBank:
             Vh = 0.5 * (Vh + self.V_last) if vk_all else np.where(self.V_known, 0.5 * (Vh + self.V_last), Vh)
         eh = efd
         ek_all = self._efd_all_known
+        e0, e0_known = self.efd_last, self.efd_known
+        if efd_start is not None:
+            es = np.asarray(efd_start, dtype=float).reshape(G)
+            ok = np.isfinite(es)
+            if ok.all():
+                e0, ek_all = es, True
+            else:
+                e0, e0_known = np.where(ok, es, e0), e0_known | ok
+                ek_all = bool(e0_known.all())
         if tun.hold_efd == "start":
-            eh = self.efd_last if ek_all else np.where(self.efd_known, self.efd_last, efd)
+            eh = e0 if ek_all else np.where(e0_known, e0, efd)
         elif tun.hold_efd == "mean":
-            eh = 0.5 * (efd + self.efd_last) if ek_all else np.where(self.efd_known, 0.5 * (efd + self.efd_last), efd)
+            eh = 0.5 * (efd + e0) if ek_all else np.where(e0_known, 0.5 * (efd + e0), efd)
         if self._t_all_known:
             dt = t - self.t_last
         else:
@@ -403,7 +414,7 @@ class UKFBank:
             self.V_known = self.V_known | finite
             self._V_all_known = bool(self.V_known.all())
         self.efd_last = efd
-        if not ek_all:
+        if not self._efd_all_known:
             self.efd_known[:] = True
             self._efd_all_known = True
         if self._t_all_known:
@@ -420,9 +431,9 @@ class UKFBank:
         x6 = self.batch.to_sixth(x, Vs)
         return x6, valid, x[:, self.i_tm].copy()
 
-    def estimates(self, step, t, V, I, efd) -> list:
+    def estimates(self, step, t, V, I, efd, efd_start=None) -> list:
         """:meth:`update`, returned as one :class:`LocalEstimate` per member (as ``LocalUKF.update``)."""
-        x6, valid, tm = self.update(step, t, V, I, efd)
+        x6, valid, tm = self.update(step, t, V, I, efd, efd_start)
         t = float(t)
         return [LocalEstimate(step, t, xi, bool(v), tmi) for xi, v, tmi in zip(x6, valid.tolist(), tm.tolist())]
 

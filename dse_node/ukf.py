@@ -139,8 +139,16 @@ class LocalUKF:
         x, P = unscented_transform(S, self.Wm, self.Wc, Q)
         return S, x, P
 
-    def update(self, meas: LocalMeasurement, efd: float = float("nan")) -> LocalEstimate:
-        """One filter cycle on the PMU frame ``meas`` with the locally measured field voltage ``efd``."""
+    def update(self, meas: LocalMeasurement, efd: float = float("nan"), efd_start: float | None = None) -> LocalEstimate:
+        """One filter cycle on the PMU frame ``meas`` with the locally measured field voltage ``efd``.
+
+        ``efd_start`` (optional): the field voltage at the start of the interval that ends now, measured
+        just after the previous excitation command took effect.  A supplementary (Vss) or direct-Efd
+        command changes Efd by a step at the frame instant, so the previous frame's ``efd`` (taken just
+        before that step) is then not the value the machine saw; with ``efd_start`` the hold uses the
+        applied field voltage at both ends of the interval.  Without it (or if it is not finite) the
+        previous frame's Efd is the start value, as before.
+        """
         m = self.model
         step, t = meas.step, float(meas.t)
         V, I = complex(meas.V), complex(meas.I)
@@ -161,11 +169,14 @@ class LocalUKF:
             elif self.tuning.hold_v == "mean":
                 Vh = 0.5 * (Vh + self.V_last)
         eh = efd
-        if self.efd_last is not None:
+        e0 = self.efd_last
+        if efd_start is not None and math.isfinite(efd_start):
+            e0 = float(efd_start)
+        if e0 is not None:
             if self.tuning.hold_efd == "start":
-                eh = self.efd_last
+                eh = e0
             elif self.tuning.hold_efd == "mean":
-                eh = 0.5 * (efd + self.efd_last)
+                eh = 0.5 * (efd + e0)
         dt = 0.0 if self.t_last is None else t - self.t_last
         S, x_pred, P_pred = self.predict(dt, Vh, eh)
         accepted = False

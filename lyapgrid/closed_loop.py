@@ -74,6 +74,13 @@ class ClosedLoop:
                 self.estimators = self.bank.filters        # per-generator read-only views (counters, x, P)
             else:
                 self.estimators = [estimator_factory(c) for c in self.ctx]
+                import inspect
+                self._pass_efd_start = [("efd_start" in inspect.signature(e.update).parameters)
+                                        for e in self.estimators]
+        # the plant state at the previous frame: with it the estimators get the field voltage actually
+        # applied at the start of each interval (after the previous command's step), see _efd_applied
+        self._prev_X = None
+        self._prev_step = None
         self.estimates_log: list = []
         self.commands_log: list = []
         self._rows = [sim.plant.row[s] for s in SIXTH_STATES]
@@ -96,15 +103,20 @@ class ClosedLoop:
             xs = X[self._rows].T.copy()
             tms = X[sim.plant.row["Tm"]].tolist()
         elif self.bank is not None:
-            bank_est = self.bank.estimates(frame.step, frame.t, frame.V, frame.I, sim.plant.efd(sim.plant.X))
+            efd_now, efd_start = self._efd_applied(frame, sim)
+            bank_est = self.bank.estimates(frame.step, frame.t, frame.V, frame.I, efd_now, efd_start)
         else:
-            efd_now = sim.plant.efd(sim.plant.X).tolist()
+            efd_now, efd_start = self._efd_applied(frame, sim)
+            efd_now = efd_now.tolist()
+            efd_start = [None] * n if efd_start is None else efd_start.tolist()
         for i, law in enumerate(self.laws):
             meas = LocalMeasurement(frame.step, frame.t, Vs[i], Is[i])
             if self.estimators is None:
                 est = LocalEstimate(frame.step, frame.t, xs[i], True, tms[i])
             elif self.bank is not None:
                 est = bank_est[i]
+            elif self._pass_efd_start[i]:
+                est = self.estimators[i].update(meas, efd=efd_now[i], efd_start=efd_start[i])
             else:
                 est = self.estimators[i].update(meas, efd=efd_now[i])
             est_row.append(est.x)
@@ -119,6 +131,22 @@ class ClosedLoop:
         if self.estimators is not None:
             self.estimates_log.append(np.array(est_row))
         return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss)
+
+    def _efd_applied(self, frame, sim):
+        """Each generator's field voltage at both ends of the interval that ends at this frame, as the
+        machine saw it: at its end (now, before the new commands) and at its start, just after the
+        previous commands took effect (the plant's Efd of the previous frame's state under the commands
+        now in force).  A Vss or direct-Efd command steps Efd at the frame instant, so the previous
+        frame's pre-command Efd is not what was applied.  None for the start on the first frame or
+        when frames were skipped."""
+        pl = sim.plant
+        X = pl.X
+        efd_now = pl.efd(X)
+        efd_start = None
+        if self._prev_X is not None and self._prev_step == frame.step - 1:
+            efd_start = pl.efd(self._prev_X)
+        self._prev_X, self._prev_step = X.copy(), frame.step
+        return efd_now, efd_start
 
     # ---------------------------------------------------------------- linearization hooks
     def controller_state(self) -> np.ndarray:

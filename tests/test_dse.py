@@ -266,8 +266,17 @@ def test_bank_reproduces_16_local_ukfs(fault54_frames, model):
         if k == 200:         # a broken covariance in both: repaired (reset to P0) identically
             ref[8].P = -np.eye(ref[8].n)
             bank.P[8] = -np.eye(bank.n)
-        r = [ref[i].update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i])) for i in range(16)]
-        b = bank.estimates(k, t, V, I, e)
+        if model == "sixth" and k > 0:
+            # the applied field voltage at the start of the interval: a command step after the last frame
+            es = e_prev + 0.5 * math.sin(0.1 * k)
+            if k == 170:
+                es[3] = float("nan")       # not available: the previous frame's Efd is used
+        else:
+            es = None
+        r = [ref[i].update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i]),
+                           efd_start=None if es is None else float(es[i])) for i in range(16)]
+        b = bank.estimates(k, t, V, I, e, es)
+        e_prev = e
         xr = np.array([q.x for q in r])
         xb = np.array([q.x for q in b])
         d = np.abs(xr - xb)
@@ -350,3 +359,35 @@ def test_closed_loop_bank_equals_per_generator_filters():
     assert np.max(np.abs(la - lb)) < 1e-9
     assert np.max(np.abs(Xa - Xb)) < 1e-9
     assert ca == cb
+
+
+def test_efd_start_is_the_hold_start():
+    """efd_start replaces the previous frame's Efd as the start of the hold; equal values give equal results."""
+    sim, loop, ctx = _ctx13()
+    a, b, c = (make_estimator_for_context(ctx) for _ in range(3))
+    held = []
+    pred = c.predict
+    c.predict = lambda dt, V, efd: held.append(efd) or pred(dt, V, efd)
+    E0 = ctx.Efd0
+    for k in range(50):
+        m = LocalMeasurement(k, 0.01 * k, ctx.V0, ctx.I0)
+        ea = a.update(m, efd=E0 + 0.01 * k)
+        eb = b.update(m, efd=E0 + 0.01 * k, efd_start=E0 + 0.01 * (k - 1) if k else None)
+        c.update(m, efd=E0 + 0.01 * k, efd_start=E0 + 0.01 * k + 1.0 if k else float("nan"))
+        assert np.array_equal(ea.x, eb.x) and np.array_equal(a.P, b.P)
+    assert held[0] == 0.5 * (E0 + E0)                       # NaN start: the previous Efd (here the initial one)
+    assert all(h == 0.5 * ((E0 + 0.01 * k) + (E0 + 0.01 * k + 1.0)) for k, h in enumerate(held) if k)
+
+
+def test_lypf2_on_estimates_keeps_synchronism():
+    """LYPF2's Vss steps move Efd by up to ~14 pu per frame on G11 (KA = 200); with only the pre-command
+    Efd samples the estimator's held Efd was off by half of each step, G11's estimate diverged and the
+    run lost synchronism at 1.52 s.  With the applied Efd at both ends of each interval it stays."""
+    from lyapgrid.closed_loop import build_run
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import load_grid
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "LYPF2", states="estimated", tve_pct=0.1, seed=0)
+    sim.run(2.5, loop, record=False)
+    assert sim.in_synchronism and sim.max_angle_sep_deg < 90
+    err = loop.estimates_log[-1][:, 1] - sim.plant.X[1]
+    assert np.max(np.abs(err)) < 2e-3
