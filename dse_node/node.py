@@ -7,7 +7,13 @@ configuration is its generator's context file (own machine data and pre-disturba
 phasors, written by the launcher; see docs/ros_graph.md).
 
 Parameters: ``generator`` (1..16), ``context_file`` (JSON, ``msgs_schema.context_record``),
-``model`` ('' = the factory's default, 'sixth'; or 'third'), passed to the factory.
+``model`` ('' = the factory's default, 'sixth'; or 'third'), passed to the factory; or
+``model:=true``: no filter, the node subscribes to its own ``/gNN/true_state`` instead of
+``/gNN/pmu`` and relays those plant states as its estimate (the ``states="true"`` runs that must
+equal the in-process loop, where controllers get the true states).
+
+Messages are taken and sent as serialized bytes (raw subscriptions, ``msgs_schema.decode_raw`` /
+``encode_values_raw``): the same checks, without building Python message objects.
 
 Lock-step protocol: a PMU frame for a step already processed is answered by re-publishing the
 cached estimate (the simulator retransmits when an answer is missing), an older one is ignored.
@@ -62,19 +68,25 @@ class DSENode:
         if self.ctx.gen != self.gen:
             raise SystemExit(f"dse node G{self.gen}: context file is for G{self.ctx.gen}")
         self.model = node.get_parameter("model").value
-        self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model)
+        self.relay = self.model == "true"
+        if self.relay:
+            self.estimator, self.no_estimator_reason = None, ""
+            self.in_topic, self.in_schema = ms.true_state_topic(self.gen), ms.TRUE_STATE
+        else:
+            self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model)
+            self.in_topic, self.in_schema = ms.pmu_topic(self.gen), ms.PMU
         self.pub = node.create_publisher(Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
-        self.sub = node.create_subscription(Float64MultiArray, ms.pmu_topic(self.gen), self._on_pmu, ms.qos_stream())
+        self.sub = node.create_subscription(Float64MultiArray, self.in_topic, self._on_pmu, ms.qos_stream(), raw=True)
         self.last_step = -1
         self.last_msg = None
         self.n_rejected = 0
         self.n_stale = 0
         self.n_processed = 0
         self.t = 0.0
-        if self.estimator is None:
+        if self.estimator is None and not self.relay:
             node.get_logger().error(f"G{self.gen}: {self.no_estimator_reason}; publishing valid=0 estimates")
-        self._event("node_started", role="dse", gen=self.gen, estimator=type(self.estimator).__name__,
+        self._event("node_started", role="dse", gen=self.gen, estimator="true-state relay" if self.relay else type(self.estimator).__name__,
                     model=self.model or 'default', no_estimator=self.no_estimator_reason,
                     imports_simulator="grid_sim_node" in sys.modules)
 
@@ -84,11 +96,11 @@ class DSENode:
 
     def _on_pmu(self, msg):
         try:
-            d = ms.decode(ms.PMU, msg)
+            d = ms.decode(self.in_schema, msg)
         except ms.SchemaError as e:
             self.n_rejected += 1
-            self.node.get_logger().warning(f"rejected frame on {ms.pmu_topic(self.gen)}: {e}")
-            self._event("rejected", topic=ms.pmu_topic(self.gen), reason=str(e), count=self.n_rejected)
+            self.node.get_logger().warning(f"rejected frame on {self.in_topic}: {e}")
+            self._event("rejected", topic=self.in_topic, reason=str(e), count=self.n_rejected)
             return
         k = d["step"]
         if k <= self.last_step:
@@ -98,19 +110,21 @@ class DSENode:
                 self.n_stale += 1
             return
         self.t = d["t"]
-        meas = ms.measurement(d)
-        if self.estimator is not None:
+        if self.relay:
+            vals = {f: d[f] for f in ms.ESTIMATE.field_names()}
+        elif self.estimator is not None:
+            meas = ms.measurement(d)
             est = self.estimator.update(meas, efd=d["efd"])
             vals = ms.estimate_values(est)
             vals["step"], vals["t"] = k, d["t"]
         else:
             vals = {"step": k, "t": d["t"], "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0, "Tm": 0.0}
         try:
-            out = ms.encode(ms.ESTIMATE, vals)
+            out = ms.encode_values_raw(ms.ESTIMATE, vals)
         except ms.SchemaError as e:      # a diverged estimate (NaN): say so, never publish NaN
             self._event("estimate_invalid", gen=self.gen, reason=str(e))
             vals.update(x=[0.0] * len(ms.SIXTH_STATES), valid=0.0, has_Tm=0.0, Tm=0.0)
-            out = ms.encode(ms.ESTIMATE, vals)
+            out = ms.encode_values_raw(ms.ESTIMATE, vals)
         self.last_step, self.last_msg = k, out
         self.n_processed += 1
         self.pub.publish(out)

@@ -40,7 +40,7 @@ import numpy as np
 
 import msgs_schema as ms
 
-DEFAULTS = dict(mode="lockstep", command_timeout_s=1.0, retransmit_s=0.25, deadline_frac=0.6,
+DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.6,
                 expected_pmu_subscribers=2, start_timeout_s=120.0, stop_on_loss_of_sync=True,
                 output_dir=".", tve_pct=0.1, seed=0, exchange_dt=0.01, duration=1.0,
                 plant={"dt": 0.005, "efd_limits": False, "governors": True})
@@ -81,14 +81,20 @@ class SimNode:
         self.Clock = Clock
         q = ms.qos_stream()
         self.pmu_pub = [node.create_publisher(Float64MultiArray, ms.pmu_topic(g), q) for g in range(1, self.n + 1)]
+        # states="true": each generator's true states on its own /gNN/true_state (its DSE node relays them)
+        self.true_states = self.cfg.get("states", "estimated") == "true"
+        self.true_pub = ([node.create_publisher(Float64MultiArray, ms.true_state_topic(g), q)
+                          for g in range(1, self.n + 1)] if self.true_states else [])
+        self._true_rows = [pl.row[s] for s in ms.SIXTH_STATES]
         self.bus_pub = node.create_publisher(Float64MultiArray, ms.BUS_PHASORS_TOPIC, q)
         self.state_pub = node.create_publisher(Float64MultiArray, ms.PLANT_STATE_TOPIC, q)
         self.applied_pub = node.create_publisher(Float64MultiArray, ms.APPLIED_TOPIC, q)
         self.stats_pub = node.create_publisher(Float64MultiArray, ms.STEP_STATS_TOPIC, q)
         self.clock_pub = node.create_publisher(Clock, ms.CLOCK_TOPIC, ms.qos_stream(10))
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        # raw subscriptions: the CDR bytes are decoded by msgs_schema (fast path, same checks)
         self.subs = [node.create_subscription(Float64MultiArray, ms.excitation_topic(g),
-                                              lambda m, i=g - 1: self._on_cmd(i, m), q)
+                                              lambda m, i=g - 1: self._on_cmd(i, m), q, raw=True)
                      for g in range(1, self.n + 1)]
         self.ctl_sub = node.create_subscription(String, ms.RUN_CONTROL_TOPIC, self._on_control, ms.qos_latched())
         self.started = False
@@ -147,16 +153,36 @@ class SimNode:
         self.events.publish(ms.encode_json(kind, max(self.k_cur, 0), self.sim.t, node="/grid/sim", **kw))
 
     # ------------------------------------------------------------------ helpers
+    def _frame_rows(self, fr, efd):
+        """PMU (and true-state) rows of every generator for frame ``fr`` (schema field order)."""
+        n, k, t = self.n, fr.step, fr.t
+        P = np.empty((n, ms.PMU.size))
+        P[:, 0], P[:, 1] = k, t
+        P[:, 2], P[:, 3], P[:, 4], P[:, 5], P[:, 6] = fr.V.real, fr.V.imag, fr.I.real, fr.I.imag, efd
+        T = None
+        if self.true_states:
+            X = self.sim.plant.X
+            T = np.empty((n, ms.TRUE_STATE.size))
+            T[:, 0], T[:, 1] = k, t
+            T[:, 2:2 + len(self._true_rows)] = X[self._true_rows].T
+            T[:, -3], T[:, -2], T[:, -1] = 1.0, 1.0, X[self.sim.plant.row["Tm"]]
+        return P, T
+
     def _publish_frame(self, fr):
         sim = self.sim
         pl = sim.plant
         k, t = fr.step, fr.t
         efd = pl.efd(pl.X)
-        for i, pub in enumerate(self.pmu_pub):
-            pub.publish(ms.encode(ms.PMU, ms.pmu_values(k, t, complex(fr.V[i]), complex(fr.I[i]), float(efd[i]))))
+        P, T = self._frame_rows(fr, efd)
+        self._pmu_raw = ms.encode_rows_raw(ms.PMU, P)
+        self._true_raw = ms.encode_rows_raw(ms.TRUE_STATE, T) if T is not None else []
+        for pub, raw in zip(self.true_pub, self._true_raw):
+            pub.publish(raw)
+        for pub, raw in zip(self.pmu_pub, self._pmu_raw):
+            pub.publish(raw)
         Vb = pl.bus_voltages()
-        self.bus_pub.publish(ms.encode(ms.BUS_PHASORS, {"step": k, "t": t, "V_re": Vb.real, "V_im": Vb.imag}))
-        self.state_pub.publish(ms.encode(ms.PLANT_STATE, {"step": k, "t": t, "X": pl.X.reshape(-1)}))
+        self.bus_pub.publish(ms.encode_values_raw(ms.BUS_PHASORS, {"step": k, "t": t, "V_re": Vb.real, "V_im": Vb.imag}))
+        self.state_pub.publish(ms.encode_values_raw(ms.PLANT_STATE, {"step": k, "t": t, "X": pl.X.reshape(-1)}))
         c = self.Clock()
         c.clock.sec = int(math.floor(t))
         c.clock.nanosec = int(round((t - math.floor(t)) * 1e9)) % 1_000_000_000
@@ -166,8 +192,9 @@ class SimNode:
 
     def _republish(self, fr, gens):
         for i in gens:
-            self.pmu_pub[i].publish(ms.encode(ms.PMU, ms.pmu_values(fr.step, fr.t, complex(fr.V[i]),
-                                                                    complex(fr.I[i]), float(self._efd[i]))))
+            if self.true_states:
+                self.true_pub[i].publish(self._true_raw[i])
+            self.pmu_pub[i].publish(self._pmu_raw[i])
         self.n_retransmit += len(gens)
 
     def _have(self, i, k):
@@ -219,7 +246,9 @@ class SimNode:
         need = int(self.cfg["expected_pmu_subscribers"])
         while time.monotonic() < deadline and not self.stop_requested:
             executor.spin_once(timeout_sec=0.05)
-            if self.started and all(p.get_subscription_count() >= need for p in self.pmu_pub):
+            if (self.started and all(p.get_subscription_count() >= need for p in self.pmu_pub)
+                    and all(p.get_subscription_count() >= 2 for p in self.true_pub)
+                    and all(s.get_publisher_count() >= 1 for s in self.subs)):
                 return True
         return False
 
@@ -259,7 +288,12 @@ class SimNode:
                     executor.spin_once(timeout_sec=max(0.0, min(0.005, tick - time.perf_counter())))
             self.k_cur = k
             ts = time.perf_counter()
-            self._publish_frame(fr)
+            try:
+                self._publish_frame(fr)
+            except ms.SchemaError as e:        # the plant diverged (NaN/inf): end the run, say why
+                log.error(f"step {k}: cannot publish the frame ({e}); stopping")
+                self.event("plant_diverged", reason=str(e))
+                break
             last_tx = ts
             waiting = [i for i in range(self.n) if not self.fallback[i]]
             if realtime:
@@ -284,7 +318,9 @@ class SimNode:
                         break
                     executor.spin_once(timeout_sec=0.02)
                     now = time.perf_counter()
-                    if now - ts > timeout:
+                    # step 0 gets a longer grace: links between other nodes (dse -> controller) may
+                    # still be matching when the simulator starts
+                    if now - ts > (timeout if k > 0 else max(timeout, float(cfg["first_step_timeout_s"]))):
                         still = [i for i in waiting if not self._have(i, k)]
                         for i in still:
                             self.n_missing += 1
@@ -300,10 +336,10 @@ class SimNode:
             self.roundtrip.append(rt)
             cmd, law = self._commands(k)
             sim.apply(cmd)
-            self.applied_pub.publish(ms.encode(ms.APPLIED, {
+            self.applied_pub.publish(ms.encode_values_raw(ms.APPLIED, {
                 "step": k, "t": fr.t, "vss": cmd.vss, "efd_direct": cmd.efd_direct, "efd_cmd": cmd.efd_cmd,
                 "pss_on": cmd.pss_on, "fallback": self.fallback, "efd": self._efd, "cmd_law": law}))
-            self.stats_pub.publish(ms.encode(ms.STEP_STATS, {
+            self.stats_pub.publish(ms.encode_values_raw(ms.STEP_STATS, {
                 "step": k, "t": fr.t, "wall": time.perf_counter() - t0, "roundtrip": rt, "n_late": self.n_late,
                 "n_missing": self.n_missing, "n_fallback": int(self.fallback.sum()), "n_rejected": self.n_rejected,
                 "n_retransmit": self.n_retransmit}))
@@ -327,10 +363,11 @@ class SimNode:
         sim = self.sim
         out = Path(self.cfg["output_dir"])
         out.mkdir(parents=True, exist_ok=True)
-        a = sim.trajectory.arrays()
-        a["fallback"] = fallback_log
-        a["roundtrip_s"] = np.array(self.roundtrip)
-        np.savez_compressed(out / "sim_trajectory.npz", **a)
+        if sim.trajectory.t:                  # nothing simulated (interrupted before step 0): no dump
+            a = sim.trajectory.arrays()
+            a["fallback"] = fallback_log
+            a["roundtrip_s"] = np.array(self.roundtrip)
+            np.savez_compressed(out / "sim_trajectory.npz", **a)
         rt = np.array(self.roundtrip) if self.roundtrip else np.zeros(1)
         summary = {
             "steps": len(self.roundtrip), "simulated_s": float(sim.t), "wall_s": wall,

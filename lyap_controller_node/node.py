@@ -22,6 +22,14 @@ import sys
 import msgs_schema as ms
 
 
+def load_context(path: str):
+    """This generator's LocalContext from its context file (msgs_schema.context_record)."""
+    import json
+    from .base import LocalContext
+    with open(path) as f:
+        return LocalContext(**ms.context_kwargs(json.load(f)))
+
+
 class ControllerNode:
     def __init__(self, generator: int | None = None, context_file: str | None = None,
                  controller_type: str | None = None, context=None):
@@ -30,7 +38,6 @@ class ControllerNode:
         from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
 
-        from dse_node.node import load_context
         from .registry import controller_names, make_law
         self._SetParametersResult = SetParametersResult
         self._make_law = make_law
@@ -53,10 +60,11 @@ class ControllerNode:
         self.pub = node.create_publisher(Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
         self.type_pub = node.create_publisher(String, ms.controller_type_topic(self.gen), ms.qos_latched())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        # raw subscriptions: serialized bytes decoded by msgs_schema (same checks, no message objects)
         self.sub_pmu = node.create_subscription(Float64MultiArray, ms.pmu_topic(self.gen), self._on_pmu,
-                                                ms.qos_stream())
+                                                ms.qos_stream(), raw=True)
         self.sub_est = node.create_subscription(Float64MultiArray, ms.estimate_topic(self.gen), self._on_est,
-                                                ms.qos_stream())
+                                                ms.qos_stream(), raw=True)
         self.meas, self.est = {}, {}
         self.last_step = -1
         self.last_msg = None
@@ -141,12 +149,12 @@ class ControllerNode:
             self.t = meas.t
             cmd = self.law.step(meas, est)
             try:
-                out = ms.encode(ms.EXCITATION, ms.command_values(cmd, meas.t))
+                out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
             except ms.SchemaError as e:      # the law produced NaN/inf: AVR for this step, say so
                 self._event("command_invalid", gen=self.gen, controller=self.law_name, reason=str(e))
                 from machine_models.signals import LocalCommand
                 cmd = LocalCommand(step=k, mode="vss", value=0.0, law=self.law_name, fallback=True)
-                out = ms.encode(ms.EXCITATION, ms.command_values(cmd, meas.t))
+                out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
             self.last_step, self.last_msg = k, out
             for s in [s for s in self.meas if s < k]:
                 del self.meas[s]

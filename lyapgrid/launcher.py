@@ -80,7 +80,23 @@ def _spin_until_shutdown(executor, rclpy, context):
 
 def host_main(roles_or_spec, argv=None, run_dir: str | None = None):
     """Run nodes in this process.  ``roles_or_spec``: a spec list from parse_spec, or ['dse'] etc.
-    for a standalone node configured by ``--ros-args``."""
+    for a standalone node configured by ``--ros-args``.  With ``LYAPGRID_PROFILE=DIR`` in the
+    environment the process runs under cProfile and dumps ``DIR/<pid>.prof`` (profiling aid)."""
+    prof_dir = os.environ.get("LYAPGRID_PROFILE")
+    if prof_dir:
+        import cProfile
+        pr = cProfile.Profile()
+        pr.enable()
+        try:
+            return _host_main(roles_or_spec, argv, run_dir)
+        finally:
+            pr.disable()
+            Path(prof_dir).mkdir(parents=True, exist_ok=True)
+            pr.dump_stats(str(Path(prof_dir) / f"{os.getpid()}.prof"))
+    return _host_main(roles_or_spec, argv, run_dir)
+
+
+def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
@@ -102,7 +118,8 @@ def host_main(roles_or_spec, argv=None, run_dir: str | None = None):
                     nodes.append(sim_node)
                 elif role == "dse":
                     from dse_node.node import DSENode
-                    nodes.append(DSENode(g, ctxf, cfg.get("model") if rd else None))
+                    model = ("true" if cfg.get("states") == "true" else cfg.get("model")) if rd else None
+                    nodes.append(DSENode(g, ctxf, model))
                 elif role == "ctrl":
                     from lyap_controller_node.node import ControllerNode
                     nodes.append(ControllerNode(g, ctxf, cfg["controllers"][g - 1] if rd else None))
@@ -190,10 +207,12 @@ def _shm_entries():
         return set()
 
 
-def _shm_in_use():
+def _shm_in_use(exclude=()):
+    """Names of /dev/shm files some live process maps or holds open (``exclude``: pids to ignore)."""
     used = set()
+    skip = {str(p) for p in exclude}
     for pid in os.listdir("/proc"):
-        if not pid.isdigit():
+        if not pid.isdigit() or pid in skip:
             continue
         try:
             with open(f"/proc/{pid}/maps") as f:
@@ -213,11 +232,15 @@ def _shm_in_use():
 
 
 def clean_shm(before: set) -> list:
-    """Remove Fast DDS shm files created since ``before`` that no live process uses."""
+    """Remove Fast DDS shm files created since ``before`` that no other live process uses.
+
+    The launcher's own mappings do not count: once its ROS context is shut down it keeps the
+    segments of crashed or killed children mapped (Fast DDS caches them), which would otherwise
+    leave their files behind."""
     new = _shm_entries() - before
     if not new:
         return []
-    used = _shm_in_use()
+    used = _shm_in_use(exclude=(os.getpid(),))
     removed = []
     for name in sorted(new):
         base = name[:-3] if name.endswith("_el") or name.endswith("_sl") else name
@@ -242,6 +265,7 @@ class LaunchOptions:
     exchange_dt: float = 0.01
     plant: dict = field(default_factory=lambda: {"dt": 0.005, "efd_limits": False, "governors": True})
     mode: str = "lockstep"
+    states: str = "estimated"        # estimated (UKF in each DSE node) or true (DSE nodes relay true states)
     layout: str = "per-node"
     separate: tuple = ()             # node ids ('ctrl:7') to run in a process of their own
     storage: str = "sqlite3"
@@ -402,14 +426,19 @@ class Launch:
         (self.run_dir / "config").mkdir(parents=True, exist_ok=True)
         (self.run_dir / "logs").mkdir(exist_ok=True)
         timeout = o.command_timeout_s if o.command_timeout_s is not None else (1.0 if o.mode == "lockstep" else 0.2)
+        if o.states not in ("true", "estimated"):
+            raise LaunchError(f"unknown states {o.states!r}; choose true or estimated")
         self.cfg = dict(scenario=o.scenario.to_dict(), duration=o.duration, exchange_dt=o.exchange_dt,
                         tve_pct=o.tve_pct, seed=o.seed, plant=o.plant, mode=o.mode, command_timeout_s=timeout,
-                        retransmit_s=o.retransmit_s, expected_pmu_subscribers=3, output_dir=str(self.run_dir),
+                        retransmit_s=o.retransmit_s, states=o.states,
+                        expected_pmu_subscribers=2 if o.states == "true" else 3, output_dir=str(self.run_dir),
                         controllers=list(o.controllers), model=o.model,
                         stop_on_loss_of_sync=o.stop_on_loss_of_sync)
         (self.run_dir / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
         sim = build_simulation({**self.cfg})
         self.bus_numbers = [int(b) for b in sim.grid.bus_numbers]
+        self.gen_bus = [int(b) for b in sim.grid.gen_bus]
+        self.H = [float(h) for h in sim.plant.p.H]
         for ctx in local_contexts(sim):
             make_law(o.controllers[ctx.gen - 1], ctx)       # unknown names fail here, before any process
             (self.run_dir / "config" / f"g{ctx.gen:02d}.json").write_text(json.dumps(ms.context_record(ctx)))
@@ -432,11 +461,13 @@ class Launch:
         return {"kind": "run_metadata", "v": ms.JSON_VERSION, "step": 0, "t": 0.0,
                 "scenario": o.scenario.to_dict(), "controllers": list(o.controllers), "seed": o.seed,
                 "tve_pct": o.tve_pct, "exchange_dt": o.exchange_dt, "duration": o.duration, "plant": o.plant,
-                "mode": o.mode, "layout": o.layout, "separate": list(o.separate), "transport": o.transport,
+                "mode": o.mode, "states": o.states, "dse_model": "true-state relay" if o.states == "true" else (o.model or "sixth"),
+                "layout": o.layout, "separate": list(o.separate), "transport": o.transport,
                 "command_timeout_s": self.cfg["command_timeout_s"], "code_version": _git_describe(),
                 "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
                 "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
-                "bus_numbers": self.bus_numbers, "plant_state_rows": list(ms.PLANT_STATE_ROWS),
+                "bus_numbers": self.bus_numbers, "gen_bus": self.gen_bus, "H_system_base": self.H,
+                "n_steps": int(round(o.duration / o.exchange_dt)), "plant_state_rows": list(ms.PLANT_STATE_ROWS),
                 "law_codes": list(ms.LAW_CODES), "modes": list(ms.MODES), "domain_id": self.domain.id,
                 "started_unix": time.time()}
 
@@ -463,9 +494,12 @@ class Launch:
         if not self.expected_nodes() <= have:
             miss = sorted(self.expected_nodes() - have)
             return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
+        true = self.o.states == "true"
         for g in range(1, ms.N_GEN + 1):
-            for topic, npub, nsub in ((ms.pmu_topic(g), 1, 3), (ms.estimate_topic(g), 1, 2),
-                                      (ms.excitation_topic(g), 1, 2)):
+            need = [(ms.pmu_topic(g), 1, 2 if true else 3), (ms.estimate_topic(g), 1, 2), (ms.excitation_topic(g), 1, 2)]
+            if true:
+                need.append((ms.true_state_topic(g), 1, 2))
+            for topic, npub, nsub in need:
                 if nd.count_publishers(topic) < npub or nd.count_subscribers(topic) < nsub:
                     return False, f"{topic} not connected"
         return True, "connected"
@@ -703,7 +737,7 @@ def options_from_args(args) -> LaunchOptions:
         scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
         record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
         plant={"dt": pc.dt, "efd_limits": bool(pc.exciter.limits), "governors": bool(pc.governors)},
-        mode=args.mode, layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
+        mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model=args.dse_model or "",
         overwrite=args.overwrite, quiet=getattr(args, "json", False))

@@ -65,6 +65,12 @@ def controller_type_topic(gen):
     return f"{gen_ns(gen)}/controller_type"
 
 
+def true_state_topic(gen):
+    """True plant states of one generator (published only in ``states="true"`` runs; its DSE node
+    relays them as the estimate, so controllers see exactly what the in-process loop gives them)."""
+    return f"{gen_ns(gen)}/true_state"
+
+
 BUS_PHASORS_TOPIC = "/grid/bus_phasors"
 PLANT_STATE_TOPIC = "/grid/plant_state"
 APPLIED_TOPIC = "/grid/applied_excitation"
@@ -89,10 +95,14 @@ def controller_node_name(gen):
 
 def generator_topics(gen) -> dict:
     return {"pmu": pmu_topic(gen), "state_estimate": estimate_topic(gen),
-            "excitation": excitation_topic(gen), "controller_type": controller_type_topic(gen)}
+            "excitation": excitation_topic(gen), "controller_type": controller_type_topic(gen),
+            "true_state": true_state_topic(gen)}
 
 
 # ---------------------------------------------------------------------------- array schemas
+_SLICES: dict = {}
+
+
 @dataclass(frozen=True)
 class ArraySchema:
     kind: str
@@ -109,11 +119,14 @@ class ArraySchema:
 
     @property
     def slices(self) -> dict:
-        out, k = {}, 0
-        for name, n in self.fields:
-            out[name] = slice(k, k + n)
-            k += n
-        return out
+        c = _SLICES.get(self)
+        if c is None:
+            c, k = {}, 0
+            for name, n in self.fields:
+                c[name] = slice(k, k + n)
+                k += n
+            _SLICES[self] = c
+        return c
 
     def field_names(self):
         return tuple(n for n, _ in self.fields)
@@ -125,6 +138,7 @@ def _hdr(*rest):
 
 PMU = ArraySchema("pmu", 1, _hdr(("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1), ("efd", 1)))
 ESTIMATE = ArraySchema("state_estimate", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
+TRUE_STATE = ArraySchema("true_state", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
 EXCITATION = ArraySchema("excitation", 1, _hdr(("mode", 1), ("value", 1), ("law", 1), ("fallback", 1)))
 BUS_PHASORS = ArraySchema("bus_phasors", 1, _hdr(("V_re", N_BUS), ("V_im", N_BUS)))
 PLANT_STATE = ArraySchema("plant_state", 1, _hdr(("X", len(PLANT_STATE_ROWS) * N_GEN)))
@@ -134,7 +148,7 @@ APPLIED = ArraySchema("applied_excitation", 1, _hdr(("vss", N_GEN), ("efd_direct
 STEP_STATS = ArraySchema("step_stats", 1, _hdr(("wall", 1), ("roundtrip", 1), ("n_late", 1), ("n_missing", 1),
                                                ("n_fallback", 1), ("n_rejected", 1), ("n_retransmit", 1)))
 
-SCHEMAS = {s.kind: s for s in (PMU, ESTIMATE, EXCITATION, BUS_PHASORS, PLANT_STATE, APPLIED, STEP_STATS)}
+SCHEMAS = {s.kind: s for s in (PMU, ESTIMATE, TRUE_STATE, EXCITATION, BUS_PHASORS, PLANT_STATE, APPLIED, STEP_STATS)}
 LAYOUT_VERSIONS = {k: s.version for k, s in SCHEMAS.items()}
 JSON_VERSION = 1
 
@@ -142,7 +156,7 @@ JSON_VERSION = 1
 def schema_for_topic(topic: str) -> ArraySchema | None:
     """The array schema a Float64MultiArray topic carries (None: not an array topic of ours)."""
     tail = topic.rsplit("/", 1)[-1]
-    if topic.startswith("/g") and tail in ("pmu", "state_estimate", "excitation"):
+    if topic.startswith("/g") and tail in ("pmu", "state_estimate", "excitation", "true_state"):
         return SCHEMAS[tail]
     return {BUS_PHASORS_TOPIC: BUS_PHASORS, PLANT_STATE_TOPIC: PLANT_STATE, APPLIED_TOPIC: APPLIED,
             STEP_STATS_TOPIC: STEP_STATS}.get(topic)
@@ -161,6 +175,7 @@ def all_topics(n_gen: int = N_GEN) -> dict:
         out[estimate_topic(g)] = ARRAY_TYPE
         out[excitation_topic(g)] = ARRAY_TYPE
         out[controller_type_topic(g)] = STRING_TYPE
+        out[true_state_topic(g)] = ARRAY_TYPE
     for t in (BUS_PHASORS_TOPIC, PLANT_STATE_TOPIC, APPLIED_TOPIC, STEP_STATS_TOPIC):
         out[t] = ARRAY_TYPE
     out[EVENTS_TOPIC] = STRING_TYPE
@@ -209,7 +224,7 @@ def encode(schema: ArraySchema, values: dict):
 
 
 def _check_values(schema: ArraySchema, arr: np.ndarray):
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = [n for n, sl in schema.slices.items() if not np.all(np.isfinite(arr[sl]))]
         raise SchemaError(f"{schema.kind}: non-finite value in field(s) {', '.join(bad)}")
     step = arr[0]
@@ -232,36 +247,150 @@ def parse_label(label: str):
     return kind, int(ver), tuple(names.split(","))
 
 
-def unpack(schema: ArraySchema, msg) -> np.ndarray:
-    """Validated flat array of a Float64MultiArray-like message (rclpy or rosbags object)."""
-    dims = list(msg.layout.dim)
+def _validate(schema: ArraySchema, dims, data_offset, arr) -> np.ndarray:
+    """Shared checks of a received array: ``dims`` [(label, size)], ``data_offset``, flat ``arr``."""
     if len(dims) != 1:
         raise SchemaError(f"{schema.kind}: layout must have exactly 1 labelled dim, got {len(dims)}")
-    kind, ver, names = parse_label(dims[0].label)
-    if kind != schema.kind:
-        raise SchemaError(f"expected a '{schema.kind}' message, got layout '{kind}'")
-    if ver != schema.version:
-        raise SchemaError(f"{schema.kind}: layout version {ver} is unknown; this code reads version {schema.version}")
-    if dims[0].label != schema.label:
+    label, size = dims[0]
+    if label != schema.label:
+        kind, ver, names = parse_label(label)
+        if kind != schema.kind:
+            raise SchemaError(f"expected a '{schema.kind}' message, got layout '{kind}'")
+        if ver != schema.version:
+            raise SchemaError(f"{schema.kind}: layout version {ver} is unknown; this code reads version {schema.version}")
         raise SchemaError(f"{schema.kind} v{ver}: field list {','.join(names)[:80]!r} differs from the schema's")
-    if int(msg.layout.data_offset) != 0:
-        raise SchemaError(f"{schema.kind}: data_offset must be 0, got {msg.layout.data_offset}")
-    arr = np.asarray(msg.data, dtype=float).reshape(-1)
-    if arr.size != schema.size or int(dims[0].size) != schema.size:
-        raise SchemaError(f"{schema.kind}: {arr.size} values (dim size {dims[0].size}), layout v{ver} wants {schema.size}")
+    if int(data_offset) != 0:
+        raise SchemaError(f"{schema.kind}: data_offset must be 0, got {data_offset}")
+    if arr.size != schema.size or int(size) != schema.size:
+        raise SchemaError(f"{schema.kind}: {arr.size} values (dim size {size}), layout v{schema.version} "
+                          f"wants {schema.size}")
     _check_values(schema, arr)
     return arr
 
 
-def decode(schema: ArraySchema, msg) -> dict:
-    """Dict field -> float (length-1 fields; step as int) or numpy array."""
-    arr = unpack(schema, msg)
+def unpack(schema: ArraySchema, msg) -> np.ndarray:
+    """Validated flat array of a Float64MultiArray-like message (rclpy or rosbags object)."""
+    dims = [(d.label, d.size) for d in msg.layout.dim]
+    arr = np.asarray(msg.data, dtype=float).reshape(-1)
+    return _validate(schema, dims, msg.layout.data_offset, arr)
+
+
+# ---------------------------------------------------------------------------- raw CDR (fast path)
+# The nodes publish and subscribe serialized bytes: a Float64MultiArray in CDR is a constant
+# prefix per schema (encapsulation header, the one labelled dim, data_offset, sequence length)
+# followed by the float64 values.  Encoding is prefix + bytes; decoding parses the layout with
+# struct (so a message from any ROS publisher, padding bytes and all, is read correctly) and
+# applies the same checks as :func:`unpack`.  The bytes are identical to what rclpy's and
+# rosbags' serializers produce for the same message (tests/test_ros_graph.py checks this).
+import struct as _struct  # noqa: E402
+
+_PREFIX: dict = {}
+
+
+def _prefix(schema: ArraySchema) -> bytes:
+    p = _PREFIX.get(schema)
+    if p is None:
+        lab = schema.label.encode() + b"\0"
+        b = bytearray(b"\x00\x01\x00\x00")                       # CDR little endian
+        b += _struct.pack("<II", 1, len(lab)) + lab
+        b += b"\0" * (-(len(b) - 4) % 4)
+        b += _struct.pack("<IIII", schema.size, schema.size, 0, schema.size)
+        b += b"\0" * (-(len(b) - 4) % 8)
+        p = _PREFIX[schema] = bytes(b)
+    return p
+
+
+def encode_raw(schema: ArraySchema, arr) -> bytes:
+    """Serialized Float64MultiArray of a flat array already in schema order (validated)."""
+    a = np.ascontiguousarray(arr, dtype="<f8").reshape(-1)
+    if a.size != schema.size:
+        raise SchemaError(f"{schema.kind}: {a.size} values, layout wants {schema.size}")
+    _check_values(schema, a)
+    return _prefix(schema) + a.tobytes()
+
+
+def encode_rows_raw(schema: ArraySchema, A) -> list:
+    """One serialized message per row of ``A`` (rows in schema order), validated at once."""
+    A = np.ascontiguousarray(A, dtype="<f8")
+    if A.ndim != 2 or A.shape[1] != schema.size:
+        raise SchemaError(f"{schema.kind}: rows of {A.shape[-1]} values, layout wants {schema.size}")
+    for row in A:
+        _check_values(schema, row)
+    p = _prefix(schema)
+    return [p + row.tobytes() for row in A]
+
+
+def encode_values_raw(schema: ArraySchema, values: dict) -> bytes:
+    """:func:`encode` as serialized bytes (a publisher's ``publish`` takes them as they are)."""
+    return _prefix(schema) + pack(schema, values).astype("<f8").tobytes()
+
+
+def parse_cdr_array(raw: bytes):
+    """(dims [(label, size)], data_offset, float64 array) of a serialized Float64MultiArray."""
+    try:
+        if len(raw) < 16 or raw[0] != 0 or raw[1] not in (0, 1):
+            raise SchemaError(f"not a CDR message (header {bytes(raw[:4]).hex()})")
+        e = "<" if raw[1] == 1 else ">"
+        u32 = _struct.Struct(e + "I").unpack_from
+        pos = 4
+        (nd,) = u32(raw, pos)
+        pos += 4
+        if nd > 16:
+            raise SchemaError(f"layout claims {nd} dims")
+        dims = []
+        for _ in range(nd):
+            (n,) = u32(raw, pos)
+            pos += 4
+            if n > 4096 or pos + n > len(raw):
+                raise SchemaError("layout label runs past the message")
+            label = bytes(raw[pos:pos + n]).rstrip(b"\0").decode("utf-8", "replace")
+            pos += n
+            pos += -(pos - 4) % 4
+            size, _stride = _struct.unpack_from(e + "II", raw, pos)
+            pos += 8
+            dims.append((label, size))
+        off, count = _struct.unpack_from(e + "II", raw, pos)
+        pos += 8
+        if count:
+            pos += -(pos - 4) % 8
+        if pos + 8 * count > len(raw):
+            raise SchemaError(f"data sequence of {count} values runs past the message")
+        arr = np.frombuffer(raw, dtype=e + "f8", count=count, offset=pos).astype(float)
+    except _struct.error as err:
+        raise SchemaError(f"truncated CDR message ({err})") from None
+    return dims, off, arr
+
+
+def unpack_raw(schema: ArraySchema, raw: bytes) -> np.ndarray:
+    """Validated flat array of a serialized message (what a ``raw=True`` subscription gets)."""
+    p = _prefix(schema)
+    if len(raw) == len(p) + 8 * schema.size and raw[:len(p)] == p:     # our own encoding: one compare
+        arr = np.frombuffer(raw, dtype="<f8", offset=len(p)).astype(float)
+        _check_values(schema, arr)
+        return arr
+    dims, off, arr = parse_cdr_array(raw)
+    return _validate(schema, dims, off, arr)
+
+
+def as_dict(schema: ArraySchema, arr: np.ndarray) -> dict:
     out = {}
     for name, sl in schema.slices.items():
         v = arr[sl]
         out[name] = float(v[0]) if v.size == 1 and name not in ("x", "X") else v.copy()
     out["step"] = int(out["step"])
     return out
+
+
+def decode_raw(schema: ArraySchema, raw: bytes) -> dict:
+    return as_dict(schema, unpack_raw(schema, raw))
+
+
+def decode(schema: ArraySchema, msg) -> dict:
+    """Dict field -> float (length-1 fields; step as int) or numpy array.  ``msg`` may also be
+    the serialized bytes of a raw subscription."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        return decode_raw(schema, bytes(msg))
+    return as_dict(schema, unpack(schema, msg))
 
 
 # ---------------------------------------------------------------------------- JSON strings
@@ -353,11 +482,15 @@ def qos_latched(depth: int = 10):
 
 
 def qos_events():
-    return qos_stream(depth=1000)
+    """/grid/events: reliable, transient-local, keep-last 1000 (a node's start-up events reach the
+    recorder even when they are published before the recorder's subscription is matched)."""
+    return qos_latched(depth=1000)
 
 
 def qos_recorder(topic: str):
     """What the recorder subscribes with (compatible with every publisher of the graph)."""
+    if topic == EVENTS_TOPIC:
+        return qos_events()
     return qos_latched(depth=100) if topic in LATCHED_TOPICS else qos_stream(depth=1000)
 
 
