@@ -13,10 +13,11 @@ and Efd = (v - C1)/C2 = Eq + T'd0 [(Vt v + Vd x'q dIq/dt)/Vq - x'd dId/dt] makes
     v = -k1 dPe - k2 dw - k3 dVt,   k = [17, -18, 65]   (i.e. -17 dPe + 18 dw - 65 dVt).
 
 Signals: Vq + jVd and Iq + jId are the PMU phasors rotated by the estimated rotor angle;
-dId/dt, dIq/dt come from the approximate derivative filter (filters.py, N = 100 rad/s);
-dw = OMEGA_S * omega_hat in rad/s ([choice], ``omega_unit``); dPe on the machine's own MVA base
-([choice], ``pe_base``); Eq by [choice R] ``|V + j xq I|`` (default, reproduces the paper's
-equilibrium shift) or [choice P] ``E'q_hat - (xd - x'd) Id`` (``eq_choice='P'``).
+dId/dt, dIq/dt come from the approximate derivative filter (filters.py, N = LYP1_DERIV_N =
+20 rad/s for LYP1); dw = OMEGA_S * omega_hat in rad/s ([choice], ``omega_unit``); dPe in pu of the
+unit's rating max(Pm0/0.9, mva/100) ([choice], ``pe_base='rating'``; 'machine' and 'system' are
+variants); Eq by [choice R] ``|V + j xq I|`` (default, reproduces the paper's equilibrium shift)
+or [choice P] ``E'q_hat - (xd - x'd) Id`` (``eq_choice='P'``).
 """
 from __future__ import annotations
 
