@@ -415,3 +415,25 @@ def test_every_law_stabilizes_the_open_loop_inter_area_modes(modal_json):
         assert min(em) > 30.0, (c, min(em))
     assert modal_json["LYPF2"]["frozen_laws"] == list(range(1, 17))   # gamma frozen at its LQR value
     assert modal_json["LYP1"]["stationarity"]["settle_s"] >= 40
+
+
+def test_compat_and_computation_studies_cli(tmp_path):
+    """``lyapgrid study compat|computation --json`` (short settings) give the keys the report reads."""
+    exe = str(ROOT / ".venv/bin/lyapgrid")
+    p = subprocess.run([exe, "study", "compat", "--json", "--duration", "1", "--controller", "LYPF1",
+                        "--controller", "LYP1", "--out", str(tmp_path / "c")], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    for law in ("LYPF1", "LYP1"):
+        v = d["laws"][law]
+        assert len(v["efd_shift"]) == 16 and isinstance(v["final_freq_hz"], float) and "max_speed_dev_pu" in v
+    assert d["figures"] and Path(d["figures"][0]).exists()
+    p = subprocess.run([exe, "study", "computation", "--json", "--frames", "20", "--repeat", "1", "--sim-seconds", "0.2",
+                        "--out", str(tmp_path / "k")], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    for law in LYAP:
+        v = d["laws"][law]
+        assert v["us_per_step"] > 0 and 0 < v["flops_per_step"] < 1e5
+    f = {law: d["laws"][law]["flops_per_step"] for law in LYAP}
+    assert f["LYP1"] < f["LYPF1"] < f["LYPF2"] and f["LYP1"] < f["LYP2"] < f["LYPF2"]
