@@ -23,6 +23,7 @@ the numpy batched kernels (lower Cholesky, stacked matmul) replace scipy's upper
 """
 from __future__ import annotations
 
+import cmath
 import logging
 import math
 from collections import deque
@@ -159,6 +160,10 @@ class UKFBank:
         self._V_all_known = bool(self.V_known.all())
         self._efd_all_known = bool(self.efd_known.all())
         self._t_all_known = bool(self.t_known.all())
+        t_set = {f.t_last for f in filters}
+        self._t_common = t_set.pop() if len(t_set) == 1 and None not in t_set else None
+        self._true = np.ones(G, dtype=bool)
+        self._true.setflags(write=False)
 
     def __len__(self):
         return self.G
@@ -246,9 +251,13 @@ class UKFBank:
         V = np.asarray(V, dtype=complex).reshape(G)
         I = np.asarray(I, dtype=complex).reshape(G)
         efd = np.array(efd, dtype=float).reshape(G)
-        finite = np.isfinite(V) & np.isfinite(I)
-        all_finite = bool(finite.all())
-        if not np.isfinite(efd).all():
+        # a finite sum means every entry is finite (one reduction instead of per-entry tests)
+        if cmath.isfinite(V.sum() + I.sum()):
+            finite, all_finite = self._true, True
+        else:
+            finite = np.isfinite(V) & np.isfinite(I)
+            all_finite = bool(finite.all())
+        if not math.isfinite(efd.sum()) and not np.isfinite(efd).all():
             bad = ~np.isfinite(efd)
             efd[bad] = np.where(self.efd_known, self.efd_last, self.efd_default)[bad]
         if not all_finite:
@@ -281,15 +290,18 @@ class UKFBank:
             eh = e0 if ek_all else np.where(e0_known, e0, efd)
         elif tun.hold_efd == "mean":
             eh = 0.5 * (efd + e0) if ek_all else np.where(e0_known, 0.5 * (efd + e0), efd)
-        if self._t_all_known:
+        if self._t_common is not None:
+            dt = t - self._t_common
+        elif self._t_all_known:
             dt = t - self.t_last
         else:
             dt = np.where(self.t_known, t - self.t_last, 0.0)
         # predict (members grouped by interval length; in a closed loop they all share one)
         S0 = self._sigma()
-        d0 = dt[0]
-        if (dt == d0).all():
-            S, x_pred, dx, P_pred = self._predict(S0, float(d0), Vh, eh)
+        if np.ndim(dt) == 0 or (dt == dt[0]).all():
+            d0 = float(dt if np.ndim(dt) == 0 else dt[0])
+            dt = np.full(G, d0)
+            S, x_pred, dx, P_pred = self._predict(S0, d0, Vh, eh)
         else:
             S = np.empty_like(S0)
             dx = np.empty_like(S0)
@@ -417,10 +429,9 @@ class UKFBank:
         if not self._efd_all_known:
             self.efd_known[:] = True
             self._efd_all_known = True
-        if self._t_all_known:
-            self.t_last.fill(t)
-        else:
-            self.t_last[:] = t
+        self.t_last.fill(t)
+        self._t_common = t
+        if not self._t_all_known:
             self.t_known[:] = True
             self._t_all_known = True
         self.n_steps += 1

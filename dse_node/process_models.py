@@ -362,9 +362,20 @@ class SixthOrderBatch(_BatchModel):
         self.A4 = np.ascontiguousarray(A[:, :, :4])
         self.A_id = A[:, :, 4].T[:, :, None].copy()     # (4, G, 1)
         self.A_iq = A[:, :, 5].T[:, :, None].copy()
-        self.M = np.stack([m.M for m in ms])            # (G, n+2, n+3)
+        self.M = M = np.stack([m.M for m in ms])        # (G, n+2, n+3)
         self.fast = bool(np.all(self.ra == 0.0))
         self.z = np.array([1.0 / (m.ra + 1j * m.x2) for m in ms]).reshape(-1, 1)
+        self.mjx = -1j / self.x2                        # 1/(j x''): I = (E''_net - V)/(j x'') when Ra = 0
+        self.KT = np.ascontiguousarray(K.transpose(0, 2, 1))   # (G, 4, 2): [Ed, Eq, psi1d, psi2q] -> [E''q, E''d]
+        # fixed part of the fast-path input matrix (see _input_matrix); rows n, n+1 of M act on X only
+        n = self.n
+        Mp0 = np.zeros((self.G, n + 4, n + 3))
+        Mp0[:, :n + 2, :n] = M[:, :, :n]
+        Mp0[:, n] *= self.cTe
+        Mp0[:, n + 1] *= -self.cTe
+        self.Mp0 = Mp0
+        self.Mv = np.ascontiguousarray(M[:, :n, n:n + 2])    # (G, n, 2): columns of Vq, Vd
+        self.Me = np.ascontiguousarray(M[:, :n, n + 2])      # (G, n): column of Efd
 
     def _epp(self, X):
         """E''q, E''d (G, m) from X (n, G, m)."""
@@ -400,19 +411,11 @@ class SixthOrderBatch(_BatchModel):
         per prediction (V, Efd are held over the interval), from generator g's own coefficients and inputs.
         """
         G, n = self.G, self.n
-        Vr, Vi, Efd = Vr.reshape(G), Vi.reshape(G), Efd.reshape(G)
-        M = self.M
-        Mp = np.zeros((G, n + 4, n + 3))
-        Mp[:, :n + 2, :n] = M[:, :, :n]
-        R = np.empty((G, 2, 2))
-        R[:, 0, 0] = Vr; R[:, 0, 1] = Vi; R[:, 1, 0] = Vi; R[:, 1, 1] = -Vr
-        Mp[:, :n + 2, n:n + 2] = np.matmul(M[:, :, n:n + 2], R)
-        Mp[:, :n + 2, n + 2] = M[:, :, n + 2] * Efd[:, None]
-        cte = self.cTe
-        Mp[:, n] *= cte
-        Mp[:, n + 1] *= -cte
-        Mp[:, n + 2, n:n + 2] = R[:, 1]          # Vd = Vi c - Vr s
-        Mp[:, n + 3, n:n + 2] = R[:, 0]          # Vq = Vr c + Vi s
+        Mp = self.Mp0.copy()
+        R = np.concatenate((Vr, Vi, Vi, -Vr), axis=1).reshape(G, 2, 2)
+        np.matmul(self.Mv, R, out=Mp[:, :n, n:n + 2])
+        np.multiply(self.Me, Efd, out=Mp[:, :n, n + 2])
+        Mp[:, n + 2:n + 4, n:n + 2] = R[:, ::-1]     # rows Vd = Vi c - Vr s, Vq = Vr c + Vi s
         return Mp
 
     def propagate(self, X, Vr, Vi, Efd, dt, substeps):
@@ -427,10 +430,12 @@ class SixthOrderBatch(_BatchModel):
         Yt = Y.transpose(1, 0, 2)
         Xs, d0, c_, s_ = Y[:n], Y[0], Y[n], Y[n + 1]
         O = np.empty((4, n + 4, G, m))
+        K4 = O[:, :n].reshape(4, n * G * m)         # the four stage derivatives (a view)
         tmp = np.empty((n, G, m))
         h = dt / substeps
         h2 = 0.5 * h
         h6 = h / 6.0
+        w = np.array([h6, 2.0 * h6, 2.0 * h6, h6])
 
         def f(j):
             np.cos(d0, out=c_)
@@ -450,25 +455,22 @@ class SixthOrderBatch(_BatchModel):
             np.multiply(k2, h2, out=tmp); np.add(X, tmp, out=Xs)
             k3 = f(2)
             np.multiply(k3, h, out=tmp); np.add(X, tmp, out=Xs)
-            k4 = f(3)
-            k2 += k3
-            k2 *= 2.0
-            k2 += k1
-            k2 += k4
-            k2 *= h6
-            X = X + k2
+            f(3)
+            X = X + np.matmul(w, K4).reshape(n, G, m)     # X + h/6 (k1 + 2 k2 + 2 k3 + k4)
         return X
 
     def h(self, X, Vr, Vi):
-        """[Re I, Im I] per generator and sigma point, shape (G, m, 2)."""
-        c, s = np.cos(X[0]), np.sin(X[0])
-        Eq2, Ed2 = self._epp(X)
-        Er = Eq2 * c - Ed2 * s - Vr
-        Ei = Eq2 * s + Ed2 * c - Vi
-        if self.fast:
-            return np.stack((Ei / self.x2, -Er / self.x2), axis=-1)
-        I = (Er + 1j * Ei) * self.z
-        return np.stack((I.real, I.imag), axis=-1)
+        """[Re I, Im I] per generator and sigma point, shape (G, m, 2).
+
+        I = (E''_net - V) / (Ra + j x''), E''_net = (E''q + j E''d) e^{j delta}, in complex arithmetic
+        (interleaved [re, im] pairs: the result viewed as floats is already the (G, m, 2) array)."""
+        G, m = X.shape[1], X.shape[2]
+        E2 = np.matmul(X[2:6].transpose(1, 2, 0), self.KT)              # (G, m, 2): E''q, E''d
+        Ec = E2.view(complex).reshape(G, m)
+        I = Ec * np.exp(1j * X[0])
+        I -= (Vr + 1j * Vi)
+        I *= self.mjx if self.fast else self.z
+        return I.view(float).reshape(G, m, 2)
 
     def to_sixth(self, x, V=None):
         """(G, n) state -> (G, 6) in SIXTH_STATES order."""
