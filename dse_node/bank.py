@@ -163,6 +163,7 @@ class UKFBank:
         t_set = {f.t_last for f in filters}
         self._t_common = t_set.pop() if len(t_set) == 1 and None not in t_set else None
         self._true = np.ones(G, dtype=bool)
+        self._adj = np.array([3, 1, 2, 0])
         self._true.setflags(write=False)
 
     def __len__(self):
@@ -315,7 +316,7 @@ class UKFBank:
                 S[:, idx], x_pred[idx], dx[:, idx], P_pred[idx] = Sd[:, idx], xd[idx], dxd[:, idx], Pd[idx]
         # update through the propagated sigma points
         upd = finite if (tun.update_first or vk_all) else finite & self.V_known
-        if upd.any():
+        if upd is self._true or upd.any():
             if all_finite:
                 Vm, Im = V, I
             else:
@@ -328,25 +329,21 @@ class UKFBank:
             Pz = np.matmul(dz.transpose(0, 2, 1), self.Wc_col * dz)
             Pz[:, 0, 0] += r
             Pz[:, 1, 1] += r
-            y = np.empty((G, 2))
-            y[:, 0] = Im.real
-            y[:, 1] = Im.imag
-            y -= z_pred
+            y = np.ascontiguousarray(Im).view(float).reshape(G, 2) - z_pred    # [Re I, Im I] - z_pred
             a, d = Pz[:, 0, 0], Pz[:, 1, 1]
             b = 0.5 * (Pz[:, 0, 1] + Pz[:, 1, 0])
             det = a * d - b * b
-            okinv = (det > 0) & (a > 0)
-            all_ok = bool(okinv.all())
-            Pinv = np.empty((G, 2, 2))
-            num = Pinv.reshape(G, 4)
-            num[:, 0] = d
-            num[:, 1] = -b
-            num[:, 2] = -b
-            num[:, 3] = a
+            all_ok = det.min() > 0 and a.min() > 0
+            okinv = self._true if all_ok else (det > 0) & (a > 0)
+            num = Pz.reshape(G, 4)[:, self._adj]      # [d, ., ., a]
+            nb = -b
+            num[:, 1] = nb
+            num[:, 2] = nb
             if all_ok:
                 num /= det[:, None]
             else:
                 np.divide(num, det[:, None], out=num, where=okinv[:, None])
+            Pinv = num.reshape(G, 2, 2)
             nis = np.matmul(np.matmul(y[:, None, :], Pinv), y[:, :, None])[:, 0, 0]      # y Pz^-1 y
             if not all_ok:
                 nis = np.where(okinv, nis, np.inf)
@@ -381,15 +378,19 @@ class UKFBank:
                     for i in np.flatnonzero(rel):
                         self._log(i, step, t, f"gate released after {int(self.consecutive_rejects[i])} rejections "
                                               f"(NIS {nis[i]:.1f})", logging.DEBUG)
-            if accepted.any():
-                self.consecutive_rejects[accepted] = 0
+            all_acc = accepted is self._true
+            if all_acc or accepted.any():
+                if all_acc:
+                    self.consecutive_rejects.fill(0)
+                else:
+                    self.consecutive_rejects[accepted] = 0
                 Pxz = np.matmul((dx * self.Wc).transpose(1, 0, 2), dz)         # (G, n, 2)
                 K = np.matmul(Pxz, Pinv)
                 xu = np.matmul(K, y[:, :, None])[:, :, 0]
                 xu += x_pred
                 Pu = np.matmul(np.matmul(K, Pz), K.transpose(0, 2, 1))
                 np.subtract(P_pred, Pu, out=Pu)
-                if accepted.all():
+                if all_acc or accepted.all():
                     x_pred, P_pred = xu, Pu
                 else:
                     x_pred = np.where(accepted[:, None], xu, x_pred)
