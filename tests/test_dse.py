@@ -380,14 +380,32 @@ def test_efd_start_is_the_hold_start():
 
 
 def test_lypf2_on_estimates_keeps_synchronism():
-    """LYPF2's Vss steps move Efd by up to ~14 pu per frame on G11 (KA = 200); with only the pre-command
-    Efd samples the estimator's held Efd was off by half of each step, G11's estimate diverged and the
-    run lost synchronism at 1.52 s.  With the applied Efd at both ends of each interval it stays."""
-    from lyapgrid.closed_loop import build_run
-    from grid_sim_node.scenario import load_scenario
+    """LYPF2 (omega in rad/s) steps Vss, which moves Efd by up to ~14 pu per frame on G11 (KA = 200); with
+    only the pre-command Efd samples the estimator's held Efd was off by half of each step, G11's estimate
+    diverged and the run lost synchronism at 1.52 s.  With the applied Efd at both ends of each interval
+    (the closed loop's efd_start) it keeps synchronism."""
     from grid_sim_node.data import load_grid
-    sim, loop = build_run(load_scenario("fault54", load_grid()), "LYPF2", states="estimated", tve_pct=0.1, seed=0)
-    sim.run(2.5, loop, record=False)
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.simulation import Simulation
+    from lyap_controller_node.lypf2 import LYPF2Law
+    from lyapgrid.closed_loop import ClosedLoop
+
+    class PreCommandEfdOnly:           # the estimator as it was: update(meas, efd) without efd_start
+        def __init__(self, ctx):
+            self.e = make_estimator_for_context(ctx)
+
+        def update(self, meas, efd):
+            return self.e.update(meas, efd=efd)
+
+    out = {}
+    for name, factory in (("applied", None), ("pre-command", PreCommandEfdOnly)):
+        sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
+        loop = ClosedLoop(sim, "LYPF2", states="estimated", estimator_factory=factory)
+        loop.laws = [LYPF2Law(c, omega_unit="rad/s") for c in loop.ctx]
+        sim.run(2.5, loop, record=False)
+        out[name] = (sim, loop)
+    sim, loop = out["applied"]
     assert sim.in_synchronism and sim.max_angle_sep_deg < 90
     err = loop.estimates_log[-1][:, 1] - sim.plant.X[1]
     assert np.max(np.abs(err)) < 2e-3
+    assert not out["pre-command"][0].in_synchronism
