@@ -5,7 +5,12 @@ Derivation and every sign/unit choice: docs/controllers.md, section "LYPF2" (NOT
 Local state (n_x = 7; E'dc is absent because x''d = x''q):
 
     x~ = [delta - delta0, dw, E'd - E'd0, E'q - E'q0, psi1d - psi1d0, psi2q - psi2q0, Vr - Vr0]
-    dw = OMEGA_S * omega_hat in rad/s ([choice], ``omega_unit``), angles in rad, the rest in pu
+    dw = omega_hat in pu slip ([choice], ``omega_unit='pu'``, default since issue 5; 'rad/s' =
+    OMEGA_S * omega_hat is the NOTES 4.0 reading), angles in rad, the rest in pu.  The unit sets
+    the weight of the speed in Q = I_7 and hence the LQR gamma0: with rad/s the law is a high-gain
+    angle/flux controller (inter-area modes dragged to 0.01-0.06 Hz, CE 120x the PSS's), with pu a
+    PSS-like damping controller (inter-area frequencies kept, damping above the PSS), which is what
+    the paper reports for LYPF2 (Table I, III).  docs/controllers.md, "LYPF2".
     x~' = f(x~) + g mu~ + l dVt,   g = [0, 0, 0, KA/T'd0, 0, 0, 0]'   (12)
 
 f: the local Model 2.2 + ST1A transducer with Vss = 0 and Tm = Tm_hat (or Tm0), evaluated at
@@ -77,7 +82,7 @@ class LYPF2Law(ExcitationLaw):
     output = "vss"
     state_names = ("Vr_hat", "w_wash") + GAMMA_NAMES
 
-    def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="rad/s",
+    def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="pu",
                  gamma0=None, adapt=True, gamma_bound=10.0, use_tm_estimate=True, design_x_ext=None,
                  angle_ref="terminal"):
         if omega_unit not in ("rad/s", "pu"):

@@ -284,3 +284,79 @@ def continuous_plant_modes(controller="AVR", scenario="none", band=(0.1, 1.0), c
     return analyze(Ar, names, band=band, em_share=em_share, significant=significant, inertia=2.0 * pl.p.H,
                    meta={"controller": controller, "method": "continuous plant Jacobian",
                          "frozen_states": frozen})
+
+
+# -------------------------------------------------------------------- mode tracking by continuation
+def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), exchange_dt=0.01, band=(0.1, 1.0),
+                ds0=0.05, ds_min=1.0 / 512, max_jump=0.4, rel_step=DEFAULT_REL_STEP):
+    """Follow the inter-area eigenvalues of the open loop while ``law`` is blended in (NOTES 6.1).
+
+    ``lyap_controller_node.blend.BlendedLaw`` scales every machine's command from its AVR (s = 0) to
+    the law (s = 1); at each s the step map is linearized at the power-flow equilibrium (LYP1/LYP2's
+    shifted equilibrium is 1e-4 pu away, immaterial here) and each tracked eigenvalue moves to the
+    nearest eigenvalue of the next s (greedy one-to-one assignment); a step whose largest jump
+    exceeds ``max_jump`` 1/s is halved (down to ``ds_min``).  Laws with ``freeze()`` are frozen
+    (LYPF2: gamma = gamma0).  Returns ``{"law", "path": [(s, [lambda...]), ...], "final": [Mode
+    dicts of the s = 1 eigenvalues reached], "start": [...]}``."""
+    from lyap_controller_node.blend import BlendedLaw
+    from lyap_controller_node.registry import make_law
+    _pin_blas()
+    sm = StepMap("AVR", scenario, config=config, exchange_dt=exchange_dt, freeze=False)
+    z_plant = sm.plant.flat_state().copy()
+
+    def linearized(s):
+        laws = []
+        for c in sm.loop.ctx:
+            inner = make_law(law, c)
+            if hasattr(inner, "freeze"):
+                inner.freeze()
+            laws.append(BlendedLaw(inner, s))
+        sm.loop.laws = laws
+        sm.names = tuple(sm.plant.state_names) + tuple(sm.loop.controller_state_names())
+        sm.plant.set_flat_state(z_plant)
+        J = sm.jacobian(sm.state(), rel_step=rel_step)
+        if not np.all(np.isfinite(J)):
+            raise LinearizationError(f"{law}: non-finite Jacobian at s = {s}")
+        Jr, names, _ = reduce_frozen(J, sm.names, unit_row_is=1.0)
+        return Jr, names
+
+    def eig_lambda(Jr):
+        from grid_sim_node.modal import step_to_continuous
+        lam, _ = step_to_continuous(np.linalg.eigvals(Jr).astype(complex), sm.T)
+        return lam[np.isfinite(lam) & (lam.imag > 0)]
+
+    def assign(targets, lam):
+        out, used = [None] * len(targets), set()
+        pairs = sorted((abs(l - t), i, j) for i, t in enumerate(targets) for j, l in enumerate(lam))
+        for d, i, j in pairs:
+            if out[i] is None and j not in used:
+                out[i] = lam[j]
+                used.add(j)
+        return out
+
+    inertia = 2.0 * sm.plant.p.H
+    J0, n0 = linearized(0.0)
+    res0 = analyze(J0, n0, step=sm.T, band=band, inertia=inertia)
+    start = res0.inter_area_modes()
+    cur = [m.eigenvalue for m in start]
+    path = [(0.0, list(cur))]
+    s, ds = 0.0, ds0
+    while s < 1.0 - 1e-12:
+        s_try = min(1.0, s + ds)
+        Jr, names = linearized(s_try)
+        nxt = assign(cur, eig_lambda(Jr))
+        jump = max(abs(a - b) for a, b in zip(nxt, cur))
+        if jump > max_jump and ds > ds_min:
+            ds = max(ds / 2, ds_min)
+            continue
+        s, cur = s_try, nxt
+        path.append((s, list(cur)))
+        if jump < max_jump / 4:
+            ds = min(ds * 2, ds0)
+    res1 = analyze(Jr, names, step=sm.T, band=band, inertia=inertia)
+    final = []
+    for lam in cur:
+        m = min(res1.modes, key=lambda m: abs(m.eigenvalue - lam))
+        final.append(m)
+    return {"law": law, "path": path, "start": [m.to_dict() for m in start], "final": [m.to_dict() for m in final],
+            "s0_modes_vs_continuous_avr": None}

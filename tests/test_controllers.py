@@ -212,15 +212,15 @@ def test_lypf2_hjb_residual_decreases_while_adapting(ctx9):
     e0, _, _ = law.hjb_residual(np.zeros(7), ctx9.V0, law.gamma0)
     assert abs(e0) < 1e-12                                   # equilibrium: no residual
     rng = np.random.default_rng(0)
-    rng.standard_normal(7)
-    xt = 0.1 * rng.standard_normal(7)
+    # a post-disturbance-sized deviation: 0.1 rad, 1e-3 pu slip, 0.05 pu fluxes and Vr (law units)
+    xt = np.array([0.1, 1e-3, 0.05, 0.05, 0.05, 0.05, 0.05]) * rng.standard_normal(7)
     g, es = law.gamma0.copy(), []
     for _ in range(300):
         g, e = law.adapt_step(g, xt, ctx9.V0)
         es.append(abs(e))
     es = np.array(es)
     assert np.all(np.diff(es) <= 1e-15)                      # monotone along the adaptation
-    assert es[-1] < 0.85 * es[0]
+    assert es[-1] < 0.1 * es[0]
     assert np.linalg.norm(g) <= law.gamma_max
     # the LQR initialization solves the HJB of the linearization: residual is higher order in x~
     small = [abs(law.hjb_residual(s * xt, ctx9.V0, law.gamma0)[0]) for s in (0.01, 0.02)]
@@ -410,9 +410,16 @@ def test_every_law_stabilizes_the_open_loop_inter_area_modes(modal_json):
         assert d["unstable"]["unstable_eigenvalues"] == 0, (c, d["unstable"])
         em = [m for m in d["modes"] if m["electromechanical"]]
         assert em and min(m["damping_pct"] for m in em) > 2.0, c
-    for c in ("LYP1", "LYP2", "LYPF1", "LYPF2"):                # the Lyapunov laws damp far more than the PSS
+    for c in ("LYP1", "LYP2", "LYPF1"):                         # the Lyapunov laws damp far more than the PSS
         em = [m["damping_pct"] for m in modal_json[c]["modes"] if m["electromechanical"]]
         assert min(em) > 30.0, (c, min(em))
+    # LYPF2: above the PSS's damping with the inter-area frequencies kept near the PSS's (paper VI-D)
+    pss_em = [m["damping_pct"] for m in modal_json["PSS"]["modes"] if m["electromechanical"]]
+    f2_em = [m["damping_pct"] for m in modal_json["LYPF2"]["modes"] if m["electromechanical"]]
+    assert min(f2_em) > min(pss_em) + 2.0
+    f_pss = sorted(m["freq_hz"] for m in modal_json["PSS"]["inter_area"])
+    f_f2 = sorted(m["freq_hz"] for m in modal_json["LYPF2"]["inter_area"])
+    assert len(f_f2) == len(f_pss) == 4 and max(abs(a - b) for a, b in zip(f_f2, f_pss)) < 0.1
     assert modal_json["LYPF2"]["frozen_laws"] == list(range(1, 17))   # gamma frozen at its LQR value
     assert modal_json["LYP1"]["stationarity"]["settle_s"] >= 40
 
@@ -437,3 +444,21 @@ def test_compat_and_computation_studies_cli(tmp_path):
         assert v["us_per_step"] > 0 and 0 < v["flops_per_step"] < 1e5
     f = {law: d["laws"][law]["flops_per_step"] for law in LYAP}
     assert f["LYP1"] < f["LYPF1"] < f["LYPF2"] and f["LYP1"] < f["LYP2"] < f["LYPF2"]
+
+
+@pytest.mark.parametrize("name", LYAP)
+def test_blended_law_end_points(name, ctx9):
+    """The continuation wrapper (mode tracking) is the AVR at s = 0 and exactly the law at s = 1."""
+    from lyap_controller_node.blend import BlendedLaw
+    from lyap_controller_node.registry import make_law
+    meas = [LocalMeasurement(10 + k, 0.1 + 0.01 * k, ctx9.V0 * (1 - 0.01 * k), ctx9.I0 * (1 + 0.02 * k)) for k in range(4)]
+    ref, b1, b0 = make_law(name, ctx9), BlendedLaw(make_law(name, ctx9), 1.0), BlendedLaw(make_law(name, ctx9), 0.0)
+    a = math.exp(-ctx9.Ts / ctx9.exciter.TR)
+    vr = ctx9.Vt0
+    for m in meas:
+        e = _est(ctx9, m.step)
+        c, c1, c0 = ref.step(m, e), b1.step(m, e), b0.step(m, e)
+        assert c1.mode == c.mode and c1.value == pytest.approx(c.value, rel=1e-12, abs=1e-12)
+        vr = a * vr + (1 - a) * abs(m.V)
+        expect0 = ctx9.exciter.KA * (ctx9.Vref - vr) if ref.output == "efd" else 0.0
+        assert c0.value == pytest.approx(expect0, rel=1e-12, abs=1e-12)
