@@ -40,7 +40,7 @@ import numpy as np
 
 import msgs_schema as ms
 
-DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.6,
+DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.9,
                 expected_pmu_subscribers=2, start_timeout_s=120.0, stop_on_loss_of_sync=True,
                 output_dir=".", tve_pct=0.1, seed=0, exchange_dt=0.01, duration=1.0,
                 plant={"dt": 0.005, "efd_limits": False, "governors": True})
@@ -307,7 +307,8 @@ class SimNode:
                     else:
                         self.n_late += 1
                         lw = self.latest_wall[i]
-                        if lw is None and now - t0 > timeout or lw is not None and now - lw > timeout:
+                        grace = max(timeout, float(cfg["first_step_timeout_s"]))   # start-up: links still matching
+                        if lw is None and now - t0 > grace or lw is not None and now - lw > timeout:
                             self._set_fallback(i, k, f"nothing for {timeout} s")
                         if lw is None:
                             self.n_missing += 1

@@ -17,7 +17,8 @@ path of its graph.json; ``set-controller`` uses it when no ``--run`` is given.
 
 Isolation: each run takes a free ROS_DOMAIN_ID in 1..232 (an flock'ed file per id in
 ``/tmp/lyapgrid-domains``), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, and by default
-FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (no shared-memory files).  Children are in their own process
+FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (which rmw_fastrtps overrides in the LOCALHOST range: the
+processes still map shared-memory segments, so the clean-up below matters).  Children are in their own process
 groups, die with the launcher (PR_SET_PDEATHSIG), get SIGINT then SIGKILL after a grace period;
 Fast DDS shared-memory files that appeared during the run and that no live process maps are
 removed at the end.
@@ -43,7 +44,7 @@ from pathlib import Path
 import msgs_schema as ms
 
 REPO = Path(__file__).resolve().parent.parent
-LAYOUTS = ("per-node", "per-generator", "grouped")
+LAYOUTS = ("per-node", "per-generator", "grouped", "compact")
 
 
 class LaunchError(RuntimeError):
@@ -147,6 +148,192 @@ def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
         if context.ok():
             rclpy.shutdown()
     return 0
+
+
+# ============================================================================ zygote (fast start-up)
+# Python start-up and the imports (rclpy, numpy, scipy, filterpy, the cores) cost 1-2 s of CPU per
+# process, 2-5 s each when 33 start at once on 2 cores.  The zygote imports them once, then forks
+# one child per node process; a forked child only creates its ROS context and nodes.  The zygote
+# holds no ROS context and no threads when it forks.  Protocol on its stdin/stdout (one line each):
+#   launcher -> zygote:  {"name", "spec", "log"}            zygote -> launcher: {"name", "pid"}
+#   zygote -> launcher:  {"name", "exit": returncode}       (when it reaps a child)
+ZYGOTE_IMPORTS = ("rclpy", "rclpy.node", "rclpy.experimental", "rclpy.executors", "rclpy.parameter",
+                  "std_msgs.msg", "rosgraph_msgs.msg", "rcl_interfaces.msg", "rcl_interfaces.srv",
+                  "numpy", "dse_node.node", "dse_node.factory", "lyap_controller_node.node",
+                  "lyap_controller_node.registry")
+# (not grid_sim_node: estimator and controller processes must not contain the simulator; the one
+# simulator process imports it itself)
+
+
+def zygote_main(run_dir: str):
+    import importlib
+    import select
+    for m in ZYGOTE_IMPORTS:
+        try:
+            importlib.import_module(m)
+        except Exception as e:            # the child will fail with the full error; say it here too
+            print(f"zygote: import {m} failed: {e}", file=sys.stderr, flush=True)
+    children = {}                         # pid -> name
+    out = sys.stdout
+    print(json.dumps({"ready": True}), file=out, flush=True)
+    stdin_open = True
+    while stdin_open or children:
+        if stdin_open:
+            r, _, _ = select.select([sys.stdin], [], [], 0.05)
+            if r:
+                line = sys.stdin.readline()
+                if not line:
+                    stdin_open = False      # the launcher is gone or done: reap and leave
+                else:
+                    req = json.loads(line)
+                    pid = os.fork()
+                    if pid == 0:
+                        _zygote_child(req, run_dir)      # never returns
+                    children[pid] = req["name"]
+                    print(json.dumps({"name": req["name"], "pid": pid}), file=out, flush=True)
+        else:
+            time.sleep(0.05)
+        while children:
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                children.clear()
+                break
+            if pid == 0:
+                break
+            name = children.pop(pid, None)
+            if name is not None:
+                rc = -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+                print(json.dumps({"name": name, "exit": rc}), file=out, flush=True)
+    return 0
+
+
+def _zygote_child(req, run_dir):
+    rc = 1
+    try:
+        _preexec()                                         # own process group, dies with the zygote
+        fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.close(null)
+        sys.stdout = os.fdopen(1, "w", buffering=1)
+        sys.stderr = os.fdopen(2, "w", buffering=1)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.argv = [sys.argv[0], "host", "--run-dir", run_dir, "--spec", req["spec"]]
+        rc = host_main(parse_spec(req["spec"]), [sys.argv[0]], run_dir=run_dir) or 0
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else 1
+        if not isinstance(e.code, int) and e.code is not None:
+            print(e.code, file=sys.stderr)
+    except BaseException:
+        import traceback
+        traceback.print_exc()
+        rc = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except Exception:
+            pass
+        os._exit(rc)
+
+
+class ForkedChild:
+    """What the launcher needs of a Popen, for a process the zygote forked."""
+
+    def __init__(self, name, pid, spec, zygote):
+        self.name, self.pid, self.spec, self._z = name, pid, spec, zygote
+        self.returncode = None
+
+    def poll(self):
+        self._z.pump()
+        if self.returncode is None and not os.path.exists(f"/proc/{self.pid}") and self._z.proc.poll() is not None:
+            self.returncode = -signal.SIGKILL       # the zygote died and took it along
+        return self.returncode
+
+    def wait(self, timeout=None):
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout)
+            time.sleep(0.02)
+        return self.returncode
+
+
+class Zygote:
+    def __init__(self, env, run_dir: Path):
+        import queue
+        import threading
+        self.proc = subprocess.Popen([sys.executable, "-m", "lyapgrid.launcher", "zygote", "--run-dir", str(run_dir)],
+                                     env=env, cwd=str(REPO), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=open(run_dir / "logs" / "zygote.log", "w"), text=True,
+                                     preexec_fn=_preexec)
+        self.q = queue.Queue()
+        self.children = {}
+        threading.Thread(target=self._read, daemon=True).start()
+        self.ready = False
+
+    def _read(self):
+        for line in self.proc.stdout:
+            try:
+                self.q.put(json.loads(line))
+            except ValueError:
+                pass
+        self.q.put({"eof": True})
+
+    def pump(self, block_s: float = 0.0):
+        import queue
+        got = []
+        try:
+            got.append(self.q.get(timeout=block_s) if block_s else self.q.get_nowait())
+            while True:
+                got.append(self.q.get_nowait())
+        except queue.Empty:
+            pass
+        for m in got:
+            if m.get("ready"):
+                self.ready = True
+            elif "exit" in m and m["name"] in self.children:
+                self.children[m["name"]].returncode = m["exit"]
+            elif "pid" in m:
+                self._last_pid = m
+            elif m.get("eof"):
+                self.eof = True
+        return got
+
+    def spawn(self, name, spec, log: Path, timeout=120.0) -> ForkedChild:
+        end = time.monotonic() + timeout
+        while not self.ready:
+            if self.proc.poll() is not None or time.monotonic() > end:
+                raise LaunchError(f"zygote did not start (exit {self.proc.poll()}; see {log.parent}/zygote.log)")
+            self.pump(0.05)
+        self._last_pid = None
+        self.proc.stdin.write(json.dumps({"name": name, "spec": spec, "log": str(log)}) + "\n")
+        self.proc.stdin.flush()
+        while self._last_pid is None or self._last_pid["name"] != name:
+            if self.proc.poll() is not None or time.monotonic() > end:
+                raise LaunchError(f"zygote did not fork {name} (see {log.parent}/zygote.log)")
+            self.pump(0.05)
+        ch = self.children[name] = ForkedChild(name, self._last_pid["pid"], spec, self)
+        return ch
+
+    def close(self):
+        try:
+            self.proc.stdin.close()
+        except Exception:
+            pass
+        try:
+            self.proc.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.proc.wait(timeout=3)
+        self.pump()
 
 
 # ============================================================================ launcher
@@ -280,6 +467,7 @@ class LaunchOptions:
     overwrite: bool = False
     quiet: bool = False
     stop_on_loss_of_sync: bool = True
+    spawn: str = "fork"              # fork: children forked by a zygote that imported everything once; exec
 
 
 def process_specs(layout: str, n: int = ms.N_GEN, separate=()) -> dict:
@@ -305,6 +493,14 @@ def process_specs(layout: str, n: int = ms.N_GEN, separate=()) -> dict:
             gl = [g for g in range(1, n + 1) if f"{role}:{g}" not in sep]
             if gl:
                 procs[f"{role}_group"] = f"{role}:" + ",".join(map(str, gl))
+        for s in sorted(sep):
+            procs[s.replace(":", "")] = s
+        return procs
+    if layout == "compact":            # the simulator, and every DSE and controller node in one process
+        procs = {"sim": "sim"}
+        parts = [f"{role}:{g}" for role in ("dse", "ctrl") for g in range(1, n + 1) if f"{role}:{g}" not in sep]
+        if parts:
+            procs["nodes"] = "+".join(parts)
         for s in sorted(sep):
             procs[s.replace(":", "")] = s
         return procs
@@ -401,6 +597,7 @@ class Launch:
         self.hooks = sorted(hooks, key=lambda h: h[0])     # [(step, fn(launch))]
         self.run_dir = Path(opts.record).resolve()
         self.procs: dict = {}
+        self.zygote = None
         self.exit_codes: dict = {}
         self.node = None
         self.recorder = None
@@ -473,7 +670,15 @@ class Launch:
 
     # ---------------------------------------------------------------- run
     def start_children(self, env):
-        for name, spec in process_specs(self.o.layout, ms.N_GEN, self.o.separate).items():
+        specs = process_specs(self.o.layout, ms.N_GEN, self.o.separate)
+        if self.o.spawn == "fork":
+            self.zygote = Zygote(env, self.run_dir)
+            for name, spec in specs.items():
+                self.procs[name] = self.zygote.spawn(name, spec, self.run_dir / "logs" / f"{name}.log")
+            return
+        if self.o.spawn != "exec":
+            raise LaunchError(f"unknown spawn method {self.o.spawn!r} (fork or exec)")
+        for name, spec in specs.items():
             logf = open(self.run_dir / "logs" / f"{name}.log", "w")
             cmd = [sys.executable, "-m", "lyapgrid.launcher", "host", "--run-dir", str(self.run_dir), "--spec", spec]
             self.procs[name] = subprocess.Popen(cmd, env=env, cwd=str(REPO), stdout=logf, stderr=subprocess.STDOUT,
@@ -572,7 +777,8 @@ class Launch:
                      "transport": o.transport, "discovery_range": "LOCALHOST", "mode": o.mode, "layout": o.layout,
                      "controllers": list(o.controllers),
                      "controller_nodes": [f"/g{g:02d}/controller" for g in range(1, ms.N_GEN + 1)],
-                     "processes": {n: {"pid": p.pid, "spec": p.spec} for n, p in self.procs.items()}}
+                     "processes": {n: {"pid": p.pid, "spec": p.spec} for n, p in self.procs.items()},
+                     "zygote_pid": self.zygote.proc.pid if self.zygote is not None else None}
             (self.run_dir / "graph.json").write_text(json.dumps(graph, indent=1))
             current.parent.mkdir(parents=True, exist_ok=True)
             current.write_text(str(self.run_dir / "graph.json"))
@@ -602,11 +808,16 @@ class Launch:
             last_disc = time.monotonic()
             sim_proc = self.procs["sim"]
             reported_dead = set()
+            last_poll = 0.0
             while True:
-                self.spin(0.05)
+                self.spin(0.05)              # returns after each recorded message
                 while hooks and rec.last_step >= hooks[0][0]:
                     _, fn = hooks.pop(0)
                     fn(self)
+                now = time.monotonic()
+                if now - last_poll < 0.1:    # children and timeouts: 10 checks a second is plenty
+                    continue
+                last_poll = now
                 for n, p in self.procs.items():
                     if n != "sim" and n not in reported_dead and p.poll() is not None:
                         reported_dead.add(n)
@@ -706,6 +917,8 @@ class Launch:
                 os.killpg(p.pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
                 pass
+        if self.zygote is not None:
+            self.zygote.close()
 
 
 # ============================================================================ command line
@@ -714,17 +927,23 @@ def add_launch_arguments(p):
     add_run_arguments(p, default_scenario="fault54", default_duration=None)
     p.add_argument("--record", required=True, help="run folder (bag in RECORD/bag)")
     p.add_argument("--layout", choices=LAYOUTS, default="per-node",
-                   help="one process per node (default), per generator, or grouped (sim, all DSEs, all controllers)")
+                   help="one process per node (default, 33), per generator (17), grouped (3: sim, all DSEs, all "
+                        "controllers) or compact (2: sim, all DSE and controller nodes)")
     p.add_argument("--separate", default="", help="comma list of nodes in their own process, e.g. ctrl:7")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.add_argument("--transport", choices=["udp", "default"], default="udp",
-                   help="udp: FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (default); default: Fast DDS SHM + UDP")
+                   help="udp (default) sets FASTDDS_BUILTIN_TRANSPORTS=UDPv4, default leaves Fast DDS's own choice; "
+                        "with the LOCALHOST discovery range rmw_fastrtps uses shared memory either way (measured), "
+                        "so stale /dev/shm segments are cleaned at the end of every run")
     p.add_argument("--command-timeout", type=float, default=None,
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
     p.add_argument("--connect-timeout", type=float, default=60.0)
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
     p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
+    p.add_argument("--spawn", choices=["fork", "exec"], default="fork",
+                   help="fork (default): node processes forked from one process that imported everything; "
+                        "exec: each a fresh python (slower start-up)")
     p.add_argument("--overwrite", action="store_true")
 
 
@@ -740,7 +959,7 @@ def options_from_args(args) -> LaunchOptions:
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model=args.dse_model or "",
-        overwrite=args.overwrite, quiet=getattr(args, "json", False))
+        overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=getattr(args, "spawn", "fork"))
 
 
 def launch_from_args(args) -> dict:
@@ -750,6 +969,12 @@ def launch_from_args(args) -> dict:
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["zygote"]:
+        ap = argparse.ArgumentParser(prog="lyapgrid.launcher zygote")
+        ap.add_argument("--run-dir", required=True)
+        a = ap.parse_args(argv[1:])
+        signal.signal(signal.SIGINT, signal.SIG_IGN)      # the launcher ends it by closing stdin
+        return zygote_main(a.run_dir)
     if argv[:1] == ["host"]:
         ap = argparse.ArgumentParser(prog="lyapgrid.launcher host")
         ap.add_argument("--run-dir", required=True)

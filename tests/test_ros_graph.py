@@ -57,7 +57,7 @@ def _group_members(pgid: int) -> list:
 def assert_clean(run_dir: Path, shm_before: set):
     """No process of the run left (children nor their process groups), no new Fast DDS shm file."""
     g = json.loads((run_dir / "graph.json").read_text())
-    pids = [v["pid"] for v in g["processes"].values()]
+    pids = [v["pid"] for v in g["processes"].values()] + ([g["zygote_pid"]] if g.get("zygote_pid") else [])
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and (any(_alive(p) for p in pids) or any(_group_members(p) for p in pids)):
         time.sleep(0.1)

@@ -101,33 +101,37 @@ def set_controller(gens, law: str, domain_id: int, transport: str = "udp", timeo
     ex.add_node(node)
     results = []
     try:
+        clients = {}
         for g in gens:
             ns, name = ms.controller_node_name(g)
             srv = f"{ns}/{name}/set_parameters"
-            cli = node.create_client(SetParameters, srv)
+            clients[g] = (srv, node.create_client(SetParameters, srv))
+        deadline = time.monotonic() + timeout          # one discovery wait for all of them
+        while time.monotonic() < deadline and not all(c.service_is_ready() for _, c in clients.values()):
+            ex.spin_once(timeout_sec=0.05)
+        for g in gens:
+            srv, cli = clients[g]
             t0 = time.perf_counter()
             res = {"gen": g, "service": srv, "requested": law}
-            deadline = time.monotonic() + timeout
-            while not cli.service_is_ready() and time.monotonic() < deadline:
-                ex.spin_once(timeout_sec=0.05)
             if not cli.service_is_ready():
-                res.update(successful=False, reason=f"no service {srv} in domain {domain_id} after {timeout} s")
+                res.update(successful=False, reason=f"no service {srv} in ROS domain {domain_id} after {timeout} s")
                 results.append(res)
-                node.destroy_client(cli)
                 continue
             req = SetParameters.Request()
             req.parameters = [ParamMsg(name="controller_type",
                                        value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=law))]
             fut = cli.call_async(req)
-            while not fut.done() and time.monotonic() < deadline:
+            end = time.monotonic() + timeout
+            while not fut.done() and time.monotonic() < end:
                 ex.spin_once(timeout_sec=0.05)
             if not fut.done():
                 res.update(successful=False, reason=f"{srv}: no answer within {timeout} s")
             else:
                 r = fut.result().results[0]
-                res.update(successful=bool(r.successful), reason=r.reason)
+                res.update(successful=bool(r.successful), reason=r.reason, answered=True)
             res["took_ms"] = 1e3 * (time.perf_counter() - t0)
             results.append(res)
+        for _, cli in clients.values():
             node.destroy_client(cli)
     finally:
         ex.remove_node(node)
@@ -152,11 +156,13 @@ def run(args):
            "ok": all(r["successful"] for r in results)}
     if not args.json:
         for r in results:
-            state = "accepted" if r["successful"] else f"REJECTED: {r['reason']}"
+            state = ("accepted" if r["successful"] else
+                     f"REJECTED by the node: {r['reason']}" if r.get("answered") else f"FAILED: {r['reason']}")
             print(f"G{r['gen']:02d} controller_type := {law}: {state}"
                   + (f" ({r['took_ms']:.1f} ms)" if "took_ms" in r else ""))
     if not out["ok"]:
         bad = [r for r in results if not r["successful"]]
-        raise UserError(f"G{bad[0]['gen']:02d}: {law!r} rejected: {bad[0]['reason']}"
+        verb = "rejected" if bad[0].get("answered") else "not set"
+        raise UserError(f"G{bad[0]['gen']:02d}: {law!r} {verb}: {bad[0]['reason']}"
                         + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
     return out
