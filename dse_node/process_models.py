@@ -374,6 +374,8 @@ class SixthOrderBatch(_BatchModel):
         Mp0[:, n] *= self.cTe
         Mp0[:, n + 1] *= -self.cTe
         self.Mp0 = Mp0
+        self._Mp = Mp0.copy()                           # work buffer of _input_matrix
+        self._bufs = {}                                 # work buffers of propagate, by sigma-point count
         self.Mv = np.ascontiguousarray(M[:, :n, n:n + 2])    # (G, n, 2): columns of Vq, Vd
         self.Me = np.ascontiguousarray(M[:, :n, n + 2])      # (G, n): column of Efd
 
@@ -411,7 +413,7 @@ class SixthOrderBatch(_BatchModel):
         per prediction (V, Efd are held over the interval), from generator g's own coefficients and inputs.
         """
         G, n = self.G, self.n
-        Mp = self.Mp0.copy()
+        Mp = self._Mp           # the fixed part (Mp0) is never overwritten; only the input columns are
         R = np.concatenate((Vr, Vi, Vi, -Vr), axis=1).reshape(G, 2, 2)
         np.matmul(self.Mv, R, out=Mp[:, :n, n:n + 2])
         np.multiply(self.Me, Efd, out=Mp[:, :n, n + 2])
@@ -425,13 +427,17 @@ class SixthOrderBatch(_BatchModel):
             return super().propagate(X, Vr, Vi, Efd, dt, substeps)
         n, G, m = X.shape
         Mp = self._input_matrix(Vr, Vi, Efd)
-        Y = np.empty((n + 3, G, m))
-        Y[n + 2] = 1.0
+        bufs = self._bufs.get(m)
+        if bufs is None:                            # persistent work buffers (no result aliases them)
+            Y = np.empty((n + 3, G, m))
+            Y[n + 2] = 1.0
+            O = np.empty((4, n + 4, G, m))
+            bufs = self._bufs[m] = (Y, O, np.empty((n, G, m)))
+            assert np.shares_memory(O[:, :n].reshape(4, n * G * m), O)   # a view, not a copy
+        Y, O, tmp = bufs
         Yt = Y.transpose(1, 0, 2)
         Xs, d0, c_, s_ = Y[:n], Y[0], Y[n], Y[n + 1]
-        O = np.empty((4, n + 4, G, m))
         K4 = O[:, :n].reshape(4, n * G * m)         # the four stage derivatives (a view)
-        tmp = np.empty((n, G, m))
         h = dt / substeps
         h2 = 0.5 * h
         h6 = h / 6.0
