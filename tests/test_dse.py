@@ -409,3 +409,26 @@ def test_lypf2_on_estimates_keeps_synchronism():
     err = loop.estimates_log[-1][:, 1] - sim.plant.X[1]
     assert np.max(np.abs(err)) < 2e-3
     assert not out["pre-command"][0].in_synchronism
+
+
+@pytest.mark.parametrize("variant", [
+    dict(sigma="merwe", alpha=0.5, beta=2.0, kappa=0.0, hold_v="mean", hold_efd="start"),
+    dict(sigma="julier", kappa=1.0, gate_alpha=None, update_first=False, substeps=3, hold_v="start"),
+])
+def test_bank_reproduces_local_ukfs_other_tunings(fault54_frames, variant):
+    """Merwe sigma points (filterpy's weights, negative centre weight), other holds, no gate, more substeps."""
+    from dataclasses import replace
+    from dse_node import UKFBank
+    ctx, frames = fault54_frames
+    tun = replace(DSETuning(tve_pct=1.0), **variant)
+    ref = [make_estimator(c, tuning=tun) for c in ctx]
+    bank = UKFBank([make_estimator(c, tuning=tun) for c in ctx])
+    assert np.array_equal(bank.Wm, ref[0].points.Wm) and np.array_equal(bank.Wc, ref[0].points.Wc)
+    for k, t, V, I, e in frames[80:200]:
+        r = np.array([ref[i].update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i])).x
+                      for i in range(16)])
+        x6, valid, tm = bank.update(k, t, V, I, e)
+        d = np.abs(r - x6)
+        d[:, 0] = np.abs(wrap_angle(r[:, 0] - x6[:, 0]))
+        assert d.max() < 1e-9, (k, d.max())
+    assert [f.counters for f in ref] == [g.counters for g in bank.filters]
