@@ -73,10 +73,18 @@ def verdicts(results: dict) -> list:
         try:
             pss_f = [x["freq_hz"] for x in tab["PSS"]["table"]]
             pss_z = [x["damping_pct"] for x in tab["PSS"]["table"]]
-            lf2 = tab.get("LYPF2", {}).get("table")
-            low = {k: [x["freq_hz"] for x in tab.get(k, {}).get("table", [])] for k in ("LYP1", "LYP2", "LYPF1")}
+            tr = m.get("tracked", {})
+            if "final" in tr.get("PSS", {}):        # the paper's four modes, followed by continuation
+                pss_f = [x["freq_hz"] for x in tr["PSS"]["final"]]
+                pss_z = [x["damping_pct"] for x in tr["PSS"]["final"]]
+            lf2 = tr.get("LYPF2", {}).get("final") or tab.get("LYPF2", {}).get("table")
+            low = {k: [x["freq_hz"] for x in (tr.get(k, {}).get("final") or tab.get(k, {}).get("table", []))]
+                   for k in ("LYP1", "LYP2", "LYPF1")}
             ok1 = None
-            if lf2:
+            if lf2 and len(lf2) == len(pss_f) and "final" in tr.get("LYPF2", {}) and "final" in tr.get("PSS", {}):
+                # mode by mode (both tracked from the same open-loop mode)
+                ok1 = all(x["damping_pct"] > z and abs(x["freq_hz"] - f) < 0.1 for x, z, f in zip(lf2, pss_z, pss_f))
+            elif lf2:
                 ok1 = (min(x["damping_pct"] for x in lf2) > min(pss_z) and
                        all(abs(a - b) < 0.1 for a, b in zip(sorted(x["freq_hz"] for x in lf2), sorted(pss_f))))
             out.append(("LYPF2 keeps inter-area frequencies near the PSS values with higher damping", ok1,

@@ -51,7 +51,7 @@ def is_stable(fault_bus, controller, duration, states="true", efd_limits=False, 
 
 
 def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
-               hi_max=3.0):
+               hi_max=1.2):
     """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations."""
     n = 0
     stable_lo = is_stable(fault_bus, controller, lo, states, efd_limits, seed); n += 1
@@ -184,6 +184,12 @@ def COMMENT(res) -> str:
                    "unbounded field forcing of all 16 ST1A exciters holds the machines together; the paper's PSS "
                    "figure is only approached with an exciter ceiling (variant table).")
     lv = res.get("cct_limits_variant", {}).get("54", {})
+    never = sorted({c for fb, per in res["cct"].items() for c, v in per.items() if v.get("cct_ms") is None
+                    and "stable up to" in v.get("note", "")})
+    if never:
+        out.append(f"Faults at buses 47 and 60 barely depress the generator terminal voltages in our model (the ST1A "
+                   f"exciters hold them near 1 pu), so {', '.join(never)} survive faults of more than 1.2 s there; "
+                   "the paper's nearly equal CCTs at the three buses are not reproduced.")
     bad = [c for c, v in lv.items() if v.get("cct_ms") is None and c != "PSS"]
     if bad:
         out.append(f"With the +/-5 pu ceiling on direct Efd commands, {', '.join(bad)} saturate and fall into a "

@@ -26,14 +26,33 @@ PAPER_TABLE_I = {
     "LYPF2": [(36.01, 0.31), (20.21, 0.49), (24.58, 0.52), (19.63, 0.73)],
 }
 LABEL = {"AVR": "Open loop (AVR)"}
+TRACKED = ("LYP1", "LYP2", "LYPF1", "LYPF2", "PSS")
 
 
 def add_arguments(p):
     p.add_argument("--controller", action="append", help="configuration(s); default AVR, PSS and the four laws")
     p.add_argument("--band", type=float, nargs=2, default=(0.1, 1.0))
+    p.add_argument("--no-track", action="store_true",
+                   help="skip tracking the open-loop inter-area modes while each Lyapunov law is blended in")
+
+
+def _track(law):
+    """The four open-loop inter-area modes followed to the full law (NOTES 6.1, linearize.track_modes)."""
+    from dataclasses import replace
+    from grid_sim_node.plant import PlantConfig
+    from lyapgrid.linearize import track_modes
+    try:
+        r = track_modes(law, config=replace(PlantConfig(), governors=False))
+    except Exception as e:
+        return law, {"error": str(e).splitlines()[0]}
+    keep = ("freq_hz", "damping_pct", "eigenvalue")
+    return law, {"final": [{k: m[k] for k in keep} for m in r["final"]],
+                 "start": [{k: m[k] for k in keep} for m in r["start"]], "steps": len(r["path"])}
 
 
 def _one(args):
+    if args[0] == "track":
+        return ("track",) + _track(args[1])
     ctrl, governors, band = args
     from dataclasses import replace
     from grid_sim_node.plant import PlantConfig
@@ -54,9 +73,16 @@ def run(opts, progress):
     confs = opts.get("controller") or (["AVR"] + available_laws(CONFIGS[1:]))
     band = opts.get("band", (0.1, 1.0))
     jobs = [(c, g, band) for c in confs for g in (True, False)]
-    res = {"configs": confs, "with_governors": {}, "tm_constant": {}}
+    if not opts.get("no_track"):
+        jobs += [("track", c) for c in confs if c in TRACKED]
+    res = {"configs": confs, "with_governors": {}, "tm_constant": {}, "tracked": {}}
     with ProcessPoolExecutor(max_workers=workers()) as ex:
-        for k, (c, g, r) in enumerate(ex.map(_one, jobs)):
+        for k, out in enumerate(ex.map(_one, jobs)):
+            if out[0] == "track":
+                res["tracked"][out[1]] = out[2]
+                progress(f"{k + 1}/{len(jobs)} {out[1]}: open-loop inter-area modes tracked to the full law")
+                continue
+            c, g, r = out
             res["with_governors" if g else "tm_constant"][c] = r
             progress(f"{k + 1}/{len(jobs)} {c} {'with' if g else 'without'} governors")
     return res
@@ -97,14 +123,39 @@ def COMMENT(res) -> str:
             fr = [r["freq_hz"] for r in e["table"]]
             out.append(f"{c}: {u} unstable eigenvalues, {len(fr)} inter-area modes in the band"
                        + (f", lowest {min(fr):.3f} Hz" if fr else " (all electromechanical modes outside 0.1-1 Hz or overdamped)") + ".")
-    out.append("The paper's eigen-analysis shows four modes per Lyapunov law between 0.06 and 0.73 Hz; ours identifies "
-               "fewer because strongly damped modes often lose the clear area-against-area speed shape the "
-               "identification requires (docs/modal.md).")
+    tr = res.get("tracked", {})
+    for c, t in tr.items():
+        if "final" in t:
+            out.append(f"{c} tracked: " + ", ".join(f"{m['damping_pct']:.1f} %/{m['freq_hz']:.3f} Hz" for m in t["final"])
+                       + f" (paper: {', '.join(f'{z:.1f} %/{f:.2f} Hz' for z, f in PAPER_TABLE_I.get(c, []))}).")
+    out.append("Identification by frequency band and area shape alone finds fewer than four modes for the Lyapunov "
+               "laws, because strongly damped modes lose the clear area-against-area speed shape; the tracked table "
+               "follows each open-loop mode instead, as NOTES 6.1 recommends (docs/modal.md).")
     return " ".join(out)
 
 
 def render(res) -> str:
     out = []
+    tr = res.get("tracked", {})
+    if tr:
+        rows = []
+        e = res["tm_constant"].get("AVR", {})
+        if "table" in e:
+            rows.append(["Open loop (AVR) ours"] + [f"{r['damping_pct']:.2f} / {r['freq_hz']:.3f}" for r in e["table"]][:4])
+            rows.append(["Open loop (AVR) paper"] + [f"{z:.2f} / {f:.2f}" for z, f in PAPER_TABLE_I["AVR"]])
+        for c in res["configs"]:
+            if c not in tr:
+                continue
+            t = tr[c]
+            cells = (["error: " + t["error"]] + [""] * 3) if "error" in t else \
+                [f"{m['damping_pct']:.2f} / {m['freq_hz']:.3f}" for m in t["final"]]
+            rows.append([LABEL.get(c, c) + " ours (tracked)"] + cells + [""] * (4 - len(cells)))
+            pap = PAPER_TABLE_I.get(c, [])
+            rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)))
+        out += ["Table I, the four open-loop inter-area modes followed by continuation while each controller is blended "
+                "in from the AVR (NOTES 6.1), damping % / frequency Hz, Tm constant; columns = open-loop modes "
+                "in ascending frequency",
+                md_table(["controller", "mode 1", "mode 2", "mode 3", "mode 4"], rows), ""]
     for key, title in (("tm_constant", "Tm constant (no governor dynamics; comparable with the paper's eigen-analysis)"),
                        ("with_governors", "with TGOV1 governors (the model of the time simulations)")):
         rows = []
