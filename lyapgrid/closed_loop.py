@@ -68,9 +68,13 @@ class ClosedLoop:
         if states == "estimated":
             if estimator_factory is None:
                 # default: every generator's own LocalUKF, stepped together as one UKFBank (same numbers as
-                # 16 LocalUKF objects, one vectorized pass; still one independent filter per generator)
+                # 16 LocalUKF objects, one vectorized pass; still one independent filter per generator).
+                # Each filter is told its PMU's TVE class (as the DSE study does): a filter that assumes
+                # 0.1 % on 1 % frames rejects ~70 % of them and its estimate is often invalid (docs/dse.md).
+                from dse_node import DSETuning
                 from dse_node.factory import make_bank_for_contexts
-                self.bank = make_bank_for_contexts(self.ctx)
+                tve = max(float(getattr(getattr(sim, "pmu", None), "tve_pct", 0.1)), 1e-3)
+                self.bank = make_bank_for_contexts(self.ctx, tuning=DSETuning(tve_pct=tve))
                 self.estimators = self.bank.filters        # per-generator read-only views (counters, x, P)
             else:
                 self.estimators = [estimator_factory(c) for c in self.ctx]

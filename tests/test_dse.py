@@ -432,3 +432,16 @@ def test_bank_reproduces_local_ukfs_other_tunings(fault54_frames, variant):
         d[:, 0] = np.abs(wrap_angle(r[:, 0] - x6[:, 0]))
         assert d.max() < 1e-9, (k, d.max())
     assert [f.counters for f in ref] == [g.counters for g in bank.filters]
+
+
+def test_closed_loop_filters_know_the_pmu_tve():
+    """The default closed loop tells each filter its PMU's TVE class; told 0.1 % on 1 % frames the gate
+    rejected ~70 % of all frames (measured: 11263 of 16000 in 10 s of fault54)."""
+    from lyapgrid.closed_loop import build_run
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import load_grid
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="estimated", tve_pct=1.0, seed=0)
+    sim.run(2.0, loop, record=False)
+    assert all(t.tve_pct == 1.0 for t in loop.bank.tunings)
+    assert loop.bank.n_rejected.sum() < 0.05 * 16 * 200
+    assert np.all(np.abs(loop.estimates_log[-1][:, 1] - sim.plant.X[1]) < 2e-3)
