@@ -320,6 +320,7 @@ class _BatchModel:
         self.G = len(models)
         self.name, self.state_names, self.n = m0.name, m0.state_names, m0.n
         self.i_delta, self.i_omega, self.i_tm = m0.i_delta, m0.i_omega, m0.i_tm
+        self._bufs = {}                                 # work buffers of _rk4_folded
 
     def _col(self, attr):
         return np.array([float(getattr(m, attr)) for m in self.models]).reshape(-1, 1)
@@ -337,6 +338,52 @@ class _BatchModel:
             k3 = f(X + h2 * k2, Vr, Vi, Efd)
             k4 = f(X + h * k3, Vr, Vi, Efd)
             X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+        return X
+
+    def _rk4_folded(self, X, Mp, npairs, dt, substeps):
+        """RK4 of dX = L [X; cos delta; sin delta; 1] + e_omega sum_k a_k b_k, where Mp (G, n + 2 npairs, n + 3)
+        holds L (rows 0..n-1), the a_k (rows n..n+npairs-1) and the b_k (next npairs rows): the Ra = 0
+        right-hand sides of both models with V and Efd held (built by ``_input_matrix``).  One stacked
+        matmul, cos, sin and the products per stage; persistent work buffers (no result aliases them)."""
+        n, G, m = X.shape
+        key = (m, npairs)
+        bufs = self._bufs.get(key)
+        if bufs is None:
+            Y = np.empty((n + 3, G, m))
+            Y[n + 2] = 1.0
+            O = np.empty((4, n + 2 * npairs, G, m))
+            bufs = self._bufs[key] = (Y, O, np.empty((n, G, m)))
+            assert np.shares_memory(O[:, :n].reshape(4, n * G * m), O)   # a view, not a copy
+        Y, O, tmp = bufs
+        Yt = Y.transpose(1, 0, 2)
+        Xs, d0, c_, s_ = Y[:n], Y[0], Y[n], Y[n + 1]
+        K4 = O[:, :n].reshape(4, n * G * m)         # the four stage derivatives (a view)
+        h = dt / substeps
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        w = np.array([h6, 2.0 * h6, 2.0 * h6, h6])
+        a, b = slice(n, n + npairs), slice(n + npairs, n + 2 * npairs)
+
+        def f(j):
+            np.cos(d0, out=c_)
+            np.sin(d0, out=s_)
+            out = O[j]
+            np.matmul(Mp, Yt, out=out.transpose(1, 0, 2))
+            p = out[a] * out[b]
+            for q in range(npairs):
+                out[1] += p[q]
+            return out[:n]
+
+        for _ in range(substeps):
+            Xs[...] = X
+            k1 = f(0)
+            np.multiply(k1, h2, out=tmp); np.add(X, tmp, out=Xs)
+            k2 = f(1)
+            np.multiply(k2, h2, out=tmp); np.add(X, tmp, out=Xs)
+            k3 = f(2)
+            np.multiply(k3, h, out=tmp); np.add(X, tmp, out=Xs)
+            f(3)
+            X = X + np.matmul(w, K4).reshape(n, G, m)     # X + h/6 (k1 + 2 k2 + 2 k3 + k4)
         return X
 
 
@@ -375,7 +422,6 @@ class SixthOrderBatch(_BatchModel):
         Mp0[:, n + 1] *= -self.cTe
         self.Mp0 = Mp0
         self._Mp = Mp0.copy()                           # work buffer of _input_matrix
-        self._bufs = {}                                 # work buffers of propagate, by sigma-point count
         self.Mv = np.ascontiguousarray(M[:, :n, n:n + 2])    # (G, n, 2): columns of Vq, Vd
         self.Me = np.ascontiguousarray(M[:, :n, n + 2])      # (G, n): column of Efd
 
@@ -421,49 +467,11 @@ class SixthOrderBatch(_BatchModel):
         return Mp
 
     def propagate(self, X, Vr, Vi, Efd, dt, substeps):
-        """RK4 as :meth:`_BatchModel.propagate`; for Ra = 0 with preallocated buffers and one stacked
-        matmul per stage (``_input_matrix``): the same right-hand side, summed in another order."""
+        """RK4 as :meth:`_BatchModel.propagate`; for Ra = 0 one stacked matmul per stage with the inputs
+        folded in (``_input_matrix``, ``_rk4_folded``): the same right-hand side, summed in another order."""
         if not self.fast:
             return super().propagate(X, Vr, Vi, Efd, dt, substeps)
-        n, G, m = X.shape
-        Mp = self._input_matrix(Vr, Vi, Efd)
-        bufs = self._bufs.get(m)
-        if bufs is None:                            # persistent work buffers (no result aliases them)
-            Y = np.empty((n + 3, G, m))
-            Y[n + 2] = 1.0
-            O = np.empty((4, n + 4, G, m))
-            bufs = self._bufs[m] = (Y, O, np.empty((n, G, m)))
-            assert np.shares_memory(O[:, :n].reshape(4, n * G * m), O)   # a view, not a copy
-        Y, O, tmp = bufs
-        Yt = Y.transpose(1, 0, 2)
-        Xs, d0, c_, s_ = Y[:n], Y[0], Y[n], Y[n + 1]
-        K4 = O[:, :n].reshape(4, n * G * m)         # the four stage derivatives (a view)
-        h = dt / substeps
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        w = np.array([h6, 2.0 * h6, 2.0 * h6, h6])
-
-        def f(j):
-            np.cos(d0, out=c_)
-            np.sin(d0, out=s_)
-            out = O[j]
-            np.matmul(Mp, Yt, out=out.transpose(1, 0, 2))
-            p = out[n:n + 2] * out[n + 2:n + 4]
-            out[1] += p[0]
-            out[1] += p[1]
-            return out[:n]
-
-        for _ in range(substeps):
-            Xs[...] = X
-            k1 = f(0)
-            np.multiply(k1, h2, out=tmp); np.add(X, tmp, out=Xs)
-            k2 = f(1)
-            np.multiply(k2, h2, out=tmp); np.add(X, tmp, out=Xs)
-            k3 = f(2)
-            np.multiply(k3, h, out=tmp); np.add(X, tmp, out=Xs)
-            f(3)
-            X = X + np.matmul(w, K4).reshape(n, G, m)     # X + h/6 (k1 + 2 k2 + 2 k3 + k4)
-        return X
+        return self._rk4_folded(X, self._input_matrix(Vr, Vi, Efd), 2, dt, substeps)
 
     def h(self, X, Vr, Vi):
         """[Re I, Im I] per generator and sigma point, shape (G, m, 2).
@@ -506,6 +514,35 @@ class ThirdOrderBatch(_BatchModel):
         self.xq1 = np.array([m.p.xq1 for m in ms])
         self.xl = np.array([m.p.xl for m in ms])
         self.ra_c = np.array([m.p.ra + 1j * m.p.xd1 for m in ms])
+        # fixed part of the Ra = 0 input matrix (rows: d delta, d omega, d E'q, d Tm, b/2H E'q, Vd;
+        # columns: delta, omega, E'q, Tm, cos, sin, 1); the input columns are set per prediction
+        Mp = np.zeros((self.G, 6, 7))
+        Mp[:, 0, 1] = OMEGA_S
+        Mp[:, 1, 1] = -(self.D * self.inv2H)[:, 0]
+        Mp[:, 1, 3] = self.inv2H[:, 0]
+        Mp[:, 2, 2] = -(self.cEq + self.aEqb)[:, 0]
+        Mp[:, 4, 2] = (self.cIb * self.inv2H)[:, 0]
+        self._Mp = Mp
+        self.mjx = -1j / self.x1
+
+    def _input_matrix(self, Vr, Vi, Efd):
+        """Ra = 0: ``rhs`` as Mp [X; cos delta; sin delta; 1] plus (b/2H E'q) Vd on the omega row, with
+        Vq = Vr c + Vi s, Vd = Vi c - Vr s (see ``_BatchModel._rk4_folded``); rows 4, 5 are b/2H E'q, Vd."""
+        G = self.G
+        Vr, Vi, Efd = Vr.reshape(G), Vi.reshape(G), Efd.reshape(G)
+        Mp = self._Mp
+        Mp[:, 2, 4] = self.aEqb[:, 0] * Vr
+        Mp[:, 2, 5] = self.aEqb[:, 0] * Vi
+        Mp[:, 2, 6] = self.cEq[:, 0] * Efd
+        Mp[:, 5, 4] = Vi
+        Mp[:, 5, 5] = -Vr
+        return Mp
+
+    def propagate(self, X, Vr, Vi, Efd, dt, substeps):
+        """RK4 as :meth:`_BatchModel.propagate`; Ra = 0 through ``_rk4_folded`` (one matmul per stage)."""
+        if not self.fast:
+            return super().propagate(X, Vr, Vi, Efd, dt, substeps)
+        return self._rk4_folded(X, self._input_matrix(Vr, Vi, Efd), 1, dt, substeps)
 
     def rhs(self, X, Vr, Vi, Efd):
         c, s = np.cos(X[0]), np.sin(X[0])
@@ -532,13 +569,12 @@ class ThirdOrderBatch(_BatchModel):
         return dX
 
     def h(self, X, Vr, Vi):
-        c, s = np.cos(X[0]), np.sin(X[0])
-        Er = X[2] * c - Vr
-        Ei = X[2] * s - Vi
-        if self.fast:
-            return np.stack((Ei / self.x1, -Er / self.x1), axis=-1)
-        I = (Er + 1j * Ei) * self.z
-        return np.stack((I.real, I.imag), axis=-1)
+        """[Re I, Im I] (G, m, 2): I = (E'q e^{j delta} - V)/(Ra + j x'd), in complex arithmetic."""
+        G, m = X.shape[1], X.shape[2]
+        I = X[2] * np.exp(1j * X[0])
+        I -= (Vr + 1j * Vi)
+        I *= self.mjx if self.fast else self.z
+        return I.view(float).reshape(G, m, 2)
 
     def to_sixth(self, x, V=None):
         """Batched :meth:`ThirdOrderModel.to_sixth`; ``V`` (G,) complex, NaN where no voltage is known."""
