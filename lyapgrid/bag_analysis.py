@@ -169,6 +169,9 @@ def scenario_metrics(run: dict, scenario: dict) -> dict:
         out["max_efd_drift_pu"] = float(np.max(np.abs(ss["efd_shift"])))
         return out
     out["t_event"] = t_ev
+    if t[-1] <= t_ev:
+        out["note"] = f"the run ends at {t[-1]:.2f} s, before the {kind} at {t_ev:g} s: no cost, VR or W_tk"
+        return out
     if t[-1] > t_ev:
         t1 = t_ev + COST_WINDOW_S
         c = M.cost(run, t_ev, t1)
@@ -290,7 +293,8 @@ def format_table(res: dict) -> str:
              f"{res['mode']} ({res['layout']}), seed {res['seed']}, code {res['code_version']}",
              f"      {res['steps']} of {res['steps_expected']} steps ({res['simulated_s']:.2f} s simulated)"
              + ("" if res["complete"] else "  ** CUT SHORT: metrics over the recorded part **")]
-    rows = [("in synchronism", str(m["in_synchronism"])),
+    rows = [("note", m["note"])] if "note" in m else []
+    rows += [("in synchronism", str(m["in_synchronism"])),
             ("max angle from COI (deg)", f"{m['max_angle_from_coi_deg']:.2f}"),
             ("final slip (pu)", f"{m['final_slip_pu']:.3e}")]
     labels = {"CE": "control effort CE", "SD": "state deviation SD", "total_cost": "total cost CE+SD",
