@@ -113,13 +113,8 @@ def run(args):
 
 
 def _j(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, complex):
-        return [o.real, o.imag]
-    raise TypeError(type(o))
+    from lyapgrid.cli import _jsonable
+    return _jsonable(o)
 
 
 def _print(res, doc, label, args):

@@ -17,14 +17,7 @@ NAME = "modes"
 TITLE = "Inter-area modes and participation factors (Tables I-II, Figs. 6-7)"
 CONFIGS = ("AVR", "PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
 SETTLE = {"LYP1": 60.0, "LYP2": 60.0}
-PAPER_TABLE_I = {
-    "AVR": [(-0.44, 0.40), (0.94, 0.53), (-3.86, 0.61), (3.32, 0.78)],
-    "PSS": [(15.72, 0.35), (14.78, 0.52), (4.69, 0.54), (3.50, 0.77)],
-    "LYP1": [(83.17, 0.06), (35.35, 0.10), (32.59, 0.14), (26.26, 0.24)],
-    "LYP2": [(99.48, 0.09), (99.90, 0.10), (32.13, 0.66)],
-    "LYPF1": [(83.17, 0.06), (37.66, 0.10), (33.53, 0.14), (27.60, 0.24)],
-    "LYPF2": [(36.01, 0.31), (20.21, 0.49), (24.58, 0.52), (19.63, 0.73)],
-}
+from lyapgrid.commands.modes import PAPER_TABLE_I  # noqa: E402  (one copy of the paper's Table I)
 LABEL = {"AVR": "Open loop (AVR)"}
 TRACKED = ("LYP1", "LYP2", "LYPF1", "LYPF2", "PSS")
 
