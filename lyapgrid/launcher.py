@@ -418,13 +418,29 @@ def _shm_in_use(exclude=()):
     return used
 
 
+STALE_AGE_S = 60.0
+
+
 def clean_shm(before: set) -> list:
-    """Remove Fast DDS shm files created since ``before`` that no other live process uses.
+    """Remove Fast DDS shm files that no other live process uses: those created since ``before``,
+    and older ones untouched for ``STALE_AGE_S`` (a crashed participant's segment, or a port file
+    that two overlapping runs each thought the other's).
 
     The launcher's own mappings do not count: once its ROS context is shut down it keeps the
     segments of crashed or killed children mapped (Fast DDS caches them), which would otherwise
-    leave their files behind."""
-    new = _shm_entries() - before
+    leave their files behind.  A live participant maps its segments and ports for its whole
+    life, so an unmapped file is stale (the age limit covers one being created right now)."""
+    now = time.time()
+    new = set()
+    for name in _shm_entries():
+        if name not in before:
+            new.add(name)
+            continue
+        try:
+            if now - os.stat(f"/dev/shm/{name}").st_mtime > STALE_AGE_S:
+                new.add(name)
+        except OSError:
+            pass
     if not new:
         return []
     used = _shm_in_use(exclude=(os.getpid(),))
