@@ -403,3 +403,22 @@ def test_crashed_simulator_shuts_everything_down(tmp_path):
     assert "simulator exited" in s["status"] and str(-signal.SIGSEGV) in s["status"]
     b = read_bag(rd)
     assert b.complete_metadata and len(b.plant_state()["step"]) >= 20
+
+
+# ---------------------------------------------------------------------------- real-time mode
+def test_realtime_mode_paces_to_the_wall_clock(tmp_path):
+    """50 Hz real time, grouped: the run is paced (never faster than the wall clock), every step's
+    commands are applied (on time or the latest one), late ones are counted, the bag is complete."""
+    from lyapgrid.bag_reader import read_bag
+    ln, out = launch(options(tmp_path, "rt", duration=2.0, mode="realtime", exchange_dt=0.02))
+    assert out["status"] == "ok"
+    s = out["sim"]
+    assert s["steps"] == 100 and s["mode"] == "realtime"
+    assert s["wall_s"] >= 0.97 * 2.0, "real-time run went faster than the wall clock"
+    assert 0.0 <= s["late_fraction"] <= 1.0 and s["n_late"] == round(s["late_fraction"] * 1600)
+    b = read_bag(out["run_dir"])
+    st = b.step_stats()
+    assert np.array_equal(st["step"], np.arange(100))
+    # step k starts no earlier than k*T after the first (wall time since the start, per step)
+    assert np.all(st["wall"] >= st["step"] * 0.02 - 1e-3)
+    assert b.metadata["mode"] == "realtime" and b.finished
