@@ -445,3 +445,26 @@ def test_closed_loop_filters_know_the_pmu_tve():
     assert all(t.tve_pct == 1.0 for t in loop.bank.tunings)
     assert loop.bank.n_rejected.sum() < 0.05 * 16 * 200
     assert np.all(np.abs(loop.estimates_log[-1][:, 1] - sim.plant.X[1]) < 2e-3)
+
+
+@pytest.mark.parametrize("model", ["sixth", "third"])
+def test_bank_general_path_with_armature_resistance(fault54_frames, model):
+    """Members with Ra != 0 (the general batched right-hand side and measurement function)."""
+    from dataclasses import replace
+    from dse_node import UKFBank
+    ctx, frames = fault54_frames
+    gens = [0, 5, 12]
+    def build():
+        return [make_estimator(replace(ctx[i].machine, ra=0.001 * (j + 1) * ctx[i].machine.xd2 / 0.002),
+                               model=model, tuning=DSETuning(tve_pct=1.0), V0=ctx[i].V0, I0=ctx[i].I0, Ts=0.01)
+                for j, i in enumerate(gens)]
+    ref, bank = build(), UKFBank(build())
+    assert not bank.batch.fast
+    for k, t, V, I, e in frames[:150]:
+        r = np.array([f.update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i])).x
+                      for f, i in zip(ref, gens)])
+        x6, valid, tm = bank.update(k, t, V[gens], I[gens], e[gens])
+        d = np.abs(r - x6)
+        d[:, 0] = np.abs(wrap_angle(r[:, 0] - x6[:, 0]))
+        assert d.max() < 1e-9, (k, d.max())
+    assert [f.counters for f in ref] == [g.counters for g in bank.filters]
