@@ -397,18 +397,71 @@ def test_lypf2_on_estimates_keeps_synchronism():
         def update(self, meas, efd):
             return self.e.update(meas, efd=efd)
 
-    out = {}
-    for name, factory in (("applied", None), ("pre-command", PreCommandEfdOnly)):
-        sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
-        loop = ClosedLoop(sim, "LYPF2", states="estimated", estimator_factory=factory)
-        loop.laws = [LYPF2Law(c, omega_unit="rad/s") for c in loop.ctx]
-        sim.run(2.5, loop, record=False)
-        out[name] = (sim, loop)
-    sim, loop = out["applied"]
+    sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
+    loop = ClosedLoop(sim, "LYPF2", states="estimated")
+    loop.laws = [LYPF2Law(c, omega_unit="rad/s") for c in loop.ctx]
+    sim.run(2.5, loop, record=False)
     assert sim.in_synchronism and sim.max_angle_sep_deg < 90
     err = loop.estimates_log[-1][:, 1] - sim.plant.X[1]
     assert np.max(np.abs(err)) < 2e-3
-    assert not out["pre-command"][0].in_synchronism
+    # (the law-independent check of the Efd handling is the square-wave test below: whether LYPF2 with
+    # the pre-command Efd estimator loses synchronism depends on the law's own conditioning)
+
+
+class _SquareWaveVss:
+    """A test law: Vss = +-a, switching every ``period`` frames, whatever the estimate (so the plant
+    trajectory is the same for any estimator); with KA = 200 each switch steps Efd by 400 a at a frame."""
+    name = "square"
+    state_names = ()
+
+    def __init__(self, ctx, a=0.02, period=10):
+        self.ctx, self.a, self.period = ctx, a, period
+
+    def step(self, meas, est):
+        from machine_models.signals import LocalCommand
+        v = self.a if (meas.step // self.period) % 2 == 0 else -self.a
+        return LocalCommand(step=meas.step, mode="vss", value=v, law=self.name)
+
+    def get_state(self):
+        return np.zeros(0)
+
+
+def test_efd_command_steps_are_no_model_error():
+    """Efd steps at frame instants (a Vss square wave: 8 pu Efd steps every 0.1 s on every machine): with
+    the applied Efd at both ends of each interval the estimates stay as good as without steps; with only
+    the pre-command samples (the estimator before efd_start) E'q and the speed are clearly worse."""
+    from grid_sim_node.data import load_grid
+    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.simulation import Simulation
+    from lyapgrid.closed_loop import ClosedLoop
+
+    class PreCommandEfdOnly:
+        def __init__(self, ctx):
+            self.e = make_estimator_for_context(ctx)
+
+        def update(self, meas, efd):
+            return self.e.update(meas, efd=efd)
+
+    rows = None
+    res = {}
+    for name, factory in (("applied", None), ("pre-command", PreCommandEfdOnly)):
+        sim = Simulation(load_scenario("none", load_grid()), tve_pct=0.1, seed=0)
+        loop = ClosedLoop(sim, "AVR", states="estimated", estimator_factory=factory)
+        loop.laws = [_SquareWaveVss(c) for c in loop.ctx]
+        rows = [sim.plant.row[s] for s in SIXTH_STATES]
+        true = []
+        for _ in range(200):
+            fr = sim.frame()
+            true.append(sim.plant.X[rows].T.copy())
+            sim.apply(loop(fr, sim))
+            sim.advance()
+        err = np.array(loop.estimates_log) - np.array(true)
+        res[name] = np.sqrt(np.mean(err[50:] ** 2, axis=0))          # (16, 6) RMSE after 0.5 s
+    a, p = res["applied"], res["pre-command"]
+    # measured: E'q ratio 0.03-0.31 (G11 0.71), median 0.15; speed ratio 0.34-0.75, median 0.5
+    assert np.all(a[:, 3] < 0.8 * p[:, 3]), (a[:, 3], p[:, 3])        # E'q better on every machine,
+    assert np.median(a[:, 3] / p[:, 3]) < 0.3                          # several times on most
+    assert np.all(a[:, 1] < p[:, 1]) and np.median(a[:, 1] / p[:, 1]) < 0.6     # and the speed
 
 
 @pytest.mark.parametrize("variant", [
