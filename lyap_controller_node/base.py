@@ -9,6 +9,7 @@ import numpy as np
 from machine_models import MachineParams, PSSParams, ST1AParams, init_sixth_order
 from machine_models.signals import LocalCommand, LocalEstimate, LocalMeasurement
 
+from .conditioning import Conditioner, as_signal_config
 from .limits import CommandLimits, estimate_problem, measurement_problem, rate_limit, saturate
 
 
@@ -90,29 +91,39 @@ class ExcitationLaw:
     fallback for a missing / invalid / stale estimate or a bad PMU frame (mode 'vss', value 0,
     ``fallback=True``), the optional Efd rate limit (adds the state ``efd_prev``) and the
     optional Efd (or Vss) saturation.  See docs/controllers.md.
+
+    ``signals`` (``conditioning.SignalConfig``, a dict of its fields, a voltage-source name or None)
+    selects the input conditioning of docs/controllers.md "Noise"; its filter states follow the
+    law's own states in the state vector.  A law calls ``self.condition(meas, est)`` first in
+    ``compute``.
     """
     name = "base"
     output = "vss"
     state_names: tuple = ()
     needs_estimate = True
 
-    def __init__(self, ctx: LocalContext, limits: CommandLimits | None = None):
+    def __init__(self, ctx: LocalContext, limits: CommandLimits | None = None, signals=None):
         self.ctx = ctx
         self.limits = limits or CommandLimits()
-        core = tuple(getattr(self, "_core_names", type(self).state_names))
+        self.signals = as_signal_config(signals)
+        self._cond = Conditioner(ctx, self.signals)
+        law_core = tuple(getattr(self, "_core_names", type(self).state_names))
+        self._n_law = len(law_core)
+        core = law_core + self._cond.state_names
         self._n_core = len(core)
         self._rate = self.output == "efd" and self.limits.efd_rate is not None
         self.state_names = core + (("efd_prev",) if self._rate else ())
         z0 = np.asarray(self.initial_state(), dtype=float).reshape(-1)
-        if len(z0) != self._n_core:
-            raise ValueError(f"{self.name}: initial_state has {len(z0)} entries, expected {self._n_core}")
+        if len(z0) != self._n_law:
+            raise ValueError(f"{self.name}: initial_state has {len(z0)} entries, expected {self._n_law}")
+        z0 = np.concatenate([z0, self._cond.z0])
         self._z = np.concatenate([z0, [ctx.Efd0]]) if self._rate else z0
         self._recover = False
         self.last_fallback_reason: str | None = None
 
     def initial_state(self) -> np.ndarray:
         """Controller state at the pre-disturbance equilibrium (default zeros)."""
-        return np.zeros(self._n_core)
+        return np.zeros(self._n_law)
 
     def get_state(self) -> np.ndarray:
         return self._z.copy()
@@ -125,6 +136,16 @@ class ExcitationLaw:
 
     def compute(self, meas: LocalMeasurement, est: LocalEstimate) -> float:
         raise NotImplementedError
+
+    def _cond_slice(self):
+        n = len(self._cond.state_names)
+        return self._z[self._n_law:self._n_law + n]      # a view: the filters update in place
+
+    def condition(self, meas: LocalMeasurement, est: LocalEstimate):
+        """The law's inputs after the configured conditioning (identity by default)."""
+        if self._cond.identity:
+            return meas, est
+        return self._cond.apply(self._cond_slice(), meas, est)
 
     def on_recover(self, meas: LocalMeasurement, est: LocalEstimate):
         """Called on the first good frame after a fallback (re-seed memories).  Default: nothing."""
@@ -142,6 +163,8 @@ class ExcitationLaw:
         if why is not None:
             return self._fallback(meas, why)
         if self._recover:
+            if not self._cond.identity:
+                self._cond.reseed(self._cond_slice(), meas, est)
             self.on_recover(meas, est)
         value = float(self.compute(meas, est))
         if not math.isfinite(value):

@@ -25,6 +25,7 @@ import numpy as np
 
 from machine_models import OMEGA_S
 
+from .conditioning import LYP1_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 
@@ -38,7 +39,7 @@ class LYP1Law(ExcitationLaw):
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, eq_choice="R", omega_unit="rad/s",
-                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1):
+                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1, signals=LYP1_SIGNALS):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if omega_unit not in ("rad/s", "pu"):
@@ -48,7 +49,7 @@ class LYP1Law(ExcitationLaw):
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.eq_choice, self.omega_unit, self.pe_base = eq_choice, omega_unit, pe_base
         self.N, self.vq_min = float(N), float(vq_min)
-        super().__init__(ctx, limits)
+        super().__init__(ctx, limits, signals)
         p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
@@ -72,6 +73,7 @@ class LYP1Law(ExcitationLaw):
         return est.x[3] - (p.xd - p.xd1) * Id
 
     def compute(self, meas, est):
+        meas, est = self.condition(meas, est)
         p, z = self.ctx.machine, self._z
         delta = est.x[0]
         Vq, Vd = rotor_frame(meas.V, delta)

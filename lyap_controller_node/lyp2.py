@@ -35,6 +35,7 @@ import numpy as np
 
 from machine_models import OMEGA_S
 
+from .conditioning import LYP2_SIGNALS
 from .base import ExcitationLaw, rotor_frame
 from .filters import DERIV_N, deriv_step
 
@@ -52,7 +53,7 @@ class LYP2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, q=(5.0, 5.0, 5.0), rho1=1.0, rho2=156.0, alpha=0.1,
                  eq_choice="R", x3_source="pe", iq_min=0.1, N=DERIV_N, adapt_gain=1.0,
-                 input_gain="nominal"):
+                 input_gain="nominal", signals=LYP2_SIGNALS):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if x3_source not in ("pe", "wdot"):
@@ -71,7 +72,7 @@ class LYP2Law(ExcitationLaw):
         self.theta_star = np.array([(q1 * q2 + 1.0 + (q1 + q2 + a1) * a1) / a2, q1 + q2 + a1])
         if x3_source == "wdot":
             self._core_names = LYP2Law.state_names + ("xf_w",)
-        super().__init__(ctx, limits)
+        super().__init__(ctx, limits, signals)
         self.delta0 = ctx.eq["delta"]
         self.Pm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self.Iq0 = ctx.eq["Iq"]
@@ -91,6 +92,7 @@ class LYP2Law(ExcitationLaw):
         return z1, z2, x3 - u2, u2
 
     def compute(self, meas, est):
+        meas, est = self.condition(meas, est)
         p, z, Ts = self.ctx.machine, self._z, self.ctx.Ts
         delta = est.x[0]
         x1 = delta - self.delta0

@@ -21,6 +21,7 @@ import numpy as np
 from machine_models import OMEGA_S
 from machine_models.sixth_order import field_voltage_free_dEq
 
+from .conditioning import LYPF1_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 from .lyp1 import LYP_GAINS
@@ -32,14 +33,14 @@ class LYPF1Law(ExcitationLaw):
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="rating",
-                 N=DERIV_N, vq_min=0.1):
+                 N=DERIV_N, vq_min=0.1, signals=LYPF1_SIGNALS):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         if pe_base not in ("machine", "system", "rating"):
             raise ValueError(f"pe_base must be 'machine', 'system' or 'rating', got {pe_base!r}")
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.N, self.vq_min = float(N), float(vq_min)
-        super().__init__(ctx, limits)
+        super().__init__(ctx, limits, signals)
         p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
@@ -56,6 +57,7 @@ class LYPF1Law(ExcitationLaw):
         return -self.k1 * dP - self.k2 * dw - self.k3 * dV
 
     def compute(self, meas, est):
+        meas, est = self.condition(meas, est)
         p, z = self.ctx.machine, self._z
         delta, _, Ed, Eq, psi1d, psi2q = est.x
         Vq, Vd = rotor_frame(meas.V, delta)

@@ -39,6 +39,7 @@ from scipy.linalg import solve_continuous_are
 from machine_models import OMEGA_S
 from machine_models.sixth_order import stator_currents_from_v
 
+from .conditioning import LYPF2_SIGNALS
 from .base import ExcitationLaw
 from .filters import lag_coefficient, lag_step, washout_step
 
@@ -84,7 +85,7 @@ class LYPF2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="pu",
                  gamma0=None, adapt=True, gamma_bound=10.0, use_tm_estimate=True, design_x_ext=None,
-                 angle_ref="terminal"):
+                 angle_ref="terminal", signals=LYPF2_SIGNALS):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         self.alpha1, self.alpha2, self.Tw = float(alpha1), float(alpha2), float(Tw)
@@ -117,7 +118,7 @@ class LYPF2Law(ExcitationLaw):
         self._gamma_fixed = self.gamma0.copy()
         if self.frozen:
             self._core_names = LYPF2Law.state_names[:2]
-        super().__init__(ctx, limits)
+        super().__init__(ctx, limits, signals)
         self.last = {}
 
     # ------------------------------------------------------------------ model
@@ -185,19 +186,21 @@ class LYPF2Law(ExcitationLaw):
     def freeze(self, gamma=None):
         """Stop adaptation; keep the current gamma (or the one given) as a fixed parameter."""
         g = self.gamma if gamma is None else np.asarray(gamma, float)
-        head = self._z[:2].copy()
+        head, tail = self._z[:2].copy(), self._cond_slice().copy()
         self._gamma_fixed = g.copy()
         self.frozen = True
-        self.state_names = LYPF2Law.state_names[:2]
-        self._n_core = 2
-        self._z = head
+        self._n_law = 2
+        self.state_names = LYPF2Law.state_names[:2] + self._cond.state_names
+        self._n_core = len(self.state_names)
+        self._z = np.concatenate([head, tail])
 
     def unfreeze(self):
-        head = self._z[:2].copy()
+        head, tail = self._z[:2].copy(), self._cond_slice().copy()
         self.frozen = False
-        self.state_names = LYPF2Law.state_names
+        self._n_law = len(LYPF2Law.state_names)
+        self.state_names = LYPF2Law.state_names + self._cond.state_names
         self._n_core = len(self.state_names)
-        self._z = np.concatenate([head, self._gamma_fixed])
+        self._z = np.concatenate([head, self._gamma_fixed, tail])
 
     def mu_prime(self, xt, gamma):
         return -self.g4 * float(gamma_to_P(gamma)[3] @ xt)
@@ -223,6 +226,7 @@ class LYPF2Law(ExcitationLaw):
 
     # ------------------------------------------------------------------ law
     def compute(self, meas, est):
+        meas, est = self.condition(meas, est)
         z = self._z
         Vt = abs(meas.V)
         z[0] = lag_step(z[0], Vt, self._lag_a)

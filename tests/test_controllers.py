@@ -135,11 +135,14 @@ def simulate(m, law, x, Ts, T, n_sub=4):
 
 
 def _dvt_tracking_error(name, ctx9, Ts, N):
+    from lyap_controller_node.conditioning import RAW
     from lyap_controller_node.lyp1 import LYP1Law
     from lyap_controller_node.lypf1 import LYPF1Law
     ctx = dataclasses.replace(ctx9, Ts=Ts)
     if name == "LYP1":
-        m, law = SMIB3(ctx), LYP1Law(ctx, eq_choice="P", N=N)   # P: the design model's own Eq
+        # P: the design model's own Eq; RAW: the third-order plant's terminal voltage is not the
+        # sixth-order stator equation of the default model-voltage signal (conditioning.py)
+        m, law = SMIB3(ctx), LYP1Law(ctx, eq_choice="P", N=N, signals=RAW)
     else:
         m, law = SMIB6(ctx), LYPF1Law(ctx, N=N)
     x = m.x0.copy()
@@ -170,9 +173,10 @@ def test_feedback_linearization_makes_dvt_dt_follow_v(name, ctx9):
 
 
 def test_lyp2_errors_decay_and_estimates_stay_bounded(ctx9):
+    from lyap_controller_node.conditioning import RAW
     from lyap_controller_node.lyp2 import LYP2Law
     for gain in ("nominal", "measured"):
-        m, law = SMIB3(ctx9), LYP2Law(ctx9, eq_choice="P", input_gain=gain)
+        m, law = SMIB3(ctx9), LYP2Law(ctx9, eq_choice="P", input_gain=gain, signals=RAW)
         x = m.x0.copy()
         x[0] += 0.1
         rec = simulate(m, law, x, ctx9.Ts, 6.0)
@@ -284,19 +288,21 @@ def test_avr_fallback_on_bad_estimate(name, ctx9):
 
 def test_efd_limits_and_rate_limit_switches(ctx9):
     from lyap_controller_node.limits import CommandLimits
+    from lyap_controller_node.conditioning import RAW
     from lyap_controller_node.registry import make_law
+    # a voltage dip in the frame alone (estimate at equilibrium): the measured-voltage signal path
     bump = LocalMeasurement(10, 0.1, ctx9.V0 * 0.9, ctx9.I0)      # 10 % voltage dip: big Efd command
-    free = make_law("LYPF1", ctx9).step(bump, _est(ctx9)).value
+    free = make_law("LYPF1", ctx9, signals=RAW).step(bump, _est(ctx9)).value
     assert free > 6.0
-    lim = make_law("LYPF1", ctx9, limits=CommandLimits(efd_limits=True, efd_max=5.0, efd_min=-5.0))
+    lim = make_law("LYPF1", ctx9, signals=RAW, limits=CommandLimits(efd_limits=True, efd_max=5.0, efd_min=-5.0))
     assert lim.step(bump, _est(ctx9)).value == 5.0
-    rate = make_law("LYPF1", ctx9, limits=CommandLimits(efd_rate=10.0))
+    rate = make_law("LYPF1", ctx9, signals=RAW, limits=CommandLimits(efd_rate=10.0))
     assert rate.state_names[-1] == "efd_prev" and rate.get_state()[-1] == pytest.approx(ctx9.Efd0)
     vals = [rate.step(LocalMeasurement(10 + k, 0.1 + k * ctx9.Ts, ctx9.V0 * 0.9, ctx9.I0), _est(ctx9, 10 + k)).value
             for k in range(5)]
     steps = np.diff([ctx9.Efd0] + vals)
     assert np.all(np.abs(steps) <= 10.0 * ctx9.Ts + 1e-12) and np.all(steps > 0)
-    vlim = make_law("LYPF2", ctx9, limits=CommandLimits(vss_limits=True, vss_max=1e-4, vss_min=-1e-4))
+    vlim = make_law("LYPF2", ctx9, signals=RAW, limits=CommandLimits(vss_limits=True, vss_max=1e-4, vss_min=-1e-4))
     c = vlim.step(LocalMeasurement(10, 0.1, ctx9.V0 * 0.9, ctx9.I0), _est(ctx9))
     assert abs(c.value) <= 1e-4 and c.mode == "vss"
 
@@ -462,3 +468,123 @@ def test_blended_law_end_points(name, ctx9):
         vr = a * vr + (1 - a) * abs(m.V)
         expect0 = ctx9.exciter.KA * (ctx9.Vref - vr) if ref.output == "efd" else 0.0
         assert c0.value == pytest.approx(expect0, rel=1e-12, abs=1e-12)
+
+
+# --------------------------------------------------------------------------- noise (docs "Noise")
+def test_signal_config_and_conditioner_filters(ctx9):
+    """SignalConfig validation; the low-passes are exact held-input first-order lags with states
+    initialised at the equilibrium; re-seeding after a fallback; LYPF2 keeps them across freeze()."""
+    from lyap_controller_node.conditioning import RAW, Conditioner, SignalConfig, as_signal_config
+    from lyap_controller_node.registry import make_law
+    with pytest.raises(ValueError):
+        SignalConfig(voltage="scada")
+    with pytest.raises(ValueError):
+        SignalConfig(w_lp=0.0)
+    assert as_signal_config(None) == RAW and as_signal_config("estimate") == SignalConfig(voltage="estimate")
+    cfg = SignalConfig(voltage="pmu", v_lp=50.0, i_lp=100.0, w_lp=10.0)
+    c = Conditioner(ctx9, cfg)
+    assert c.state_names == ("cV_re", "cV_im", "cI_re", "cI_im", "c_w")
+    assert np.allclose(c.z0, [ctx9.V0.real, ctx9.V0.imag, ctx9.I0.real, ctx9.I0.imag, 0.0])
+    z = c.z0.copy()
+    m, e = c.apply(z, _meas(ctx9), _est(ctx9))                  # equilibrium in, equilibrium out
+    assert m.V == ctx9.V0 and m.I == ctx9.I0 and e.x[1] == 0.0
+    x = _est(ctx9).x.copy()
+    x[1] = 1e-3                                                  # speed step: first-order lag at 10 rad/s
+    ws = []
+    for k in range(100):
+        _, e = c.apply(z, _meas(ctx9, 11 + k), _est(ctx9, 11 + k, x=x))
+        ws.append(e.x[1])
+    tk = ctx9.Ts * np.arange(1, 101)
+    assert np.allclose(ws, 1e-3 * (1 - np.exp(-10.0 * tk)), rtol=0, atol=1e-15)
+    c.reseed(z, _meas(ctx9), _est(ctx9))
+    assert z[-1] == 0.0
+    law = make_law("LYPF2", ctx9, signals=SignalConfig(voltage="estimate", v_lp=50.0))
+    assert law.state_names[-2:] == ("cV_re", "cV_im") and len(law.state_names) == 2 + 28 + 2
+    law.step(_meas(ctx9), _est(ctx9))
+    law.freeze()
+    assert law.state_names == ("Vr_hat", "w_wash", "cV_re", "cV_im")
+    assert np.allclose(law.get_state()[2:], [ctx9.V0.real, ctx9.V0.imag])
+    law.unfreeze()
+    assert len(law.get_state()) == 32 and np.allclose(law.get_state()[-2:], [ctx9.V0.real, ctx9.V0.imag])
+
+
+def test_model_voltage_is_the_pmu_voltage_without_noise():
+    """V_hat = E''(x) - (Ra + j x''d) I equals the PMU voltage when x and the phasors are exact
+    (the plant's own stator equation): through the bus-54 fault, on all 16 machines.  So with true
+    states and TVE 0 the default signal path is the measured-voltage path, and every default law's
+    command equals its RAW command on the same frames (LYP1's speed low-pass aside: same frames,
+    different speed filter, so LYP1 is checked with the voltage choice alone)."""
+    from grid_sim_node.scenario import load_scenario
+    from lyap_controller_node.conditioning import RAW, SignalConfig, model_voltage
+    from lyap_controller_node.registry import make_law
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("fault54"), controllers="LYPF1", states="true", tve_pct=0.0)
+    pairs = {n: [(make_law(n, c), make_law(n, c, signals=RAW)) for c in loop.ctx] for n in ("LYP2", "LYPF1", "LYPF2")}
+    pairs["LYP1"] = [(make_law("LYP1", c, signals=SignalConfig(voltage="estimate")), make_law("LYP1", c, signals=RAW))
+                     for c in loop.ctx]
+    worst_v, worst_cmd = 0.0, 0.0
+
+    def ctrl(frame, s):
+        nonlocal worst_v, worst_cmd
+        cmds = loop(frame, s)
+        for i, c in enumerate(loop.ctx):
+            est = loop.true_estimate(i, frame.step, frame.t)
+            Vh = model_voltage(c.machine, est.x, frame.I[i])
+            worst_v = max(worst_v, abs(Vh - frame.V[i]))
+            meas = LocalMeasurement(frame.step, frame.t, complex(frame.V[i]), complex(frame.I[i]))
+            for n, laws in pairs.items():
+                a, b = laws[i]
+                ua, ub = a.step(meas, est).value, b.step(meas, est).value
+                worst_cmd = max(worst_cmd, abs(ua - ub) / max(1.0, abs(ub)))
+        return cmds
+    sim.run(1.5, ctrl)
+    assert worst_v < 1e-12, worst_v
+    assert worst_cmd < 1e-9, worst_cmd
+
+
+def _noise_run(law, signals, tve=0.1, T=4.0, seed=0):
+    from grid_sim_node.scenario import load_scenario
+    from lyap_controller_node.registry import make_law
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("none"), controllers=law, states="estimated", tve_pct=tve, seed=seed)
+    if signals is not None:
+        loop.laws = [make_law(law, c, signals=signals) for c in loop.ctx]
+    a = sim.run(T, loop).arrays()
+    m = np.asarray(a["t"]) >= 1.0
+    return np.asarray(a["efd"])[m].std(axis=0)
+
+
+@pytest.mark.parametrize("law", ["LYPF1", "LYP2"])
+def test_efd_noise_on_estimates_at_01pct_tve_is_bounded(law):
+    """Undisturbed 68-bus case, estimator in the loop, 0.1 % TVE (seed 0), 1-4 s: the default signal
+    path (model voltage at the estimate) keeps the field-voltage noise (std per machine) below a
+    bound and below the RAW path's (measured PMU V).  Measured (docs "Noise"): mean / max over the 16
+    machines LYPF1 0.84 / 1.88 pu default vs 1.17 / 2.44 RAW; LYP2 0.119 / 0.242 vs 0.138 / 0.272."""
+    from lyap_controller_node.conditioning import RAW
+    new, old = _noise_run(law, None), _noise_run(law, RAW)
+    bound = {"LYPF1": (1.0, 2.5), "LYP2": (0.15, 0.3)}[law]
+    assert new.mean() < bound[0] and new.max() < bound[1], (law, new)
+    assert new.mean() < {"LYPF1": 0.85, "LYP2": 0.95}[law] * old.mean(), (law, new.mean(), old.mean())
+
+
+def test_model_voltage_error_is_below_the_pmu_voltage_error():
+    """The property the default relies on: at 1 % TVE (PSS baseline, estimator alongside, undisturbed,
+    1-3 s) |V_hat| = |E''(x_hat) - j x''d I| is closer to the true |V| than the PMU's |V| on every
+    machine.  Measured: error std ratio 0.12-0.38 (mean 0.28) per machine."""
+    from grid_sim_node.scenario import load_scenario
+    from lyap_controller_node.conditioning import model_voltage
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("none"), controllers="PSS", states="estimated", tve_pct=1.0, seed=0)
+    e_pmu, e_hat = [], []
+
+    def ctrl(frame, s):
+        cmds = loop(frame, s)
+        if frame.t >= 1.0:
+            xs = loop.estimates_log[-1]
+            vh = [model_voltage(c.machine, xs[i], frame.I[i]) for i, c in enumerate(loop.ctx)]
+            e_pmu.append(np.abs(frame.V) - np.abs(frame.V_true))
+            e_hat.append(np.abs(vh) - np.abs(frame.V_true))
+        return cmds
+    sim.run(3.0, ctrl)
+    ratio = np.std(e_hat, axis=0) / np.std(e_pmu, axis=0)
+    assert np.all(ratio < 0.5) and ratio.mean() < 0.4, ratio
