@@ -35,13 +35,13 @@ law recovers from the AVR fallback.
 """
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from machine_models.signals import LocalEstimate, LocalMeasurement
-from machine_models.sixth_order import emf_network
 
 VOLTAGE_SOURCES = ("pmu", "estimate")
 SPEED_SOURCES = ("estimate", "power")
@@ -94,9 +94,12 @@ def as_signal_config(signals) -> SignalConfig:
 
 
 def model_voltage(p, x, I) -> complex:
-    """V_hat = E''(x) - (Ra + j x''d) I: the terminal phasor of the local model at the estimate."""
-    E = emf_network(p, x[0], x[2], x[3], x[4], x[5])
-    return complex(E - (p.ra + 1j * p.xd2) * I)
+    """V_hat = E''(x) - (Ra + j x''d) I: the terminal phasor of the local model at the estimate
+    (the same arithmetic as ``machine_models.emf_network``, in scalar complex form)."""
+    Eqpp = p.Kd1 * x[3] + p.Kd2 * x[4]
+    Edpp = p.Kq1 * x[2] - p.Kq2 * x[5]
+    E = complex(Eqpp, Edpp) * cmath.exp(1j * float(x[0]))
+    return E - complex(p.ra, p.xd2) * I
 
 
 class Conditioner:
