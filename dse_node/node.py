@@ -7,6 +7,7 @@ configuration is its generator's context file (own machine data and pre-disturba
 phasors, written by the launcher; see docs/ros_graph.md).
 
 Parameters: ``generator`` (1..16), ``context_file`` (JSON, ``msgs_schema.context_record``),
+``tve_pct`` (the PMU's TVE class, sets the filter's R; default 0.1),
 ``model`` ('' = the factory's default, 'sixth'; or 'third'), passed to the factory; or
 ``model:=true``: no filter, the node subscribes to its own ``/gNN/true_state`` instead of
 ``/gNN/pmu`` and relays those plant states as its estimate (the ``states="true"`` runs that must
@@ -29,13 +30,18 @@ import sys
 import msgs_schema as ms
 
 
-def _make_estimator(ctx, model: str):
-    """(estimator, reason): the estimator core, or None and why there is none."""
+def _make_estimator(ctx, model: str, tve_pct: float = 0.1):
+    """(estimator, reason): the estimator core, or None and why there is none.
+
+    ``tve_pct`` is the PMU's TVE class, which sets the filter's R (as the in-process closed loop does:
+    the floor 1e-3 % keeps R positive for noise-free runs)."""
     try:
         from dse_node.factory import make_estimator_for_context
+        from dse_node.tuning import DSETuning
     except ImportError as e:
         return None, f"no estimator core: dse_node.factory.make_estimator_for_context unavailable ({e})"
-    return (make_estimator_for_context(ctx, model=model) if model else make_estimator_for_context(ctx)), ""
+    tuning = DSETuning(tve_pct=max(float(tve_pct), 1e-3))
+    return make_estimator_for_context(ctx, model=model or "sixth", tuning=tuning), ""
 
 
 def load_context(path: str):
@@ -48,7 +54,7 @@ class DSENode:
     """Wraps an rclpy Node (built lazily so the module imports without a ROS context)."""
 
     def __init__(self, generator: int | None = None, context_file: str | None = None, model: str | None = None,
-                 context=None):
+                 context=None, tve_pct: float | None = None):
         from rclpy.node import Node
         from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
@@ -57,10 +63,12 @@ class DSENode:
         self.node = node = Node(name, namespace=ns, context=context, parameter_overrides=[
             p for p in [Parameter("generator", value=gen) if gen else None,
                         Parameter("context_file", value=context_file) if context_file else None,
-                        Parameter("model", value=str(model)) if model else None] if p])
+                        Parameter("model", value=str(model)) if model else None,
+                        Parameter("tve_pct", value=float(tve_pct)) if tve_pct is not None else None] if p])
         node.declare_parameter("generator", 0)
         node.declare_parameter("context_file", "")
         node.declare_parameter("model", "")
+        node.declare_parameter("tve_pct", 0.1)
         self.gen = int(node.get_parameter("generator").value)
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
@@ -73,7 +81,8 @@ class DSENode:
             self.estimator, self.no_estimator_reason = None, ""
             self.in_topic, self.in_schema = ms.true_state_topic(self.gen), ms.TRUE_STATE
         else:
-            self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model)
+            self.estimator, self.no_estimator_reason = _make_estimator(
+                self.ctx, self.model, float(node.get_parameter("tve_pct").value))
             self.in_topic, self.in_schema = ms.pmu_topic(self.gen), ms.PMU
         self.pub = node.create_publisher(Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
@@ -114,7 +123,7 @@ class DSENode:
             vals = {f: d[f] for f in ms.ESTIMATE.field_names()}
         elif self.estimator is not None:
             meas = ms.measurement(d)
-            est = self.estimator.update(meas, efd=d["efd"])
+            est = self.estimator.update(meas, efd=d["efd"], efd_start=d["efd_start"] if k == self.last_step + 1 else None)
             vals = ms.estimate_values(est)
             vals["step"], vals["t"] = k, d["t"]
         else:

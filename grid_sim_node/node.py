@@ -153,12 +153,13 @@ class SimNode:
         self.events.publish(ms.encode_json(kind, max(self.k_cur, 0), self.sim.t, node="/grid/sim", **kw))
 
     # ------------------------------------------------------------------ helpers
-    def _frame_rows(self, fr, efd):
+    def _frame_rows(self, fr, efd, efd_start=None):
         """PMU (and true-state) rows of every generator for frame ``fr`` (schema field order)."""
         n, k, t = self.n, fr.step, fr.t
         P = np.empty((n, ms.PMU.size))
         P[:, 0], P[:, 1] = k, t
         P[:, 2], P[:, 3], P[:, 4], P[:, 5], P[:, 6] = fr.V.real, fr.V.imag, fr.I.real, fr.I.imag, efd
+        P[:, 7] = efd if efd_start is None else efd_start
         T = None
         if self.true_states:
             X = self.sim.plant.X
@@ -173,7 +174,12 @@ class SimNode:
         pl = sim.plant
         k, t = fr.step, fr.t
         efd = pl.efd(pl.X)
-        P, T = self._frame_rows(fr, efd)
+        # the field voltage at the start of this interval under the commands now in force (as the
+        # in-process closed loop gives its estimators): the previous frame's state, if consecutive
+        prev = getattr(self, "_prev_frame_X", None)
+        efd_start = pl.efd(prev[1]) if prev is not None and prev[0] == k - 1 else None
+        self._prev_frame_X = (k, pl.X.copy())
+        P, T = self._frame_rows(fr, efd, efd_start)
         self._pmu_raw = ms.encode_rows_raw(ms.PMU, P)
         self._true_raw = ms.encode_rows_raw(ms.TRUE_STATE, T) if T is not None else []
         for pub, raw in zip(self.true_pub, self._true_raw):

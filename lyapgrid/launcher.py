@@ -120,7 +120,7 @@ def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
                 elif role == "dse":
                     from dse_node.node import DSENode
                     model = ("true" if cfg.get("states") == "true" else cfg.get("model")) if rd else None
-                    nodes.append(DSENode(g, ctxf, model))
+                    nodes.append(DSENode(g, ctxf, model, tve_pct=cfg.get("tve_pct") if rd else None))
                 elif role == "ctrl":
                     from lyap_controller_node.node import ControllerNode
                     nodes.append(ControllerNode(g, ctxf, cfg["controllers"][g - 1] if rd else None))

@@ -5,7 +5,7 @@
   control and metadata (``/run/...``) and ``/clock``.
 * Field order of every ``std_msgs/Float64MultiArray``: an :class:`ArraySchema` per kind.  The
   message's layout has exactly one dimension whose label names the kind, the layout version and
-  the fields (``"pmu/v1:step,t,V_re,V_im,I_re,I_im,efd"``); its size is the array length.
+  the fields (``"pmu/v2:step,t,V_re,V_im,I_re,I_im,efd,efd_start"``); its size is the array length.
   Every message starts with ``step`` (exchange step number) and ``t`` (simulated time, s).
 * JSON ``std_msgs/String`` messages (events, controller type, run metadata) carry ``step`` and
   ``t`` too (see :func:`encode_json`).
@@ -136,7 +136,10 @@ def _hdr(*rest):
     return (("step", 1), ("t", 1)) + tuple(rest)
 
 
-PMU = ArraySchema("pmu", 1, _hdr(("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1), ("efd", 1)))
+# v2 adds efd_start: the field voltage at the start of the interval that ends at this frame, just
+# after the previous command took effect (a Vss or direct-Efd command steps Efd at the frame instant,
+# so the previous frame's efd is not what the machine saw; dse_node LocalUKF.update(efd_start=)).
+PMU = ArraySchema("pmu", 2, _hdr(("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1), ("efd", 1), ("efd_start", 1)))
 ESTIMATE = ArraySchema("state_estimate", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
 TRUE_STATE = ArraySchema("true_state", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
 EXCITATION = ArraySchema("excitation", 1, _hdr(("mode", 1), ("value", 1), ("law", 1), ("fallback", 1)))
@@ -428,8 +431,10 @@ def _jsonable(o):
 
 
 # ---------------------------------------------------------------------------- typed helpers
-def pmu_values(step, t, V: complex, I: complex, efd: float) -> dict:
-    return {"step": step, "t": t, "V_re": V.real, "V_im": V.imag, "I_re": I.real, "I_im": I.imag, "efd": efd}
+def pmu_values(step, t, V: complex, I: complex, efd: float, efd_start: float | None = None) -> dict:
+    """One PMU frame; ``efd_start`` defaults to ``efd`` (no command step over the interval)."""
+    return {"step": step, "t": t, "V_re": V.real, "V_im": V.imag, "I_re": I.real, "I_im": I.imag, "efd": efd,
+            "efd_start": efd if efd_start is None else efd_start}
 
 
 def measurement(d: dict):

@@ -132,6 +132,23 @@ def test_lockstep_equals_inprocess(lockstep_runs, law):
     assert np.array_equal(z["X"][:K], X_bag)
 
 
+def test_lockstep_with_estimators_equals_inprocess(tmp_path):
+    """Estimated states: 16 DSE nodes (LocalUKF each, fed efd and efd_start from the PMU frame) give the
+    same trajectories as the in-process run with the estimator bank, for a Vss law whose command steps
+    Efd at every frame (LYPF2)."""
+    from lyapgrid.bag_reader import read_bag
+    ln, summary = launch(options(tmp_path, "est", controller="LYPF2", duration=1.5, states="estimated"))
+    assert summary["status"] == "ok", summary["status"]
+    b = read_bag(summary["run_dir"])
+    st = b.plant_state()
+    K = len(st["step"])
+    assert K == 150
+    a = inprocess("LYPF2", 1.5, states="estimated")
+    diff = np.max(np.abs(st["X"].reshape(K, -1) - a["X"][:K]), axis=0)
+    assert diff.max() < 1e-9, f"max |ROS - in-process| = {diff.max():.3e} on {a['state_names'][diff.argmax()]}"
+    assert np.ptp(a["X"][:K, list(a["state_names"]).index("omega_G01")]) > 1e-4
+
+
 def test_two_launches_get_their_own_domain(lockstep_runs):
     ids = {s["domain_id"] for _, s in lockstep_runs.values()}
     assert len(ids) == 2 and all(1 <= i <= 232 for i in ids)
