@@ -19,7 +19,7 @@ CONFIGS = ("AVR", "PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
 SETTLE = {"LYP1": 60.0, "LYP2": 60.0}
 from lyapgrid.commands.modes import PAPER_TABLE_I  # noqa: E402  (one copy of the paper's Table I)
 LABEL = {"AVR": "Open loop (AVR)"}
-TRACKED = ("LYP1", "LYP2", "LYPF1", "LYPF2", "PSS")
+TRACKED = ("LYP1", "LYP2", "LYPF1", "LYPF2")   # PSS commands are not blendable (analog device in the plant)
 
 
 def add_arguments(p):
