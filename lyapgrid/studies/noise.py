@@ -59,6 +59,9 @@ def COMMENT(res) -> str:
            + " (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)."]
     if lost:
         out.append("No cost for " + "; ".join(lost) + ".")
+    out.append("The PSS baseline is an analog device on the true rotor speed (no PMU, no estimator), so noise "
+               "cannot reach it. The Lyapunov laws' costs grow about as TVE squared: the noise passes through the "
+               "laws' high gains on estimated speed and terminal voltage (docs/controllers.md, Noise).")
     return " ".join(out)
 
 
