@@ -39,9 +39,12 @@ _ROT2 = ("rotor_frame x2: X * (cos d - j sin d), 2 complex multiplies", 12, 4)
 _DER2 = ("deriv_step x2: (xf + N Ts u)/(1 + N Ts), N (u - xf)", 14, 0)
 _VIRT = ("virtual_input: dP = Re(V I*) - Pe0 scaled, dw, dVt = |V| - Vt0, v = -k.y", 18, 1)
 _EQR = ("Eq choice R: |V + j xq I|", 7, 1)
+_VHAT = ("conditioning.model_voltage: V_hat = (Kd1 E'q + Kd2 psi1d + j(Kq1 E'd - Kq2 psi2q)) e^(j d) - (Ra + j x''d) I",
+         20, 2)   # the default signal path of every Lyapunov law (SignalConfig voltage='model')
 _K4 = ("Model 2.2 coefficients Kd1, Kd2, Kq1, Kq2 (properties, 3 flops each, 8 evaluations)", 24, 0)
 FLOP_COUNTS = {
     "LYP1": [
+        _VHAT,
         _GUARDS, _ROT2, _DER2,
         ("Vt = |V|", 3, 1),
         _VIRT, _EQR,
@@ -49,6 +52,7 @@ FLOP_COUNTS = {
         ("Efd = Eq + T'd0 [(Vt v + Vd x'q dIq)/Vq - x'd dId]", 9, 0),
     ],
     "LYP2": [
+        _VHAT,
         _GUARDS,
         ("x1 = delta - delta0, x2 = w_s omega, x3 = Re(V I*) - Pm0", 9, 0),
         ("errors: z2 = x2 + q1 z1, u2 = -(q2 z2 + z1 + (a1 + q1) x2)/a2, z3 = x3 - u2", 10, 0),
@@ -61,6 +65,7 @@ FLOP_COUNTS = {
         ("Efd = Eq + T'd0 u/Iq0", 3, 0),
     ],
     "LYPF1": [
+        _VHAT,
         _GUARDS, _ROT2, _DER2, _K4,
         ("dE'd/dt (A3*)", 11, 0),
         ("dpsi1d/dt (A5)", 5, 0),
@@ -73,6 +78,7 @@ FLOP_COUNTS = {
         ("Efd = (T'd0/Kd1)[(Vt v - Vd dVd)/Vq - Kd2 dpsi1d - x''d dId] - T'd0 F_q", 12, 0),
     ],
     "LYPF2": [
+        _VHAT,
         _GUARDS,
         ("Vr replica lag a y + (1 - a) Vt, Vt = |V|", 7, 1),
         ("load angle: delta - delta0 - wrap(angle V - theta0); V at theta0", 8, 3),
