@@ -24,7 +24,7 @@ from machine_models.sixth_order import field_voltage_free_dEq
 from .conditioning import LYPF1_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
-from .lyp1 import LYP_GAINS
+from .lyp1 import LYP_GAINS, LYP1Law
 
 
 class LYPF1Law(ExcitationLaw):
@@ -46,15 +46,9 @@ class LYPF1Law(ExcitationLaw):
         self._pscale = power_scale(ctx, pe_base)
         self.last = {}
 
-    def initial_state(self):
-        return np.array([self.ctx.eq["Id"], self.ctx.eq["Iq"]])
-
-    def virtual_input(self, meas, est):
-        ctx = self.ctx
-        dP = ((meas.V * meas.I.conjugate()).real - ctx.Pe0) * self._pscale
-        dw = est.x[1] * self._wscale
-        dV = abs(meas.V) - ctx.Vt0
-        return -self.k1 * dP - self.k2 * dw - self.k3 * dV
+    # the same derivative-filter initial state and the same virtual input v as LYP1 (paper eqs. 1 and 11)
+    initial_state = LYP1Law.initial_state
+    virtual_input = LYP1Law.virtual_input
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
