@@ -16,7 +16,6 @@ At the equilibrium Efd = -T'd0 F_q = E'q - (xd - x'd) Id = Efd0 exactly: no base
 """
 from __future__ import annotations
 
-
 from machine_models import OMEGA_S
 from machine_models.sixth_order import field_voltage_free_dEq
 
