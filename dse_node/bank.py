@@ -34,7 +34,7 @@ from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 from machine_models.signals import LocalEstimate
 
 from .process_models import make_batch
-from .ukf import LocalUKF, wrap_angle
+from .ukf import FilterIntrospection, LocalUKF, wrap_angle
 
 log = logging.getLogger("dse_node")
 
@@ -43,7 +43,7 @@ _STRUCTURAL = ("sigma", "kappa", "alpha", "beta", "substeps", "hold_v", "hold_ef
                "update_first", "max_events")
 
 
-class BankMember:
+class BankMember(FilterIntrospection):
     """Read-only view of one generator's filter inside a :class:`UKFBank` (the LocalUKF attributes)."""
 
     __slots__ = ("bank", "i")
@@ -71,15 +71,6 @@ class BankMember:
     t_last = property(lambda s: s.bank.t_last_of(s.i))
     V_last = property(lambda s: complex(s.bank.V_last[s.i]) if s.bank.V_known[s.i] else None)
     efd_last = property(lambda s: float(s.bank.efd_last[s.i]) if s.bank.efd_known[s.i] else None)
-
-    @property
-    def counters(self) -> dict:
-        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
-                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.diag(self.bank.P[self.i]))
 
     def __repr__(self):
         return f"<BankMember G{self.gen} of {self.bank!r}>"

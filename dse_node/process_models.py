@@ -321,6 +321,13 @@ class _BatchModel:
         self.name, self.state_names, self.n = m0.name, m0.state_names, m0.n
         self.i_delta, self.i_omega, self.i_tm = m0.i_delta, m0.i_omega, m0.i_tm
         self._bufs = {}                                 # work buffers of _rk4_folded
+        # coefficients both models have, as (G, 1) columns
+        self.ra = self._col("ra")
+        self.inv2H = self._col("inv2H")
+        self.D = self._col("D")
+        self.cIa = np.array([m.cI[0] for m in models]).reshape(-1, 1)
+        self.cIb = np.array([m.cI[1] for m in models]).reshape(-1, 1)
+        self.fast = bool(np.all(self.ra == 0.0))
 
     def _col(self, attr):
         return np.array([float(getattr(m, attr)) for m in self.models]).reshape(-1, 1)
@@ -394,14 +401,9 @@ class SixthOrderBatch(_BatchModel):
     def __init__(self, models):
         super().__init__(models)
         ms = self.models
-        self.ra = self._col("ra")
         self.x2 = self._col("x2")
-        self.inv2H = self._col("inv2H")
-        self.D = self._col("D")
         self.bE = self._col("bE")
         self.cTe = self._col("cTe")
-        self.cIa = np.array([m.cI[0] for m in ms]).reshape(-1, 1)
-        self.cIb = np.array([m.cI[1] for m in ms]).reshape(-1, 1)
         K = np.stack([m.K for m in ms])                 # (G, 2, 4)
         self.Kd1, self.Kd2 = K[:, 0, 1:2].copy(), K[:, 0, 2:3].copy()
         self.Kq1, self.Kq2 = K[:, 1, 0:1].copy(), -K[:, 1, 3:4]
@@ -410,7 +412,6 @@ class SixthOrderBatch(_BatchModel):
         self.A_id = A[:, :, 4].T[:, :, None].copy()     # (4, G, 1)
         self.A_iq = A[:, :, 5].T[:, :, None].copy()
         self.M = M = np.stack([m.M for m in ms])        # (G, n+2, n+3)
-        self.fast = bool(np.all(self.ra == 0.0))
         self.z = np.array([1.0 / (m.ra + 1j * m.x2) for m in ms]).reshape(-1, 1)
         self.mjx = -1j / self.x2                        # 1/(j x''): I = (E''_net - V)/(j x'') when Ra = 0
         self.KT = np.ascontiguousarray(K.transpose(0, 2, 1))   # (G, 4, 2): [Ed, Eq, psi1d, psi2q] -> [E''q, E''d]
@@ -498,16 +499,10 @@ class ThirdOrderBatch(_BatchModel):
     def __init__(self, models):
         super().__init__(models)
         ms = self.models
-        self.ra = self._col("ra")
         self.x1 = self._col("x1")
-        self.inv2H = self._col("inv2H")
-        self.D = self._col("D")
         self.cEq = self._col("cEq")
         self.aEq = self._col("aEq")
-        self.cIa = np.array([m.cI[0] for m in ms]).reshape(-1, 1)
-        self.cIb = np.array([m.cI[1] for m in ms]).reshape(-1, 1)
         self.aEqb = np.array([m.aEq * m.cI[1] for m in ms]).reshape(-1, 1)
-        self.fast = bool(np.all(self.ra == 0.0))
         self.z = np.array([1.0 / (m.ra + 1j * m.x1) for m in ms]).reshape(-1, 1)
         self.delta_offset = np.array([m.delta_offset for m in ms])
         self.xd1 = np.array([m.p.xd1 for m in ms])

@@ -45,7 +45,22 @@ def wrap_angle(a):
     return (a + math.pi) % TWO_PI - math.pi
 
 
-class LocalUKF:
+class FilterIntrospection:
+    """Counters and standard deviations of one filter, from its ``n_*`` counters and ``P``
+    (shared by :class:`LocalUKF` and the bank's per-generator view)."""
+    __slots__ = ()
+
+    @property
+    def counters(self) -> dict:
+        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
+                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.P))
+
+
+class LocalUKF(FilterIntrospection):
     """UKF for one generator; build it with :func:`dse_node.factory.make_estimator`."""
 
     def __init__(self, model, tuning: DSETuning, x0, Ts: float, gen: int | None = None):
@@ -232,12 +247,3 @@ class LocalUKF:
         return LocalEstimate(step=step, t=t, x=m.to_sixth(self.x, self.V_last), valid=bool(valid),
                              Tm=float(self.x[m.i_tm]))
 
-    # ---------------------------------------------------------------- introspection
-    @property
-    def counters(self) -> dict:
-        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
-                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.diag(self.P))
