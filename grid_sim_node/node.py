@@ -174,12 +174,7 @@ class SimNode:
         pl = sim.plant
         k, t = fr.step, fr.t
         efd = pl.efd(pl.X)
-        # the field voltage at the start of this interval under the commands now in force (as the
-        # in-process closed loop gives its estimators): the previous frame's state, if consecutive
-        prev = getattr(self, "_prev_frame_X", None)
-        efd_start = pl.efd(prev[1]) if prev is not None and prev[0] == k - 1 else None
-        self._prev_frame_X = (k, pl.X.copy())
-        P, T = self._frame_rows(fr, efd, efd_start)
+        P, T = self._frame_rows(fr, efd, sim.efd_interval_start())
         self._pmu_raw = ms.encode_rows_raw(ms.PMU, P)
         self._true_raw = ms.encode_rows_raw(ms.TRUE_STATE, T) if T is not None else []
         for pub, raw in zip(self.true_pub, self._true_raw):

@@ -115,6 +115,7 @@ class Simulation:
         self.n_sub = max(1, int(math.ceil(self.T / config.dt - 1e-9)))
         self.pmu = PMU(tve_pct, seed)
         self.k = 0
+        self._X_interval_start = None    # plant state at the start of the interval that ends at frame k
         self.events = self._build_events(scenario)
         self.event_log: list = []
         self.stop_on_loss = stop_on_loss_of_sync
@@ -201,9 +202,18 @@ class Simulation:
             return
         self.plant.set_excitation(vss=cmd.vss, efd_direct=cmd.efd_direct, efd_cmd=cmd.efd_cmd, pss_on=cmd.pss_on)
 
+    def efd_interval_start(self):
+        """Each machine's field voltage at the start of the interval that ends at the current frame,
+        just after that interval's commands took effect (a Vss or direct-Efd command steps Efd at the
+        frame instant, so the previous frame's Efd is not what the machine saw); None before the first
+        interval.  Call before applying the current frame's commands: it is the plant's Efd at the
+        interval's starting state under the commands still in force."""
+        return None if self._X_interval_start is None else self.plant.efd(self._X_interval_start)
+
     def advance(self):
         """Integrate over one exchange interval, firing events at their exact times."""
         pl = self.plant
+        self._X_interval_start = pl.X.copy()
         t_end = (self.k + 1) * self.T
         h = self.T / self.n_sub
         self._fire_due(pl.t)

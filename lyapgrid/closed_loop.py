@@ -81,10 +81,6 @@ class ClosedLoop:
                 import inspect
                 self._pass_efd_start = [("efd_start" in inspect.signature(e.update).parameters)
                                         for e in self.estimators]
-        # the plant state at the previous frame: with it the estimators get the field voltage actually
-        # applied at the start of each interval (after the previous command's step), see _efd_applied
-        self._prev_X = None
-        self._prev_step = None
         self.estimates_log: list = []
         self.commands_log: list = []
         self._rows = [sim.plant.row[s] for s in SIXTH_STATES]
@@ -136,21 +132,12 @@ class ClosedLoop:
             self.estimates_log.append(np.array(est_row))
         return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss)
 
-    def _efd_applied(self, frame, sim):
-        """Each generator's field voltage at both ends of the interval that ends at this frame, as the
-        machine saw it: at its end (now, before the new commands) and at its start, just after the
-        previous commands took effect (the plant's Efd of the previous frame's state under the commands
-        now in force).  A Vss or direct-Efd command steps Efd at the frame instant, so the previous
-        frame's pre-command Efd is not what was applied.  None for the start on the first frame or
-        when frames were skipped."""
-        pl = sim.plant
-        X = pl.X
-        efd_now = pl.efd(X)
-        efd_start = None
-        if self._prev_X is not None and self._prev_step == frame.step - 1:
-            efd_start = pl.efd(self._prev_X)
-        self._prev_X, self._prev_step = X.copy(), frame.step
-        return efd_now, efd_start
+    @staticmethod
+    def _efd_applied(frame, sim):
+        """Each generator's field voltage at both ends of the interval that ends at this frame: now
+        (before the new commands) and at its start, just after the previous commands took effect
+        (``Simulation.efd_interval_start``; None on the first frame)."""
+        return sim.plant.efd(sim.plant.X), sim.efd_interval_start()
 
     # ---------------------------------------------------------------- linearization hooks
     def controller_state(self) -> np.ndarray:
