@@ -75,10 +75,7 @@ RAW = SignalConfig()     # the laws as first implemented: PMU V, I and omega_hat
 # which is the PMU voltage itself with true states and exact phasors (noise-free results unchanged).
 # The low-passes are options: omega_hat at 10 rad/s helps LYP1 at 0.1 % TVE but loses synchronism
 # at 0.5-1 % (tm-step), and LYPF1 with it loses synchronism on fault54 with estimated states.
-LYP1_SIGNALS = SignalConfig(voltage="estimate")
-LYP2_SIGNALS = SignalConfig(voltage="estimate")
-LYPF1_SIGNALS = SignalConfig(voltage="estimate")
-LYPF2_SIGNALS = SignalConfig(voltage="estimate")
+LAW_SIGNALS = SignalConfig(voltage="estimate")   # the default of LYP1, LYP2, LYPF1 and LYPF2
 
 
 def as_signal_config(signals) -> SignalConfig:

@@ -25,7 +25,7 @@ import numpy as np
 
 from machine_models import OMEGA_S
 
-from .conditioning import LYP1_SIGNALS
+from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 
@@ -39,7 +39,7 @@ class LYP1Law(ExcitationLaw):
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, eq_choice="R", omega_unit="rad/s",
-                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1, signals=LYP1_SIGNALS):
+                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1, signals=LAW_SIGNALS):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if omega_unit not in ("rad/s", "pu"):

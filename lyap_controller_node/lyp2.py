@@ -35,7 +35,7 @@ import numpy as np
 
 from machine_models import OMEGA_S
 
-from .conditioning import LYP2_SIGNALS
+from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, rotor_frame
 from .filters import DERIV_N, deriv_step
 
@@ -53,7 +53,7 @@ class LYP2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, q=(5.0, 5.0, 5.0), rho1=1.0, rho2=156.0, alpha=0.1,
                  eq_choice="R", x3_source="pe", iq_min=0.1, N=DERIV_N, adapt_gain=1.0,
-                 input_gain="nominal", signals=LYP2_SIGNALS):
+                 input_gain="nominal", signals=LAW_SIGNALS):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if x3_source not in ("pe", "wdot"):

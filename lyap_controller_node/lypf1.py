@@ -19,7 +19,7 @@ from __future__ import annotations
 from machine_models import OMEGA_S
 from machine_models.sixth_order import field_voltage_free_dEq
 
-from .conditioning import LYPF1_SIGNALS
+from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 from .lyp1 import LYP_GAINS, LYP1Law
@@ -31,7 +31,7 @@ class LYPF1Law(ExcitationLaw):
     state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="rating",
-                 N=DERIV_N, vq_min=0.1, signals=LYPF1_SIGNALS):
+                 N=DERIV_N, vq_min=0.1, signals=LAW_SIGNALS):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         if pe_base not in ("machine", "system", "rating"):

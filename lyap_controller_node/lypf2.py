@@ -39,7 +39,7 @@ from scipy.linalg import solve_continuous_are
 from machine_models import OMEGA_S
 from machine_models.sixth_order import stator_currents_from_v
 
-from .conditioning import LYPF2_SIGNALS
+from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw
 from .filters import lag_coefficient, lag_step, washout_step
 
@@ -85,7 +85,7 @@ class LYPF2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="pu",
                  gamma0=None, adapt=True, gamma_bound=10.0, use_tm_estimate=True, design_x_ext=None,
-                 angle_ref="terminal", signals=LYPF2_SIGNALS):
+                 angle_ref="terminal", signals=LAW_SIGNALS):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         self.alpha1, self.alpha2, self.Tw = float(alpha1), float(alpha2), float(Tw)
