@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgs_schema as ms
+from lyapgrid import code_version
 
 REPO = Path(__file__).resolve().parent.parent
 LAYOUTS = ("per-node", "per-generator", "grouped", "compact")
@@ -337,14 +338,6 @@ class Zygote:
 
 
 # ============================================================================ launcher
-def _git_describe():
-    try:
-        return subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=REPO, capture_output=True,
-                              text=True, timeout=5).stdout.strip() or "unknown"
-    except Exception:
-        return "unknown"
-
-
 def state_dir() -> Path:
     return Path(os.environ.get("LYAPGRID_STATE_DIR", Path.home() / ".lyapgrid"))
 
@@ -676,7 +669,7 @@ class Launch:
                 "tve_pct": o.tve_pct, "exchange_dt": o.exchange_dt, "duration": o.duration, "plant": o.plant,
                 "mode": o.mode, "states": o.states, "dse_model": "true-state relay" if o.states == "true" else (o.model or "sixth"),
                 "layout": o.layout, "separate": list(o.separate), "transport": o.transport,
-                "command_timeout_s": self.cfg["command_timeout_s"], "code_version": _git_describe(),
+                "command_timeout_s": self.cfg["command_timeout_s"], "code_version": code_version(),
                 "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
                 "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
                 "bus_numbers": self.bus_numbers, "gen_bus": self.gen_bus, "H_system_base": self.H,

@@ -7,10 +7,10 @@ reproduce it (computed from the results, not written by hand).
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 from pathlib import Path
 
+from lyapgrid import code_version
 from lyapgrid.studies import study
 
 ORDER = ("modes", "compat", "cost", "cct", "vr", "noise", "oppoints", "dse", "computation")
@@ -34,14 +34,6 @@ CHOICES = """\
   W_tk with k_n = 1/sum(M) and ratios to PSS; VR from the mean of the last second of a 20 s window.
 * Details and every choice's reason: docs/*.md and ../shared/paper/NOTES.md (labels C1-C20).
 """
-
-
-def code_version() -> str:
-    try:
-        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or "unknown"
-    except Exception:
-        return "unknown"
 
 
 def verdicts(results: dict) -> list:
@@ -147,8 +139,9 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -
         results[name] = res
         progress(f"   {name} done in {timing[name]:.1f} s")
     v = verdicts(results)
+    version = code_version()
     lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
-             "", f"Code version `{code_version()}`; generated {time.strftime('%Y-%m-%d %H:%M:%S')}; "
+             "", f"Code version `{version}`; generated {time.strftime('%Y-%m-%d %H:%M:%S')}; "
              f"total {sum(timing.values()):.0f} s.", "",
              "Every number below is computed by this project from its own runs; the paper's numbers stand beside "
              "ours. Absolute values depend on modelling choices the paper does not state (governor data, exciter "
@@ -171,7 +164,7 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -
     (out / "README.md").write_text("\n".join(lines) + "\n")
     from lyapgrid.commands.study import strip_arrays, _default
     summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
-               "timing_s": timing, "code_version": code_version(),
+               "timing_s": timing, "code_version": version,
                "results": {k: strip_arrays(r) for k, r in results.items()}}
     (out / "report.json").write_text(json.dumps(summary, indent=1, default=_default))
     return summary
