@@ -31,18 +31,13 @@ import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints, unscented_transform
 from scipy.linalg import cholesky
 
+from machine_models import wrap_angle
 from machine_models.signals import LocalEstimate, LocalMeasurement
 
 from .tuning import DSETuning
 
 log = logging.getLogger("dse_node")
 
-TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a):
-    """Angle to (-pi, pi]."""
-    return (a + math.pi) % TWO_PI - math.pi
 
 
 class FilterIntrospection:

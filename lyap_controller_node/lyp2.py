@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from machine_models import OMEGA_S
+from machine_models import OMEGA_S, wrap_angle
 
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, rotor_frame
@@ -95,7 +95,7 @@ class LYP2Law(ExcitationLaw):
         meas, est = self.condition(meas, est)
         p, z, Ts = self.ctx.machine, self._z, self.ctx.Ts
         delta = est.x[0]
-        x1 = delta - self.delta0
+        x1 = wrap_angle(delta - self.delta0)   # estimates are wrapped, the plant's angle is not
         x2 = OMEGA_S * est.x[1]
         if self.x3_source == "pe":
             x3 = (meas.V * meas.I.conjugate()).real - self.Pm0

@@ -36,7 +36,7 @@ import math
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from machine_models import OMEGA_S
+from machine_models import OMEGA_S, wrap_angle
 from machine_models.sixth_order import stator_currents_from_v
 
 from .conditioning import LAW_SIGNALS
@@ -48,10 +48,6 @@ IU, JU = np.triu_indices(NX)
 NM = len(IU)  # 28
 X_NAMES = ("ddelta", "dw", "dEd", "dEq", "dpsi1d", "dpsi2q", "dVr")
 GAMMA_NAMES = tuple(f"gamma_m{i + 1}{j + 1}" for i, j in zip(IU, JU))
-
-
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def gamma_to_P(gamma):
@@ -234,8 +230,9 @@ class LYPF2Law(ExcitationLaw):
         d1 = x[0] - self.x0[0]
         Vm = meas.V
         if self.angle_ref == "terminal":      # load angle: (delta - theta) - (delta0 - theta0)
-            d1 -= _wrap(np.angle(meas.V) - self.theta0)
+            d1 -= np.angle(meas.V) - self.theta0
             Vm = Vt * complex(math.cos(self.theta0), math.sin(self.theta0))  # same delta - theta
+        d1 = wrap_angle(d1)   # an angle difference: the estimate's delta is wrapped, the plant's is not
         xt = np.array([d1, self.wscale * x[1], x[2] - self.x0[2], x[3] - self.x0[3],
                        x[4] - self.x0[4], x[5] - self.x0[5], z[0] - self.x0[6]])
         gamma = self.gamma

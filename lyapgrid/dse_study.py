@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from machine_models import SIXTH_STATES
+from machine_models import SIXTH_STATES, wrap_angle
 from machine_models.signals import LocalMeasurement
 
 #: Table VII of the paper, G13, RMSE at TVE 1 %, 1.5 %, 2 % (sixth-order DSE).
@@ -24,10 +24,6 @@ PAPER_TABLE_VII = {
     "psi2q": (2.33e-3, 6.86e-3, 1.06e-2),
 }
 PAPER_TVE = (1.0, 1.5, 2.0)
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=("sixth", "third"),
@@ -105,7 +101,7 @@ def rmse(res, model, t_min=None, t_max=None) -> dict:
     out = {}
     for j, g in enumerate(res["gens"]):
         err = est[:, j, :] - res["true"][sel][:, g - 1, :]
-        err[:, 0] = _wrap(err[:, 0])
+        err[:, 0] = wrap_angle(err[:, 0])
         out[g] = {s: float(np.sqrt(np.mean(err[:, q] ** 2))) for q, s in enumerate(SIXTH_STATES)}
     return out
 

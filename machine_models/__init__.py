@@ -10,7 +10,8 @@ Units: per unit on the 100 MVA system base (machine data are converted once, in
 :func:`MachineParams.from_machine_base`), time in s, angles in rad, speed as the per-unit
 deviation ``omega = (w - w_s)/w_s``.  See docs/models.md.
 """
-from .params import MachineParams, ST1AParams, TGOV1Params, PSSParams, stack, OMEGA_S, F_NOMINAL
+from .params import (MachineParams, ST1AParams, TGOV1Params, PSSParams, stack, OMEGA_S, F_NOMINAL,
+                     wrap_angle)
 from .sixth_order import (SIXTH_STATES, subtransient_emf, stator_currents_from_v, sixth_order_rhs,
                           init_sixth_order, terminal_current)
 from .third_order import THIRD_STATES, third_order_rhs, init_third_order, third_order_currents

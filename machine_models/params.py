@@ -10,6 +10,17 @@ import numpy as np
 
 F_NOMINAL = 60.0
 OMEGA_S = 2.0 * np.pi * F_NOMINAL  # synchronous speed, electrical rad/s
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(a):
+    """Angle (or angle difference) to [-pi, pi); scalars or arrays.
+
+    Rotor angles are only defined modulo 2 pi: the estimators wrap theirs, the plant does not, and
+    after a disturbance the whole system turns in the GPS frame at its frequency deviation.  Every
+    angle *difference* a law or a metric forms must be wrapped, or it jumps by 2 pi the moment one
+    of its terms is wrapped."""
+    return (a + np.pi) % TWO_PI - np.pi
 
 
 @dataclass(frozen=True)

@@ -286,6 +286,27 @@ def test_avr_fallback_on_bad_estimate(name, ctx9):
     assert not back.fallback and back.mode == law.output and np.isfinite(back.value)
 
 
+@pytest.mark.parametrize("name", LYAP)
+def test_laws_see_the_rotor_angle_modulo_2pi(name, ctx9):
+    """An estimator's wrapped delta and the plant's unwrapped one are the same angle: adding
+    2 pi k to delta_hat (k changing from step to step, as when the estimate wraps at +-pi while
+    the system turns in the GPS frame) leaves every command unchanged.  Before the fix, LYPF2 on
+    estimates lost synchronism on fault54 at 16.7 s: G4's estimate wrapped at 15.66 s and the
+    law saw a 2 pi angle error."""
+    from lyap_controller_node.registry import make_law
+    a, b = make_law(name, ctx9), make_law(name, ctx9)
+    rng = np.random.default_rng(3)
+    x0 = _est(ctx9).x
+    for k in range(40):
+        x = x0 + rng.normal(0.0, [2e-2, 2e-4, 5e-3, 5e-3, 5e-3, 5e-3])
+        meas = LocalMeasurement(k, k * ctx9.Ts, ctx9.V0 * (1 + rng.normal(0, 3e-3)), ctx9.I0 * (1 + rng.normal(0, 3e-3)))
+        ca = a.step(meas, LocalEstimate(k, k * ctx9.Ts, x, True, None))
+        xs = x.copy()
+        xs[0] += 2.0 * math.pi * ((-1) ** k) * (1 + k % 3)
+        cb = b.step(meas, LocalEstimate(k, k * ctx9.Ts, xs, True, None))
+        assert cb.mode == ca.mode and abs(cb.value - ca.value) < 1e-9 * (1 + abs(ca.value)), (k, ca, cb)
+
+
 def test_efd_limits_and_rate_limit_switches(ctx9):
     from lyap_controller_node.limits import CommandLimits
     from lyap_controller_node.conditioning import RAW
