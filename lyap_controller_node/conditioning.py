@@ -35,7 +35,6 @@ law recovers from the AVR fallback.
 """
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass
 
@@ -90,13 +89,19 @@ def as_signal_config(signals) -> SignalConfig:
     raise TypeError(f"signals must be a SignalConfig, a dict, a voltage source name or None, got {signals!r}")
 
 
-def model_voltage(p, x, I) -> complex:
+def voltage_coefficients(p) -> tuple:
+    """(Kd1, Kd2, Kq1, Kq2, Ra + j x''d) of one machine as Python numbers (for :func:`model_voltage`)."""
+    return (float(p.Kd1), float(p.Kd2), float(p.Kq1), float(p.Kq2), complex(float(p.ra), float(p.xd2)))
+
+
+def model_voltage(p, x, I, k=None) -> complex:
     """V_hat = E''(x) - (Ra + j x''d) I: the terminal phasor of the local model at the estimate
-    (the same arithmetic as ``machine_models.emf_network``, in scalar complex form)."""
-    Eqpp = p.Kd1 * x[3] + p.Kd2 * x[4]
-    Edpp = p.Kq1 * x[2] - p.Kq2 * x[5]
-    E = complex(Eqpp, Edpp) * cmath.exp(1j * float(x[0]))
-    return E - complex(p.ra, p.xd2) * I
+    (the same arithmetic as ``machine_models.emf_network``, in scalar complex form).  ``k``: the
+    machine's :func:`voltage_coefficients`, precomputed (a law calls this every step)."""
+    Kd1, Kd2, Kq1, Kq2, zs = voltage_coefficients(p) if k is None else k
+    d, _, Ed, Eq, psi1d, psi2q = x.tolist() if isinstance(x, np.ndarray) else x
+    E = complex(Kd1 * Eq + Kd2 * psi1d, Kq1 * Ed - Kq2 * psi2q) * complex(math.cos(d), math.sin(d))
+    return E - zs * I
 
 
 class Conditioner:
@@ -129,10 +134,12 @@ class Conditioner:
         self.state_names = tuple(names)
         self.z0 = np.array(z0, dtype=float)
         self.identity = config == RAW
+        self._vk = voltage_coefficients(ctx.machine)
+        self._plain = self.identity or (not self._a and config.voltage == "estimate")
 
     def voltage(self, meas, est, I):
         if self.cfg.voltage == "estimate":
-            return model_voltage(self.ctx.machine, est.x, I)
+            return model_voltage(self.ctx.machine, est.x, I, self._vk)
         return meas.V
 
     def apply(self, z, meas: LocalMeasurement, est: LocalEstimate):
@@ -141,6 +148,8 @@ class Conditioner:
             return meas, est
         I = meas.I
         V = self.voltage(meas, est, I)      # the model voltage uses the unfiltered frame current
+        if self._plain:                     # the default: the model voltage, no filters
+            return LocalMeasurement(meas.step, meas.t, V, I), est
         w = est.x[1]
         k = len(self.state_names) - ("ws" in self._a) - ("w" in self._a)
         if "ws" in self._a:

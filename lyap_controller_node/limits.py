@@ -15,6 +15,7 @@ All are documented switches with the paper-case defaults (docs/controllers.md, "
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,8 +40,11 @@ def estimate_problem(meas, est, limits: CommandLimits) -> str | None:
         return "missing"
     if not getattr(est, "valid", True):
         return "invalid"
-    x = np.asarray(est.x, dtype=float)
-    if x.shape != (6,) or not np.all(np.isfinite(x)):
+    x = est.x
+    if not isinstance(x, np.ndarray):
+        x = np.asarray(x, dtype=float)
+    # a finite sum of the six entries means all six are finite (one scalar test, run every step)
+    if x.shape != (6,) or not math.isfinite(sum(x.tolist())):
         return "non-finite"
     if meas is not None:
         if meas.step - est.step > limits.stale_steps:
@@ -53,8 +57,8 @@ def estimate_problem(meas, est, limits: CommandLimits) -> str | None:
 def measurement_problem(meas) -> str | None:
     if meas is None:
         return "missing measurement"
-    if not (np.isfinite(meas.V.real) and np.isfinite(meas.V.imag) and np.isfinite(meas.I.real)
-            and np.isfinite(meas.I.imag)) or abs(meas.V) < 1e-3:
+    V, I = complex(meas.V), complex(meas.I)
+    if not math.isfinite(V.real + V.imag + I.real + I.imag) or abs(V) < 1e-3:
         return "bad measurement"
     return None
 

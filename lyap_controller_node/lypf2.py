@@ -31,13 +31,13 @@ Vr is a local replica of the ST1A transducer filter of the measured Vt (state ``
 """
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from machine_models import OMEGA_S, wrap_angle
-from machine_models.sixth_order import stator_currents_from_v
 
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw
@@ -48,6 +48,9 @@ IU, JU = np.triu_indices(NX)
 NM = len(IU)  # 28
 X_NAMES = ("ddelta", "dw", "dEd", "dEq", "dpsi1d", "dpsi2q", "dVr")
 GAMMA_NAMES = tuple(f"gamma_m{i + 1}{j + 1}" for i, j in zip(IU, JU))
+# row 3 (dE'q) of P as gamma entries: P[3, j] = w_j gamma[k(3, j)], w = 1 on the diagonal, 1/2 off it
+_ROW3 = np.array([int(np.flatnonzero((IU == min(3, j)) & (JU == max(3, j)))[0]) for j in range(NX)])
+_ROW3_W = np.where(np.arange(NX) == 3, 1.0, 0.5)
 
 
 def gamma_to_P(gamma):
@@ -92,6 +95,10 @@ class LYPF2Law(ExcitationLaw):
         self.TR = float(ex.TR)
         self.g4 = self.KA / p.Td10
         self.x0 = np.array([eq["delta"], 0.0, eq["Ed"], eq["Eq"], eq["psi1d"], eq["psi2q"], ctx.Vt0])
+        self._x0l = self.x0.tolist()
+        self._Vt0, self._Vref, self._Ts = float(ctx.Vt0), float(ctx.Vref), float(ctx.Ts)
+        self._k = self._coefficients(p, ex)
+        self._rho_k = float((p.xd - p.xd1) * p.Kd1 / (p.xd2 * self.KA))
         self.Tm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self._lag_a = lag_coefficient(self.TR, ctx.Ts)
         self.design_x_ext = None if design_x_ext is None else float(design_x_ext)
@@ -119,24 +126,45 @@ class LYPF2Law(ExcitationLaw):
 
     # ------------------------------------------------------------------ model
     def f_model(self, xt, V, Tm=None):
-        """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary."""
-        p = self.ctx.machine
-        x = self.x0 + xt
-        delta, Ed, Eq, psi1d, psi2q, Vr = x[0], x[2], x[3], x[4], x[5], x[6]
-        Id, Iq, I = stator_currents_from_v(p, delta, Ed, Eq, psi1d, psi2q, V)
-        Te = (V * np.conj(I)).real + p.ra * abs(I) ** 2
+        """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary.
+
+        Scalar arithmetic (the machine's coefficients as Python floats, ``_coefficients``): this runs
+        once per control step, where numpy's per-call overhead on 7-vectors would dominate."""
+        c = self._k
+        x0 = self._x0l
+        delta = x0[0] + xt[0]
+        Ed, Eq, psi1d, psi2q = x0[2] + xt[2], x0[3] + xt[3], x0[4] + xt[4], x0[5] + xt[5]
+        Vr = x0[6] + xt[6]
+        V = complex(V)
+        ejd = complex(math.cos(delta), math.sin(delta))
+        E = complex(c["Kd1"] * Eq + c["Kd2"] * psi1d, c["Kq1"] * Ed - c["Kq2"] * psi2q) * ejd
+        I = (E - V) / c["zs"]                         # (E'' - V)/(Ra + j x''d)
+        Ir = I * ejd.conjugate()
+        Id, Iq = Ir.imag, Ir.real
+        Te = (V * I.conjugate()).real + c["ra"] * (I.real * I.real + I.imag * I.imag)
         Tm = self.Tm0 if Tm is None else Tm
         w_pu = xt[1] / self.wscale
-        efd = self.KA * (self.ctx.Vref - Vr)
-        F = np.empty(NX)
-        F[0] = OMEGA_S * w_pu
-        F[1] = self.wscale * (Tm - Te - p.D * w_pu) / (2.0 * p.H)
-        F[2] = (-Ed - (p.xq - p.xq1) * (p.Kq1 * Iq + p.Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
-        F[3] = (efd - Eq + (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10
-        F[4] = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
-        F[5] = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
-        F[6] = (abs(V) - Vr) / self.TR
-        return F
+        efd = self.KA * (self._Vref - Vr)
+        return np.array((
+            OMEGA_S * w_pu,
+            self.wscale * (Tm - Te - c["D"] * w_pu) * c["inv2H"],
+            (-Ed - c["aEd"] * (c["Kq1"] * Iq + c["bEd"] * (psi2q + Ed))) * c["iTq10"],
+            (efd - Eq + c["aEq"] * (c["Kd1"] * Id + c["bEq"] * (psi1d - Eq))) * c["iTd10"],
+            (Eq + c["a1d"] * Id - psi1d) * c["iTd20"],
+            (-Ed + c["a2q"] * Iq - psi2q) * c["iTq20"],
+            (abs(V) - Vr) * c["iTR"]))
+
+    @staticmethod
+    def _coefficients(p, ex):
+        """Model 2.2 coefficients of one machine as Python floats (the equations of
+        machine_models.sixth_order.sixth_order_rhs and stator_currents_from_v)."""
+        f = float
+        return dict(Kd1=f(p.Kd1), Kd2=f(p.Kd2), Kq1=f(p.Kq1), Kq2=f(p.Kq2), ra=f(p.ra), D=f(p.D),
+                    zs=complex(f(p.ra), f(p.xd2)), inv2H=1.0 / (2.0 * f(p.H)),
+                    aEd=f(p.xq - p.xq1), bEd=f(p.Kq2 / (p.xq1 - p.xl)), iTq10=1.0 / f(p.Tq10),
+                    aEq=f(p.xd - p.xd1), bEq=f(p.Kd2 / (p.xd1 - p.xl)), iTd10=1.0 / f(p.Td10),
+                    a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20),
+                    iTR=1.0 / f(ex.TR))
 
     def design_voltage(self, xt):
         """Terminal phasor of the design model: held at V0, or behind x_ext from a fixed source."""
@@ -165,8 +193,7 @@ class LYPF2Law(ExcitationLaw):
         return A
 
     def rho(self, delta, V):
-        p = self.ctx.machine
-        return (p.xd - p.xd1) * p.Kd1 * math.cos(delta - np.angle(V)) / (p.xd2 * self.KA)
+        return self._rho_k * math.cos(delta - cmath.phase(V))
 
     # ------------------------------------------------------------------ critic
     @property
@@ -199,23 +226,26 @@ class LYPF2Law(ExcitationLaw):
         self._z = np.concatenate([head, self._gamma_fixed, tail])
 
     def mu_prime(self, xt, gamma):
-        return -self.g4 * float(gamma_to_P(gamma)[3] @ xt)
+        """-g4 P[3] x~ with P[3, j] read straight from gamma (P_33 = gamma_33, P_3j = gamma_3j / 2)."""
+        return -self.g4 * float((gamma[_ROW3] * _ROW3_W) @ xt)
 
-    def hjb_residual(self, xt, V, gamma, Tm=None):
-        """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20))."""
-        mu = self.mu_prime(xt, gamma)
+    def hjb_residual(self, xt, V, gamma, Tm=None, mu=None):
+        """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20));
+        ``mu``: mu'(x~, gamma) when the caller has it already."""
+        if mu is None:
+            mu = self.mu_prime(xt, gamma)
         F = self.f_model(xt, V, Tm)
         F[3] += self.g4 * mu
         r = basis_rate(xt, F)
         return float(r @ gamma + xt @ xt + mu * mu), r, mu
 
-    def adapt_step(self, gamma, xt, V, Tm=None, dt=None):
+    def adapt_step(self, gamma, xt, V, Tm=None, dt=None, mu=None):
         """One Euler step of (B.1); returns (new gamma, residual e)."""
         dt = self.ctx.Ts if dt is None else dt
-        e, r, _ = self.hjb_residual(xt, V, gamma, Tm)
-        den = (r @ r + self.alpha2) ** 2
-        g = gamma - dt * self.alpha1 * r * e / den
-        nrm = np.linalg.norm(g)
+        e, r, _ = self.hjb_residual(xt, V, gamma, Tm, mu)
+        den = (float(r @ r) + self.alpha2) ** 2
+        g = gamma - (dt * self.alpha1 * e / den) * r
+        nrm = math.sqrt(float(g @ g))
         if nrm > self.gamma_max:          # projection onto ||gamma|| <= gamma_max [choice]
             g *= self.gamma_max / nrm
         return g, e
@@ -225,24 +255,25 @@ class LYPF2Law(ExcitationLaw):
         meas, est = self.condition(meas, est)
         z = self._z
         Vt = abs(meas.V)
-        z[0] = lag_step(z[0], Vt, self._lag_a)
-        x = est.x
-        d1 = x[0] - self.x0[0]
+        vr = z[0] = lag_step(float(z[0]), Vt, self._lag_a)
+        x = est.x.tolist()
+        d1 = x[0] - self._x0l[0]
         Vm = meas.V
         if self.angle_ref == "terminal":      # load angle: (delta - theta) - (delta0 - theta0)
-            d1 -= np.angle(meas.V) - self.theta0
+            d1 -= cmath.phase(meas.V) - self.theta0
             Vm = Vt * complex(math.cos(self.theta0), math.sin(self.theta0))  # same delta - theta
         d1 = wrap_angle(d1)   # an angle difference: the estimate's delta is wrapped, the plant's is not
-        xt = np.array([d1, self.wscale * x[1], x[2] - self.x0[2], x[3] - self.x0[3],
-                       x[4] - self.x0[4], x[5] - self.x0[5], z[0] - self.x0[6]])
-        gamma = self.gamma
+        x0 = self._x0l
+        xt = np.array((d1, self.wscale * x[1], x[2] - x0[2], x[3] - x0[3], x[4] - x0[4], x[5] - x0[5],
+                       vr - x0[6]))
+        gamma = self._gamma_fixed if self.frozen else z[2:2 + NM]      # read only below
         Tm = est.Tm if (self.use_tm_estimate and est.Tm is not None) else None
         mu1 = self.mu_prime(xt, gamma)
-        mu2 = -self.rho(x[0], meas.V) * (Vt - self.ctx.Vt0)
-        z[1], vss = washout_step(z[1], mu1 + mu2, self.Tw, self.ctx.Ts)
+        mu2 = -self.rho(x[0], meas.V) * (Vt - self._Vt0)
+        z[1], vss = washout_step(z[1], mu1 + mu2, self.Tw, self._Ts)
         e = None
         if not self.frozen:
-            gnew, e = self.adapt_step(gamma, xt, Vm, Tm)
+            gnew, e = self.adapt_step(gamma, xt, Vm, Tm, self._Ts, mu1)
             z[2:2 + NM] = gnew
         self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt)
         return vss
