@@ -35,7 +35,7 @@ class DSETuning:
     beta: float = 2.0
     gate_alpha: float | None = 1e-4
     max_consecutive_rejects: int = 3
-    substeps: int = 2
+    substeps: int = 1              # RK4 steps per frame interval (docs/dse.md, Propagation: 1 is enough)
     hold_v: str = "end"
     hold_efd: str = "mean"
     max_events: int = 1000
