@@ -11,6 +11,8 @@ operations per step, and the whole in-process closed loop in seconds per simulat
   functions counted as one operation and listed separately).
 * closed loop: plant (RK4, 5 ms) + network + 16 laws with true states, TVE 0, undisturbed, per
   simulated second (the paper: 0.29-0.39 s per simulated s with DSEs on an i7 PC).
+* whole loop, where the time goes: fault54 with true and with estimated states (16 UKFs), TVE 0.1 %,
+  split into plant, frame, record, estimators and laws (``computation.closed_loop_breakdown``).
 """
 from __future__ import annotations
 
@@ -47,6 +49,17 @@ def main(argv=None):
               f"{f'{paper / 100:.3f}' if paper else '-':>14}")
     print("FLOPs: line-by-line estimate of the code (lyapgrid/studies/computation.py FLOP_COUNTS); "
           "paper: every law < 1e5 FLOPS.")
+    print(f"\nwhole loop, fault54, {a.sim_seconds:g} s, TVE 0.1 %: wall s per simulated s and where it goes "
+          "(issue 5 target: 0.05 with estimated states)")
+    parts = ("plant", "frame", "record", "estimators", "laws")
+    print(f"{'law':6s} {'states':9s} {'total':>7s} " + " ".join(f"{p:>10s}" for p in parts))
+    for law in laws:
+        for states in ("true", "estimated"):
+            b = C.closed_loop_breakdown(law, states, a.sim_seconds)
+            print(f"{law:6s} {states:9s} {b['total']:7.4f} " + " ".join(f"{b[p]:10.4f}" for p in parts)
+                  + ("" if b["in_synchronism"] else f"  (lost synchronism at {b['simulated_s']:.2f} s)"))
+    print("plant: integration over the intervals; frame: network solution + PMU at the frame instants; "
+          "record: trajectory sample; estimators: the 16 UKFs (one bank update); laws: the 16 laws + loop glue.")
 
 
 if __name__ == "__main__":

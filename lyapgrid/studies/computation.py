@@ -83,16 +83,15 @@ FLOP_COUNTS = {
         ("Vr replica lag a y + (1 - a) Vt, Vt = |V|", 7, 1),
         ("load angle: delta - delta0 - wrap(angle V - theta0); V at theta0", 8, 3),
         ("x~ (7 deviations)", 7, 0),
-        ("mu' = -g4 P[3].x~, P = (G + G')/2 built from gamma (7x7)", 113, 0),
+        ("mu' = -g4 P[3].x~, P[3, j] = w_j gamma[k(3, j)] (7 products, 7-term dot)", 22, 0),
         ("rho = (xd - x'd) Kd1 cos(delta - theta)/(x''d KA), mu'' = -rho dVt", 13, 2),
         ("washout of mu' + mu''", 7, 0),
-        ("(B.1) again mu' at x~ for the residual", 113, 0),
         ("f(x~): x = x0 + x~, E'' (Model 2.2), I = (E'' - V)/(j x''d), Id, Iq", 51, 6),
         ("f(x~): Te = Re(V I*) + ra |I|^2, Efd = KA (Vref - Vr), 7 state rates (A1)-(A6*), Tr", 78, 3),
         ("varrho = dM/dx (f + g mu'): 28 x (2 mul + 1 add), + g4 mu'", 86, 0),
         ("e = varrho.gamma + x~.x~ + mu'^2", 71, 0),
         ("den = (varrho.varrho + alpha2)^2", 57, 0),
-        ("gamma -= Ts alpha1 varrho e/den (28 entries)", 113, 0),
+        ("gamma -= (Ts alpha1 e/den) varrho (28 entries)", 59, 0),
         ("projection ||gamma|| <= gamma_max", 56, 1),
     ],
 }
@@ -157,6 +156,55 @@ def closed_loop_speed(law, sim_seconds=5.0) -> float:
     t0 = time.perf_counter()
     sim.run(sim_seconds, loop, record=False)
     return (time.perf_counter() - t0) / sim_seconds
+
+
+def closed_loop_breakdown(law, states="estimated", sim_seconds=5.0, scenario="fault54", tve_pct=0.1) -> dict:
+    """Wall seconds per simulated second of the in-process loop and where they go: ``plant`` (the
+    integration over each exchange interval, events, synchronism check), ``frame`` (network solution
+    and PMU noise at the frame instant), ``record`` (trajectory sample), ``estimators`` (the bank's
+    update of all 16 UKFs), ``laws`` (the 16 laws and the loop's per-generator glue).  Measured with
+    perf_counter around each part of :meth:`Simulation.run`'s loop (same order, same work)."""
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario(scenario), controllers=law, states=states, tve_pct=tve_pct)
+    acc = dict(plant=0.0, frame=0.0, record=0.0, estimators=0.0, laws=0.0)
+    bank = loop.bank
+    if bank is not None:
+        update = bank.update
+
+        def timed_update(*a, **k):
+            t = time.perf_counter()
+            out = update(*a, **k)
+            acc["estimators"] += time.perf_counter() - t
+            return out
+        bank.update = timed_update
+    pc = time.perf_counter
+    n = int(round(sim_seconds / sim.T))
+    t_all = pc()
+    for _ in range(n):
+        t0 = pc()
+        fr = sim.frame()
+        t1 = pc()
+        sim.trajectory.append(sim)
+        t2 = pc()
+        cmd = loop(fr, sim)
+        t3 = pc()
+        sim.apply(cmd)
+        sim.advance()
+        t4 = pc()
+        acc["frame"] += t1 - t0
+        acc["record"] += t2 - t1
+        acc["laws"] += t3 - t2
+        acc["plant"] += t4 - t3
+        if not sim.in_synchronism:
+            break
+    total = pc() - t_all
+    acc["laws"] -= acc["estimators"]
+    simulated = sim.k * sim.T
+    out = {k: v / simulated for k, v in acc.items()}
+    out.update(total=total / simulated, simulated_s=simulated, in_synchronism=sim.in_synchronism,
+               law=law, states=states)
+    return out
 
 
 def run(opts, progress):
