@@ -20,14 +20,23 @@ Lock-step protocol: a PMU frame for a step already processed is answered by re-p
 cached estimate (the simulator retransmits when an answer is missing), an older one is ignored.
 Malformed frames are rejected, counted, reported on ``/grid/events``; the node keeps running.
 
+Several DSE nodes in one process (grouped and compact layouts) share a :class:`BatchHost`: each
+node keeps its own subscription, checks, counters, cache and publisher, and hands its valid
+frames to the host, which steps all members' filters in one bank update once the step is
+complete (``dse_node.group.DSEBatch``: same estimates as each node's own LocalUKF), or per
+member when the step cannot complete (a newer step's frame arrived, or ``timeout_s`` passed).
+
 Standalone: ``python -m dse_node.node --ros-args -p generator:=7 -p context_file:=g07.json``.
 """
 from __future__ import annotations
 
 import json
 import sys
+import time
 
 import msgs_schema as ms
+
+from .group import DSEBatch, Frame
 
 
 def _make_estimator(ctx, model: str, tve_pct: float = 0.1):
@@ -50,11 +59,74 @@ def load_context(path: str):
         return LocalContext(**ms.context_kwargs(json.load(f)))
 
 
+class BatchHost:
+    """The filters of the DSE nodes of one process, stepped together (``dse_node.group.DSEBatch``).
+
+    A one-shot timer flushes a pending step when no frame of it has come for ``timeout_s`` (an
+    inactivity timeout, restarted by each frame: the simulator's 16 publishes of one step take
+    several ms under load), so no member waits for a lost or late frame of another for long."""
+
+    def __init__(self, timeout_s: float):
+        if not timeout_s > 0:
+            raise ValueError(f"BatchHost: timeout_s must be > 0, got {timeout_s!r}")
+        self.timeout_s = float(timeout_s)
+        self.batch = DSEBatch()
+        self.members = []
+        self.timer = None
+        self.n_timeouts = 0
+        self.spread = []                    # per step: first frame in -> step flushed (s)
+        self._t_first = None
+
+    def join(self, dse) -> int:
+        """Add a DSE node (its estimator becomes a member of the batch); returns its member index."""
+        i = self.batch.add(dse.estimator)
+        self.members.append(dse)
+        if self.timer is None:
+            self.timer = dse.node.create_timer(self.timeout_s, self._on_timeout, autostart=False)
+        return i
+
+    def offer(self, i, fr):
+        now = time.perf_counter()
+        before = self.batch.pending_step
+        results = self.batch.offer(i, fr)
+        if before is not None and self.batch.pending_step != before:
+            self.spread.append(now - self._t_first)       # the step `before` was flushed
+        if self.batch.pending_step is not None and self.batch.pending_step != before:
+            self._t_first = now
+        self._publish(results)
+        if self.batch.waiting:
+            self.timer.reset()              # (re)start the inactivity timeout
+        elif not self.timer.is_canceled():
+            self.timer.cancel()
+
+    def _on_timeout(self):
+        self.timer.cancel()
+        if self.batch.waiting:
+            self.n_timeouts += 1
+            self.spread.append(time.perf_counter() - self._t_first)
+            self._publish(self.batch.flush())
+
+    def _publish(self, results):
+        for j, est in results:
+            self.members[j].publish_estimate(est)
+
+    def summary(self) -> str:
+        b = self.batch
+        sp = sorted(self.spread) or [float("nan")]
+        return (f"DSE batch of {len(b)}: {b.n_batched} steps as one bank update, {b.n_single} member updates "
+                f"alone, {b.n_incomplete} steps incomplete ({self.n_timeouts} by the {1e3 * self.timeout_s:g} ms "
+                f"timeout), bank built {b.n_rebuilds}x; first frame to flush median "
+                f"{1e3 * sp[len(sp) // 2]:.2f} ms, p99 {1e3 * sp[int(0.99 * (len(sp) - 1))]:.2f} ms")
+
+
 class DSENode:
-    """Wraps an rclpy Node (built lazily so the module imports without a ROS context)."""
+    """Wraps an rclpy Node (built lazily so the module imports without a ROS context).
+
+    ``batch``: a :class:`BatchHost` shared with the other DSE nodes of this process (estimating
+    nodes only; a true-state relay has nothing to batch)."""
 
     def __init__(self, generator: int | None = None, context_file: str | None = None, model: str | None = None,
-                 context=None, tve_pct: float | None = None):
+                 context=None, tve_pct: float | None = None, batch: BatchHost | None = None):
         from rclpy.node import Node
         from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
@@ -93,10 +165,14 @@ class DSENode:
         self.n_stale = 0
         self.n_processed = 0
         self.t = 0.0
+        self.batch, self.member = None, None
+        if batch is not None and self.estimator is not None:
+            self.batch, self.member = batch, batch.join(self)
         if self.estimator is None and not self.relay:
             node.get_logger().error(f"G{self.gen}: {self.no_estimator_reason}; publishing valid=0 estimates")
         self._event("node_started", role="dse", gen=self.gen, estimator="true-state relay" if self.relay else type(self.estimator).__name__,
                     model=self.model or 'default', no_estimator=self.no_estimator_reason,
+                    batched=self.batch is not None,
                     imports_simulator="grid_sim_node" in sys.modules)
 
     def _event(self, kind, **kw):
@@ -118,16 +194,27 @@ class DSENode:
             else:
                 self.n_stale += 1
             return
-        self.t = d["t"]
+        if self.batch is not None:
+            self.batch.offer(self.member, Frame(k, d["t"], complex(d["V_re"], d["V_im"]), complex(d["I_re"], d["I_im"]),
+                                                d["efd"], d["efd_start"]))
+            return
         if self.relay:
             vals = {f: d[f] for f in ms.ESTIMATE.field_names()}
         elif self.estimator is not None:
             meas = ms.measurement(d)
             est = self.estimator.update(meas, efd=d["efd"], efd_start=d["efd_start"] if k == self.last_step + 1 else None)
-            vals = ms.estimate_values(est)
-            vals["step"], vals["t"] = k, d["t"]
+            return self.publish_estimate(est)
         else:
             vals = {"step": k, "t": d["t"], "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0, "Tm": 0.0}
+        self._publish_values(vals)
+
+    def publish_estimate(self, est):
+        """Publish the estimator's answer to this node's frame ``est.step`` (and cache it)."""
+        self._publish_values(ms.estimate_values(est))
+
+    def _publish_values(self, vals):
+        k = vals["step"]
+        self.t = vals["t"]
         try:
             out = ms.encode_values_raw(ms.ESTIMATE, vals)
         except ms.SchemaError as e:      # a diverged estimate (NaN): say so, never publish NaN

@@ -46,6 +46,10 @@ from lyapgrid import code_version
 
 REPO = Path(__file__).resolve().parent.parent
 LAYOUTS = ("per-node", "per-generator", "grouped", "compact")
+# a DSE process's batch flushes a step that has not completed when none of its frames came for
+# this long (dse_node.node.BatchHost).  Lock-step: only a guard (a newer step's frame flushes too,
+# and the simulator retransmits); real time: a lost or late frame does not hold the others back.
+DSE_BATCH_TIMEOUT_S = {"lockstep": 0.05, "realtime": 0.003}
 
 
 class LaunchError(RuntimeError):
@@ -106,12 +110,17 @@ def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
     rclpy.init(args=argv)
     context = rclpy.get_default_context()
     executor = EventsExecutor(context=context)
-    nodes, sim_node = [], None
+    nodes, sim_node, batch = [], None, None
     rd = Path(run_dir) if run_dir else None
     cfg = json.loads((rd / "config" / "run_config.json").read_text()) if rd else {}
+    # several estimating DSE nodes in this process: one batched filter bank for them (dse_node.group)
+    items = [i if isinstance(i, tuple) else (i, [None]) for i in roles_or_spec]
+    n_dse = sum(len(gens or [None]) for role, gens in items if role == "dse")
+    if rd and n_dse >= 2 and cfg.get("states") == "estimated" and cfg.get("dse_batch", True):
+        from dse_node.node import BatchHost
+        batch = BatchHost(float(cfg.get("dse_batch_timeout_s") or DSE_BATCH_TIMEOUT_S[cfg.get("mode", "lockstep")]))
     try:
-        for item in roles_or_spec:
-            role, gens = item if isinstance(item, tuple) else (item, [None])
+        for role, gens in items:
             for g in (gens or [None]):
                 ctxf = str(rd / "config" / f"g{g:02d}.json") if rd and g else None
                 if role == "sim":
@@ -121,7 +130,7 @@ def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
                 elif role == "dse":
                     from dse_node.node import DSENode
                     model = ("true" if cfg.get("states") == "true" else cfg.get("model")) if rd else None
-                    nodes.append(DSENode(g, ctxf, model, tve_pct=cfg.get("tve_pct") if rd else None))
+                    nodes.append(DSENode(g, ctxf, model, tve_pct=cfg.get("tve_pct") if rd else None, batch=batch))
                 elif role == "ctrl":
                     from lyap_controller_node.node import ControllerNode
                     nodes.append(ControllerNode(g, ctxf, cfg["controllers"][g - 1] if rd else None))
@@ -136,6 +145,8 @@ def _host_main(roles_or_spec, argv=None, run_dir: str | None = None):
         else:
             _spin_until_shutdown(executor, rclpy, context)
     finally:
+        if batch is not None:
+            print(batch.summary(), flush=True)
         for n in nodes:
             try:
                 executor.remove_node(n.node)
@@ -477,6 +488,7 @@ class LaunchOptions:
     quiet: bool = False
     stop_on_loss_of_sync: bool = True
     spawn: str = "fork"              # fork: children forked by a zygote that imported everything once; exec
+    dse_batch: bool = True           # batch the UKF updates of the DSE nodes sharing a process (dse_node.group)
 
 
 def process_specs(layout: str, n: int = ms.N_GEN, separate=()) -> dict:
@@ -638,7 +650,8 @@ class Launch:
                         tve_pct=o.tve_pct, seed=o.seed, plant=o.plant, mode=o.mode, command_timeout_s=timeout,
                         retransmit_s=o.retransmit_s, states=o.states,
                         expected_pmu_subscribers=2 if o.states == "true" else 3, output_dir=str(self.run_dir),
-                        controllers=list(o.controllers), model=o.model,
+                        controllers=list(o.controllers), model=o.model, dse_batch=bool(o.dse_batch),
+                        dse_batch_timeout_s=DSE_BATCH_TIMEOUT_S[o.mode],
                         stop_on_loss_of_sync=o.stop_on_loss_of_sync)
         (self.run_dir / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
         sim = build_simulation({**self.cfg})
@@ -668,7 +681,7 @@ class Launch:
                 "scenario": o.scenario.to_dict(), "controllers": list(o.controllers), "seed": o.seed,
                 "tve_pct": o.tve_pct, "exchange_dt": o.exchange_dt, "duration": o.duration, "plant": o.plant,
                 "mode": o.mode, "states": o.states, "dse_model": "true-state relay" if o.states == "true" else (o.model or "sixth"),
-                "layout": o.layout, "separate": list(o.separate), "transport": o.transport,
+                "layout": o.layout, "separate": list(o.separate), "dse_batch": bool(o.dse_batch), "transport": o.transport,
                 "command_timeout_s": self.cfg["command_timeout_s"], "code_version": code_version(),
                 "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
                 "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
@@ -953,6 +966,9 @@ def add_launch_arguments(p):
     p.add_argument("--spawn", choices=["fork", "exec"], default="fork",
                    help="fork (default): node processes forked from one process that imported everything; "
                         "exec: each a fresh python (slower start-up)")
+    p.add_argument("--no-dse-batch", action="store_true",
+                   help="step each DSE node's filter on its own even when several share a process (default: one "
+                        "batched bank update per complete step; same estimates)")
     p.add_argument("--overwrite", action="store_true")
 
 
@@ -968,7 +984,8 @@ def options_from_args(args) -> LaunchOptions:
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model=args.dse_model or "",
-        overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=getattr(args, "spawn", "fork"))
+        overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=getattr(args, "spawn", "fork"),
+        dse_batch=not getattr(args, "no_dse_batch", False))
 
 
 def launch_from_args(args) -> dict:

@@ -132,14 +132,21 @@ def test_lockstep_equals_inprocess(lockstep_runs, law):
     assert np.array_equal(z["X"][:K], X_bag)
 
 
-def test_lockstep_with_estimators_equals_inprocess(tmp_path):
-    """Estimated states: 16 DSE nodes (LocalUKF each, fed efd and efd_start from the PMU frame) give the
-    same trajectories as the in-process run with the estimator bank, for a Vss law whose command steps
-    Efd at every frame (LYPF2)."""
+@pytest.mark.parametrize("layout", ["grouped", "per-generator"])
+def test_lockstep_with_estimators_equals_inprocess(tmp_path, layout):
+    """Estimated states: 16 DSE nodes (fed efd and efd_start from the PMU frame) give the same trajectories
+    as the in-process run with the estimator bank, for a Vss law whose command steps Efd at every frame
+    (LYPF2): grouped, the 16 nodes of the DSE process share one batched bank (one update per complete
+    step); per generator, each node has its own LocalUKF."""
     from lyapgrid.bag_reader import read_bag
-    ln, summary = launch(options(tmp_path, "est", controller="LYPF2", duration=1.5, states="estimated"))
+    ln, summary = launch(options(tmp_path, "est", controller="LYPF2", duration=1.5, states="estimated", layout=layout))
     assert summary["status"] == "ok", summary["status"]
     b = read_bag(summary["run_dir"])
+    started = [e for e in b.events_of("node_started") if e.get("role") == "dse"]
+    assert len(started) == 16 and all(e["batched"] == (layout == "grouped") for e in started)
+    if layout == "grouped":
+        log = (Path(summary["run_dir"]) / "logs" / "dse_group.log").read_text()
+        assert "DSE batch of 16: 150 steps as one bank update, 0 member updates alone" in log, log[-500:]
     st = b.plant_state()
     K = len(st["step"])
     assert K == 150
