@@ -10,6 +10,7 @@ fraction of late commands.
     .venv/bin/python benchmarks/bench_ros.py                       # 20 s, per-node and grouped
     .venv/bin/python benchmarks/bench_ros.py --duration 5 --layouts grouped --states true
     .venv/bin/python benchmarks/bench_ros.py --repo /tmp/before    # the same runs with another code tree
+    .venv/bin/python benchmarks/bench_ros.py --layouts grouped --launch-args=--no-dse-batch   # an ablation
 
 The machine is shared: compare figures measured in one sitting (``--repo`` for a before/after).
 """
@@ -105,13 +106,15 @@ def main(argv=None):
     ap.add_argument("--controller", default="PSS")
     ap.add_argument("--realtime", action="store_true", help="also a real-time run (50 Hz exchange, per-node)")
     ap.add_argument("--repo", default=str(REPO), help="code tree to launch (for before/after comparisons)")
+    ap.add_argument("--launch-args", default="", help="extra lyapgrid launch options, e.g. '--no-dse-batch'")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     repo = Path(a.repo).resolve()
     rows = []
     for states in [s for s in a.states.split(",") if s]:
         for layout in a.layouts.split(","):
-            r = one_run(repo, layout, a.duration, "" if states == "-" else states, controller=a.controller)
+            r = one_run(repo, layout, a.duration, "" if states == "-" else states, controller=a.controller,
+                        extra=a.launch_args.split())
             rows.append(r)
             if not a.json:
                 cpu = r.get("cpu_ms_per_step", {})
