@@ -247,10 +247,53 @@ class Plant:
         self._A = A
         a2 = self._pss_lead[1]
         self._pss_out = ((1 + a2) * (1 + a1) * K, (1 + a2) * (1 + a1) * on, (1 + a2) * a1 * on, a2 * on)
+        self._build_folded()
 
-    def rhs(self, X):
-        """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs)."""
+    def _build_folded(self):
+        """A with the field voltage folded in, used whenever Efd is affine in the state (no ST1A limits,
+        no PSS output limits): Efd = where(efd_direct, efd_cmd, KA (Vref + vss + pss_out(X) - Vr)), so its
+        state part goes into the E'q row's columns and its held part into ``_held``.  Same equations as
+        the efd column of ``_A`` (which the limited case keeps using); rebuilt when the PSS or the
+        direct-Efd mask switch."""
+        if self.ex.limits or self.cfg.pss_limits:
+            self._Af = None
+            return
+        A, r, R = self._A, self.row, len(self.state_rows)
+        Af = A[:, :, :R + 4].copy()                      # drop the efd input column
+        ce = A[:, r["Eq"], R + 4]                        # cEq: Efd enters the E'q row only
+        KA = self.ex.KA * (~self.efd_direct)
+        k = self._pss_out
+        Af[:, r["Eq"], r["Vr"]] -= ce * KA
+        Af[:, r["Eq"], r["omega"]] += ce * KA * k[0]
+        Af[:, r["Eq"], r["ps1"]] -= ce * KA * k[1]
+        Af[:, r["Eq"], r["ps2"]] -= ce * KA * k[2]
+        Af[:, r["Eq"], r["ps3"]] -= ce * KA * k[3]
+        self._Af, self._ce, self._folded_direct = Af, ce, self.efd_direct.copy()
+
+    def _held(self):
+        """The held inputs' part of dX/dt for the folded A (rows x machines): cEq times the constant part
+        of Efd, the Tm disturbance and the governor set point."""
+        b = np.zeros((len(self.state_rows), self.n))
+        b[self.row["Eq"]] = self._ce * np.where(self.efd_direct, self.efd_cmd, self.ex.KA * (self.Vref + self.vss))
+        b[1] = self.tm_dist * self._c["inv2H"]
+        if self.cfg.governors:
+            b[self.row["Psv"]] = self.Pc / self.gov.TSV
+        return b
+
+    def rhs(self, X, held=None):
+        """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs).
+
+        ``held``: ``_held()`` computed once for the RK4 step (the inputs are constant over it)."""
         V, I, Id, Iq, Te, _ = self.algebraic(X)
+        if self._Af is not None:
+            if held is None:
+                if self._any_direct_changed():
+                    self._build_folded()
+                held = self._held()
+            Z = np.concatenate((X, (Id, Iq, Te, np.abs(V))), axis=0)
+            dX = np.matmul(self._Af, Z.T[:, :, None])[:, :, 0].T
+            dX += held
+            return dX
         efd = self.efd(X)
         Z = np.concatenate((X, (Id, Iq, Te, np.abs(V), efd)), axis=0)
         dX = np.matmul(self._A, Z.T[:, :, None])[:, :, 0].T
@@ -293,12 +336,21 @@ class Plant:
     def integrate(self, h: float):
         """One classical RK4 step of length h with the inputs held."""
         X = self.X
-        k1 = self.rhs(X)
-        k2 = self.rhs(X + 0.5 * h * k1)
-        k3 = self.rhs(X + 0.5 * h * k2)
-        k4 = self.rhs(X + h * k3)
+        held = None
+        if self._Af is not None:
+            if self._any_direct_changed():
+                self._build_folded()
+            held = self._held()
+        k1 = self.rhs(X, held)
+        k2 = self.rhs(X + 0.5 * h * k1, held)
+        k3 = self.rhs(X + 0.5 * h * k2, held)
+        k4 = self.rhs(X + h * k3, held)
         self.X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         self.t += h
+
+    def _any_direct_changed(self):
+        """The direct-Efd mask differs from the one the folded A was built for (it is a public attribute)."""
+        return not np.array_equal(self.efd_direct, self._folded_direct)
 
     # ------------------------------------------------------------------ observations
     def bus_voltages(self, X=None):
