@@ -243,3 +243,18 @@ def test_batched_rhs_equals_term_by_term_equations(grid, pf):
         X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
         assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
         assert np.max(np.abs(pl.pss_output(X) - np.where(on, pl.pss_signals(X)[3], 0.0))) < 1e-12
+    # the direct-Efd mask set as an attribute (not through set_excitation): the folded matrix follows it
+    pl.efd_direct = np.arange(16) % 5 == 1
+    X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
+    assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
+    # with ST1A or PSS limits Efd is not affine in the state: the unfolded path, same equations
+    from grid_sim_node.plant import PlantConfig
+    from machine_models import ST1AParams
+    for cfg in (PlantConfig(exciter=ST1AParams(limits=True)), PlantConfig(pss_limits=True)):
+        pl = Plant(grid, pf, cfg)
+        assert pl._Af is None
+        pl.set_pss(np.arange(16) < 12)
+        pl.set_excitation(vss=rng.normal(size=16) * 0.01, efd_direct=np.arange(16) % 4 == 0,
+                          efd_cmd=rng.normal(size=16) + 2)
+        X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
+        assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
