@@ -390,6 +390,19 @@ def test_fault54_180ms_stays_in_synchronism(law):
         assert max(np.linalg.norm(lw.gamma - lw.gamma0) for lw in loop.laws) > 1e-6
 
 
+def test_lypf2_on_estimates_holds_synchronism_over_the_default_20s_run():
+    """`lyapgrid simulate --scenario fault54 --states estimated --controller LYPF2` (20 s, 0.1 % TVE):
+    after the fault the system turns in the GPS frame and G4's estimated delta wraps at +-pi near
+    15.7 s; before the laws wrapped their angle deviations this run lost synchronism at 16.7 s."""
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("fault54"), controllers="LYPF2", states="estimated", tve_pct=0.1, seed=0)
+    sim.run(20.0, loop, record=False)
+    assert sim.in_synchronism and sim.max_angle_sep_deg < 120.0, sim.max_angle_sep_deg
+    d = np.array(loop.estimates_log)[:, :, 0]
+    assert np.any(np.abs(np.diff(d, axis=0)) > np.pi)          # some estimate did wrap during the run
+
+
 def test_lyp2_fault_command_bounded_and_100ms_in_sync():
     s, a, _ = _fault_run("LYP2", 0.10)
     assert s["stable"], s
