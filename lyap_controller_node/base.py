@@ -38,13 +38,21 @@ class LocalContext:
             object.__setattr__(self, "_eq", d)
         return d
 
+    def _cached(self, key, compute):
+        """A derived constant computed once (the context is frozen; the laws read these every step)."""
+        v = self.__dict__.get(key)
+        if v is None:
+            v = compute()
+            object.__setattr__(self, key, v)
+        return v
+
     @property
     def Vt0(self):
-        return abs(self.V0)
+        return self._cached("_Vt0", lambda: float(abs(self.V0)))
 
     @property
     def Pe0(self):
-        return float((self.V0 * np.conj(self.I0)).real)
+        return self._cached("_Pe0", lambda: float((self.V0 * np.conj(self.I0)).real))
 
     @property
     def Efd0(self):
@@ -53,7 +61,26 @@ class LocalContext:
     @property
     def Vref(self):
         """ST1A reference that holds Efd0 at Vt0 (Vr0 = Vt0)."""
-        return self.Vt0 + self.Efd0 / self.exciter.KA
+        return self._cached("_Vref", lambda: float(self.Vt0 + self.Efd0 / self.exciter.KA))
+
+    @property
+    def k(self) -> dict:
+        """The machine's Model 2.2 coefficients as Python floats (:func:`model22_coefficients`)."""
+        return self._cached("_k", lambda: model22_coefficients(self.machine))
+
+
+def model22_coefficients(p) -> dict:
+    """Model 2.2 coefficients of one machine as Python floats, grouped as the laws use them (the
+    equations of machine_models.sixth_order: sixth_order_rhs and stator_currents_from_v).  A law step
+    runs every 10 ms on scalars, where numpy scalars and the MachineParams properties (each K a
+    division) would cost more than the arithmetic itself."""
+    f = float
+    return dict(Kd1=f(p.Kd1), Kd2=f(p.Kd2), Kq1=f(p.Kq1), Kq2=f(p.Kq2), ra=f(p.ra), D=f(p.D),
+                xd=f(p.xd), xd1=f(p.xd1), xd2=f(p.xd2), xq=f(p.xq), xq1=f(p.xq1), xq2=f(p.xq2), Td10=f(p.Td10),
+                zs=complex(f(p.ra), f(p.xd2)), inv2H=1.0 / (2.0 * f(p.H)),
+                aEd=f(p.xq - p.xq1), bEd=f(p.Kq2 / (p.xq1 - p.xl)), iTq10=1.0 / f(p.Tq10),
+                aEq=f(p.xd - p.xd1), bEq=f(p.Kd2 / (p.xd1 - p.xl)), iTd10=1.0 / f(p.Td10),
+                a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20))
 
 
 def rotor_frame(X: complex, delta: float):

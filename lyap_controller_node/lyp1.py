@@ -50,7 +50,6 @@ class LYP1Law(ExcitationLaw):
         self.eq_choice, self.omega_unit, self.pe_base = eq_choice, omega_unit, pe_base
         self.N, self.vq_min = float(N), float(vq_min)
         super().__init__(ctx, limits, signals)
-        p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
         self.last = {}
@@ -62,28 +61,28 @@ class LYP1Law(ExcitationLaw):
         """v = -k1 dPe - k2 dw - k3 dVt (the commanded dVt/dt, pu/s)."""
         ctx = self.ctx
         dP = ((meas.V * meas.I.conjugate()).real - ctx.Pe0) * self._pscale
-        dw = est.x[1] * self._wscale
+        dw = float(est.x[1]) * self._wscale
         dV = abs(meas.V) - ctx.Vt0
         return -self.k1 * dP - self.k2 * dw - self.k3 * dV
 
     def third_order_eq(self, meas, est, Id):
-        p = self.ctx.machine
+        c = self.ctx.k
         if self.eq_choice == "R":
-            return abs(meas.V + 1j * p.xq * meas.I)
-        return est.x[3] - (p.xd - p.xd1) * Id
+            return abs(meas.V + 1j * c["xq"] * meas.I)
+        return float(est.x[3]) - (c["xd"] - c["xd1"]) * Id
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
-        p, z = self.ctx.machine, self._z
-        delta = est.x[0]
+        c, z = self.ctx.k, self._z
+        delta = float(est.x[0])
         Vq, Vd = rotor_frame(meas.V, delta)
         Iq, Id = rotor_frame(meas.I, delta)
-        z[0], dId = deriv_step(z[0], Id, self.N, self.ctx.Ts)
-        z[1], dIq = deriv_step(z[1], Iq, self.N, self.ctx.Ts)
+        z[0], dId = deriv_step(float(z[0]), Id, self.N, self.ctx.Ts)
+        z[1], dIq = deriv_step(float(z[1]), Iq, self.N, self.ctx.Ts)
         Vt = abs(meas.V)
         v = self.virtual_input(meas, est)
         Eq = self.third_order_eq(meas, est, Id)
         Vqg = max(Vq, self.vq_min)
-        efd = Eq + p.Td10 * ((Vt * v + Vd * p.xq1 * dIq) / Vqg - p.xd1 * dId)
+        efd = Eq + c["Td10"] * ((Vt * v + Vd * c["xq1"] * dIq) / Vqg - c["xd1"] * dId)
         self.last = dict(v=v, Eq=Eq, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd)
         return efd

@@ -92,29 +92,35 @@ class LYP2Law(ExcitationLaw):
         return z1, z2, x3 - u2, u2
 
     def compute(self, meas, est):
+        """One step of the law and its adaptive laws, in scalar arithmetic (it runs every 10 ms)."""
         meas, est = self.condition(meas, est)
         p, z, Ts = self.ctx.machine, self._z, self.ctx.Ts
-        delta = est.x[0]
+        x = est.x.tolist()
+        delta = x[0]
         x1 = wrap_angle(delta - self.delta0)   # estimates are wrapped, the plant's angle is not
-        x2 = OMEGA_S * est.x[1]
+        x2 = OMEGA_S * x[1]
+        V, I = meas.V, meas.I
         if self.x3_source == "pe":
-            x3 = (meas.V * meas.I.conjugate()).real - self.Pm0
+            x3 = (V * I.conjugate()).real - self.Pm0
         else:
-            z[5], dw = deriv_step(z[5], x2, self.N, Ts)
+            z[5], dw = deriv_step(float(z[5]), x2, self.N, Ts)
             x3 = (dw - self.a1 * x2) / self.a2
         z1, z2, z3, _ = self.errors(x1, x2, x3)
-        th, b = z[0:2], z[2:5]
-        xi = np.array([x2, x3])
-        eta = np.array([1.0, sabs(x2), sabs(x3)])
-        s = float(b @ eta) * z3
-        u = -self.a2 * z2 - self.q3 * z3 - float(th @ xi) - self.rho1 * math.atan(self.rho2 * s) * float(b @ eta)
+        th1, th2, b1, b2, b3 = z[0:5].tolist()
+        e2, e3 = sabs(x2), sabs(x3)                 # eta = [1, |x2|, |x3|], xi = [x2, x3]
+        beta_eta = b1 + b2 * e2 + b3 * e3
+        s = beta_eta * z3
+        u = -self.a2 * z2 - self.q3 * z3 - (th1 * x2 + th2 * x3) - self.rho1 * math.atan(self.rho2 * s) * beta_eta
         # adaptive laws (forward Euler for theta, implicit in the sigma-leakage for beta)
         g = self.adapt_gain * Ts
-        z[0:2] = th + g * xi * z3
-        z[2:5] = (b + g * np.array([sabs(e * z3) for e in eta])) / (1.0 + g * self.alpha)
-        Vq, Vd = rotor_frame(meas.V, delta)
-        Iq, Id = rotor_frame(meas.I, delta)
-        Eq = abs(meas.V + 1j * p.xq * meas.I) if self.eq_choice == "R" else est.x[3] - (p.xd - p.xd1) * Id
+        z[0] = th1 + g * x2 * z3
+        z[1] = th2 + g * x3 * z3
+        den = 1.0 + g * self.alpha
+        z[2] = (b1 + g * sabs(z3)) / den
+        z[3] = (b2 + g * sabs(e2 * z3)) / den
+        z[4] = (b3 + g * sabs(e3 * z3)) / den
+        Iq, Id = rotor_frame(I, delta)
+        Eq = abs(V + 1j * p.xq * I) if self.eq_choice == "R" else x[3] - (p.xd - p.xd1) * Id
         if self.input_gain == "nominal":
             Iqg = self.Iq0
         else:

@@ -17,7 +17,6 @@ At the equilibrium Efd = -T'd0 F_q = E'q - (xd - x'd) Id = Efd0 exactly: no base
 from __future__ import annotations
 
 from machine_models import OMEGA_S
-from machine_models.sixth_order import field_voltage_free_dEq
 
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
@@ -39,7 +38,6 @@ class LYPF1Law(ExcitationLaw):
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.N, self.vq_min = float(N), float(vq_min)
         super().__init__(ctx, limits, signals)
-        p = ctx.machine
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
         self.last = {}
@@ -50,21 +48,25 @@ class LYPF1Law(ExcitationLaw):
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
-        p, z = self.ctx.machine, self._z
-        delta, _, Ed, Eq, psi1d, psi2q = est.x
-        Vq, Vd = rotor_frame(meas.V, delta)
-        Iq, Id = rotor_frame(meas.I, delta)
-        z[0], dId = deriv_step(z[0], Id, self.N, self.ctx.Ts)
-        z[1], dIq = deriv_step(z[1], Iq, self.N, self.ctx.Ts)
-        # analytic state derivatives (A3*), (A5), (A6*) and F_q of (A4) at the estimate
-        dEd = (-Ed - (p.xq - p.xq1) * (p.Kq1 * Iq + p.Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
-        dpsi1d = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
-        dpsi2q = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
-        Fq = field_voltage_free_dEq(p, Eq, psi1d, Id)
-        Vt = abs(meas.V)
+        c, z, Ts = self.ctx.k, self._z, self.ctx.Ts
+        delta, _, Ed, Eq, psi1d, psi2q = est.x.tolist()
+        V, I = meas.V, meas.I
+        Vq, Vd = rotor_frame(V, delta)
+        Iq, Id = rotor_frame(I, delta)
+        z[0], dId = deriv_step(float(z[0]), Id, self.N, Ts)
+        z[1], dIq = deriv_step(float(z[1]), Iq, self.N, Ts)
+        # analytic state derivatives (A3*), (A5), (A6*) and F_q of (A4) at the estimate (the equations of
+        # sixth_order_rhs and field_voltage_free_dEq, with the coefficients as floats)
+        Kq1, Kq2, Kd1, Kd2 = c["Kq1"], c["Kq2"], c["Kd1"], c["Kd2"]
+        dEd = (-Ed - c["aEd"] * (Kq1 * Iq + c["bEd"] * (psi2q + Ed))) * c["iTq10"]
+        dpsi1d = (Eq + c["a1d"] * Id - psi1d) * c["iTd20"]
+        dpsi2q = (-Ed + c["a2q"] * Iq - psi2q) * c["iTq20"]
+        Fq = (-Eq + c["aEq"] * (Kd1 * Id + c["bEq"] * (psi1d - Eq))) * c["iTd10"]
+        Vt = abs(V)
         v = self.virtual_input(meas, est)
-        dVd = p.Kq1 * dEd - p.Kq2 * dpsi2q - p.xq2 * dIq
+        dVd = Kq1 * dEd - Kq2 * dpsi2q - c["xq2"] * dIq
         Vqg = max(Vq, self.vq_min)
-        efd = (p.Td10 / p.Kd1) * ((Vt * v - Vd * dVd) / Vqg - p.Kd2 * dpsi1d - p.xd2 * dId) - p.Td10 * Fq
+        Td10 = c["Td10"]
+        efd = (Td10 / Kd1) * ((Vt * v - Vd * dVd) / Vqg - Kd2 * dpsi1d - c["xd2"] * dId) - Td10 * Fq
         self.last = dict(v=v, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd, Fq=Fq)
         return efd

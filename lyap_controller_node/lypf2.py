@@ -97,7 +97,7 @@ class LYPF2Law(ExcitationLaw):
         self.x0 = np.array([eq["delta"], 0.0, eq["Ed"], eq["Eq"], eq["psi1d"], eq["psi2q"], ctx.Vt0])
         self._x0l = self.x0.tolist()
         self._Vt0, self._Vref, self._Ts = float(ctx.Vt0), float(ctx.Vref), float(ctx.Ts)
-        self._k = self._coefficients(p, ex)
+        self._k = dict(ctx.k, iTR=1.0 / float(ex.TR))
         self._rho_k = float((p.xd - p.xd1) * p.Kd1 / (p.xd2 * self.KA))
         self.Tm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self._lag_a = lag_coefficient(self.TR, ctx.Ts)
@@ -128,7 +128,7 @@ class LYPF2Law(ExcitationLaw):
     def f_model(self, xt, V, Tm=None):
         """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary.
 
-        Scalar arithmetic (the machine's coefficients as Python floats, ``_coefficients``): this runs
+        Scalar arithmetic (the machine's coefficients as Python floats, ``base.model22_coefficients``): this runs
         once per control step, where numpy's per-call overhead on 7-vectors would dominate."""
         c = self._k
         x0 = self._x0l
@@ -153,18 +153,6 @@ class LYPF2Law(ExcitationLaw):
             (Eq + c["a1d"] * Id - psi1d) * c["iTd20"],
             (-Ed + c["a2q"] * Iq - psi2q) * c["iTq20"],
             (abs(V) - Vr) * c["iTR"]))
-
-    @staticmethod
-    def _coefficients(p, ex):
-        """Model 2.2 coefficients of one machine as Python floats (the equations of
-        machine_models.sixth_order.sixth_order_rhs and stator_currents_from_v)."""
-        f = float
-        return dict(Kd1=f(p.Kd1), Kd2=f(p.Kd2), Kq1=f(p.Kq1), Kq2=f(p.Kq2), ra=f(p.ra), D=f(p.D),
-                    zs=complex(f(p.ra), f(p.xd2)), inv2H=1.0 / (2.0 * f(p.H)),
-                    aEd=f(p.xq - p.xq1), bEd=f(p.Kq2 / (p.xq1 - p.xl)), iTq10=1.0 / f(p.Tq10),
-                    aEq=f(p.xd - p.xd1), bEq=f(p.Kd2 / (p.xd1 - p.xl)), iTd10=1.0 / f(p.Td10),
-                    a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20),
-                    iTR=1.0 / f(ex.TR))
 
     def design_voltage(self, xt):
         """Terminal phasor of the design model: held at V0, or behind x_ext from a fixed source."""

@@ -1,8 +1,9 @@
 """ROS 2 node: one generator's excitation controller.
 
-Subscribes to its own ``/gNN/pmu`` and ``/gNN/state_estimate`` only; when both for step k are
-in, it runs ``law.step(meas, est)`` (the law from ``registry.make_law``, the same core the
-in-process loop uses) and publishes ``/gNN/excitation`` for step k.  Never imports the simulator.
+Subscribes to its own ``/gNN/state_estimate`` only: the estimate message carries the PMU phasors
+of the frame it was computed from (``state_estimate/v2``), so on estimate k the node runs
+``law.step(meas, est)`` (the law from ``registry.make_law``, the same core the in-process loop
+uses) and publishes ``/gNN/excitation`` for step k.  Never imports the simulator.
 
 Parameters: ``generator``, ``context_file`` (own machine data and V0/I0, see docs/ros_graph.md),
 ``controller_type`` (AVR, PSS, LYP1, ... whatever ``registry.controller_names()`` lists).
@@ -60,16 +61,13 @@ class ControllerNode:
         self.pub = node.create_publisher(Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
         self.type_pub = node.create_publisher(String, ms.controller_type_topic(self.gen), ms.qos_latched())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
-        # raw subscriptions: serialized bytes decoded by msgs_schema (same checks, no message objects)
-        self.sub_pmu = node.create_subscription(Float64MultiArray, ms.pmu_topic(self.gen), self._on_pmu,
-                                                ms.qos_stream(), raw=True)
+        # raw subscription: serialized bytes decoded by msgs_schema (same checks, no message objects)
         self.sub_est = node.create_subscription(Float64MultiArray, ms.estimate_topic(self.gen), self._on_est,
                                                 ms.qos_stream(), raw=True)
-        self.meas, self.est = {}, {}
         self.last_step = -1
         self.last_msg = None
         self.t = 0.0
-        self.n_rejected = {"pmu": 0, "state_estimate": 0}
+        self.n_rejected = {"state_estimate": 0}
         self.n_switches = 0
         node.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_type(previous=None, reason="start")
@@ -120,47 +118,28 @@ class ControllerNode:
         self.node.get_logger().warning(f"rejected message on {topic}: {e}")
         self._event("rejected", topic=topic, reason=str(e), count=self.n_rejected[which])
 
-    def _on_pmu(self, msg):
-        try:
-            d = ms.decode(ms.PMU, msg)
-        except ms.SchemaError as e:
-            return self._reject("pmu", ms.pmu_topic(self.gen), e)
-        self._take(self.meas, d)
-
     def _on_est(self, msg):
         try:
             d = ms.decode(ms.ESTIMATE, msg)
         except ms.SchemaError as e:
             return self._reject("state_estimate", ms.estimate_topic(self.gen), e)
-        self._take(self.est, d)
-
-    def _take(self, store, d):
         k = d["step"]
-        if k < self.last_step:
+        if k <= self.last_step:
+            if k == self.last_step and self.last_msg is not None:
+                self.pub.publish(self.last_msg)   # a re-sent estimate: answer the retransmission
             return
-        if k == self.last_step:
-            if self.last_msg is not None and k in self.meas and k in self.est:
-                self.pub.publish(self.last_msg)   # both inputs re-sent: answer the retransmission
-            store[k] = d
-            return
-        store[k] = d
-        if k in self.meas and k in self.est:
-            meas, est = ms.measurement(self.meas[k]), ms.estimate(self.est[k])
-            self.t = meas.t
-            cmd = self.law.step(meas, est)
-            try:
-                out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
-            except ms.SchemaError as e:      # the law produced NaN/inf: AVR for this step, say so
-                self._event("command_invalid", gen=self.gen, controller=self.law_name, reason=str(e))
-                from machine_models.signals import LocalCommand
-                cmd = LocalCommand(step=k, mode="vss", value=0.0, law=self.law_name, fallback=True)
-                out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
-            self.last_step, self.last_msg = k, out
-            for s in [s for s in self.meas if s < k]:
-                del self.meas[s]
-            for s in [s for s in self.est if s < k]:
-                del self.est[s]
-            self.pub.publish(out)
+        meas, est = ms.measurement(d), ms.estimate(d)
+        self.t = meas.t
+        cmd = self.law.step(meas, est)
+        try:
+            out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
+        except ms.SchemaError as e:      # the law produced NaN/inf: AVR for this step, say so
+            self._event("command_invalid", gen=self.gen, controller=self.law_name, reason=str(e))
+            from machine_models.signals import LocalCommand
+            cmd = LocalCommand(step=k, mode="vss", value=0.0, law=self.law_name, fallback=True)
+            out = ms.encode_values_raw(ms.EXCITATION, ms.command_values(cmd, meas.t))
+        self.last_step, self.last_msg = k, out
+        self.pub.publish(out)
 
 
 def main(argv=None):
