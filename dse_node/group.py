@@ -70,8 +70,8 @@ def bank_to_filters(bank, filters):
 class DSEBatch:
     """The filters of the DSE members of one process, stepped together when a step is complete.
 
-    ``offer(i, frame)`` and ``flush()`` return ``[(i, LocalEstimate), ...]``: the estimates that are
-    ready, for the node layer to publish.  A frame for a step member ``i`` has already been
+    ``offer(i, frame)`` and ``flush()`` return ``[(i, LocalEstimate, Frame), ...]``: the estimates that
+    are ready, with the frames they answer, for the node layer to publish.  A frame for a step member ``i`` has already been
     updated at is refused (ValueError): answering a retransmission from the cache is the node's job.
     """
 
@@ -159,7 +159,7 @@ class DSEBatch:
         ests = self.bank.estimates(k, t, V, I, efd, es)
         self.last_step = [k] * len(frs)
         self.n_batched += 1
-        return list(enumerate(ests))
+        return [(i, e, f) for i, (e, f) in enumerate(zip(ests, frs))]
 
     def _single(self, i, fr) -> tuple:
         if self.bank is not None:
@@ -170,4 +170,4 @@ class DSEBatch:
         est = self.filters[i].update(LocalMeasurement(k, fr.t, fr.V, fr.I), efd=fr.efd, efd_start=es)
         self.last_step[i] = k
         self.n_single += 1
-        return i, est
+        return i, est, fr

@@ -107,8 +107,8 @@ class BatchHost:
             self._publish(self.batch.flush())
 
     def _publish(self, results):
-        for j, est in results:
-            self.members[j].publish_estimate(est)
+        for j, est, fr in results:
+            self.members[j].publish_estimate(est, fr.V, fr.I)
 
     def summary(self) -> str:
         b = self.batch
@@ -203,14 +203,15 @@ class DSENode:
         elif self.estimator is not None:
             meas = ms.measurement(d)
             est = self.estimator.update(meas, efd=d["efd"], efd_start=d["efd_start"] if k == self.last_step + 1 else None)
-            return self.publish_estimate(est)
+            return self.publish_estimate(est, meas.V, meas.I)
         else:
-            vals = {"step": k, "t": d["t"], "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0, "Tm": 0.0}
+            vals = {"step": k, "t": d["t"], "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0, "Tm": 0.0,
+                    **{f: d[f] for f in ("V_re", "V_im", "I_re", "I_im")}}
         self._publish_values(vals)
 
-    def publish_estimate(self, est):
-        """Publish the estimator's answer to this node's frame ``est.step`` (and cache it)."""
-        self._publish_values(ms.estimate_values(est))
+    def publish_estimate(self, est, V: complex, I: complex):
+        """Publish the estimator's answer to this node's frame ``est.step`` (phasors V, I) and cache it."""
+        self._publish_values(ms.estimate_values(est, V, I))
 
     def _publish_values(self, vals):
         k = vals["step"]

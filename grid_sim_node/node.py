@@ -41,7 +41,7 @@ import numpy as np
 import msgs_schema as ms
 
 DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.9,
-                expected_pmu_subscribers=2, start_timeout_s=120.0, stop_on_loss_of_sync=True,
+                expected_pmu_subscribers=1, start_timeout_s=120.0, stop_on_loss_of_sync=True,
                 output_dir=".", tve_pct=0.1, seed=0, exchange_dt=0.01, duration=1.0,
                 plant={"dt": 0.005, "efd_limits": False, "governors": True})
 
@@ -166,7 +166,10 @@ class SimNode:
             T = np.empty((n, ms.TRUE_STATE.size))
             T[:, 0], T[:, 1] = k, t
             T[:, 2:2 + len(self._true_rows)] = X[self._true_rows].T
-            T[:, -3], T[:, -2], T[:, -1] = 1.0, 1.0, X[self.sim.plant.row["Tm"]]
+            sl = ms.TRUE_STATE.slices
+            T[:, sl["valid"]], T[:, sl["has_Tm"]], T[:, sl["Tm"]] = 1.0, 1.0, X[self.sim.plant.row["Tm"]][:, None]
+            T[:, sl["V_re"]], T[:, sl["V_im"]] = P[:, 2:3], P[:, 3:4]
+            T[:, sl["I_re"]], T[:, sl["I_im"]] = P[:, 4:5], P[:, 5:6]
         return P, T
 
     def _publish_frame(self, fr):

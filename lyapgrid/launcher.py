@@ -649,7 +649,7 @@ class Launch:
         self.cfg = dict(scenario=o.scenario.to_dict(), duration=o.duration, exchange_dt=o.exchange_dt,
                         tve_pct=o.tve_pct, seed=o.seed, plant=o.plant, mode=o.mode, command_timeout_s=timeout,
                         retransmit_s=o.retransmit_s, states=o.states,
-                        expected_pmu_subscribers=2 if o.states == "true" else 3, output_dir=str(self.run_dir),
+                        expected_pmu_subscribers=1 if o.states == "true" else 2, output_dir=str(self.run_dir),
                         controllers=list(o.controllers), model=o.model, dse_batch=bool(o.dse_batch),
                         dse_batch_timeout_s=DSE_BATCH_TIMEOUT_S[o.mode],
                         stop_on_loss_of_sync=o.stop_on_loss_of_sync)
@@ -723,7 +723,7 @@ class Launch:
             return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
         true = self.o.states == "true"
         for g in range(1, ms.N_GEN + 1):
-            need = [(ms.pmu_topic(g), 1, 2 if true else 3), (ms.estimate_topic(g), 1, 2), (ms.excitation_topic(g), 1, 2)]
+            need = [(ms.pmu_topic(g), 1, 1 if true else 2), (ms.estimate_topic(g), 1, 2), (ms.excitation_topic(g), 1, 2)]
             if true:
                 need.append((ms.true_state_topic(g), 1, 2))
             for topic, npub, nsub in need:

@@ -140,8 +140,14 @@ def _hdr(*rest):
 # after the previous command took effect (a Vss or direct-Efd command steps Efd at the frame instant,
 # so the previous frame's efd is not what the machine saw; dse_node LocalUKF.update(efd_start=)).
 PMU = ArraySchema("pmu", 2, _hdr(("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1), ("efd", 1), ("efd_start", 1)))
-ESTIMATE = ArraySchema("state_estimate", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
-TRUE_STATE = ArraySchema("true_state", 1, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1)))
+# v2 (estimate and true state) carries the PMU phasors of the frame the states belong to: a controller
+# needs both its frame and its estimate, and one message per step instead of two saves a delivery
+# per generator and step (the controller subscribes to its estimate only).
+_PHASORS = (("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1))
+ESTIMATE = ArraySchema("state_estimate", 2, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1),
+                                                 *_PHASORS))
+TRUE_STATE = ArraySchema("true_state", 2, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1),
+                                               *_PHASORS))
 EXCITATION = ArraySchema("excitation", 1, _hdr(("mode", 1), ("value", 1), ("law", 1), ("fallback", 1)))
 BUS_PHASORS = ArraySchema("bus_phasors", 1, _hdr(("V_re", N_BUS), ("V_im", N_BUS)))
 PLANT_STATE = ArraySchema("plant_state", 1, _hdr(("X", len(PLANT_STATE_ROWS) * N_GEN)))
@@ -442,10 +448,12 @@ def measurement(d: dict):
     return LocalMeasurement(step=d["step"], t=d["t"], V=complex(d["V_re"], d["V_im"]), I=complex(d["I_re"], d["I_im"]))
 
 
-def estimate_values(est) -> dict:
+def estimate_values(est, V: complex, I: complex) -> dict:
+    """An estimate message's fields: the estimate ``est`` and the phasors V, I of the frame it is computed from."""
     x = np.asarray(est.x, dtype=float).reshape(-1)
     return {"step": est.step, "t": est.t, "x": x, "valid": 1.0 if est.valid else 0.0,
-            "has_Tm": 0.0 if est.Tm is None else 1.0, "Tm": 0.0 if est.Tm is None else float(est.Tm)}
+            "has_Tm": 0.0 if est.Tm is None else 1.0, "Tm": 0.0 if est.Tm is None else float(est.Tm),
+            "V_re": V.real, "V_im": V.imag, "I_re": I.real, "I_im": I.imag}
 
 
 def estimate(d: dict):

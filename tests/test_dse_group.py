@@ -55,12 +55,12 @@ def _run_batch(ctx, deliveries):
             continue                          # the node answers these from its cache
         else:
             got = b.offer(*d)
-        for j, est in got:
-            assert (j, est.step) not in out, "an estimate published twice"
+        for j, est, fr in got:
+            assert fr.step == est.step and (j, est.step) not in out, "an estimate published twice"
             out[(j, est.step)] = est
             last[j] = est.step
     got = b.flush()
-    for j, est in got:
+    for j, est, _ in got:
         out[(j, est.step)] = est
     return b, out
 

@@ -198,19 +198,24 @@ def live_run(tmp_path_factory):
         bad_len = ms.encode(ms.PMU, ms.pmu_values(10 ** 6, 0.0, 1 + 0j, 1 + 0j, 1.0))
         bad_len.data = list(bad_len.data) + [0.0]
         bad_len.layout.dim[0].size = 8
-        bad_ver = ms.encode(ms.ESTIMATE, {"step": 10 ** 6, "t": 0.0, "x": [0.0] * 6, "valid": 1.0, "has_Tm": 0.0, "Tm": 0.0})
-        bad_ver.layout.dim[0].label = bad_ver.layout.dim[0].label.replace("/v1:", "/v7:")
+        ph = {"V_re": 1.0, "V_im": 0.0, "I_re": 1.0, "I_im": 0.0}
+        bad_ver = ms.encode(ms.ESTIMATE, {"step": 10 ** 6, "t": 0.0, "x": [0.0] * 6, "valid": 1.0, "has_Tm": 0.0,
+                                          "Tm": 0.0, **ph})
+        bad_ver.layout.dim[0].label = bad_ver.layout.dim[0].label.replace(f"/v{ms.ESTIMATE.version}:", "/v7:")
         bad_nan = ms.encode(ms.EXCITATION, {"step": 1, "t": 0.0, "mode": 0, "value": 0.0, "law": 1, "fallback": 0})
         d = list(bad_nan.data)
         d[ms.EXCITATION.slices["value"].start] = float("nan")
         bad_nan.data = d
-        bad_true = ms.encode(ms.TRUE_STATE, {"step": 10 ** 6, "t": 0.0, "x": [0.0] * 6, "valid": 1.0, "has_Tm": 0.0, "Tm": 0.0})
+        bad_true = ms.encode(ms.TRUE_STATE, {"step": 10 ** 6, "t": 0.0, "x": [0.0] * 6, "valid": 1.0, "has_Tm": 0.0,
+                                             "Tm": 0.0, **ph})
         bad_true.data = list(bad_true.data)[:-2]
         bad_true.layout.dim[0].size = ms.TRUE_STATE.size - 2
         pubs = {t: nd.create_publisher(Float64MultiArray, t, ms.qos_stream())
                 for t in (ms.pmu_topic(5), ms.estimate_topic(5), ms.excitation_topic(5), ms.true_state_topic(5))}
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 2.0 and not all(p.get_subscription_count() >= 2 for p in pubs.values()):
+        # /g05/pmu: the recorder only in a true-state run (the controller takes V, I from its estimate)
+        while time.monotonic() - t0 < 2.0 and not all(p.get_subscription_count() >= (1 if t == ms.pmu_topic(5) else 2)
+                                                      for t, p in pubs.items()):
             ln.spin(0.02)
         pubs[ms.pmu_topic(5)].publish(bad_len)
         pubs[ms.estimate_topic(5)].publish(bad_ver)
@@ -250,11 +255,11 @@ def test_decentralized_subscriptions(live_run):
         assert not foreign, f"{role} G{g} subscribes to other generators' topics {foreign}"
         if role == "dse":      # true-state run: the DSE node relays its own /gNN/true_state
             assert ms.true_state_topic(g) in topics and ms.pmu_topic(g) not in topics
-        else:
-            assert {ms.pmu_topic(g), ms.estimate_topic(g)} <= set(topics)
+        else:                  # one input: the estimate message carries its frame's V, I
+            assert ms.estimate_topic(g) in topics and ms.pmu_topic(g) not in topics
         assert not [t for t in topics if t.startswith("/grid")], f"{role} G{g} listens to grid-wide topics"
     ep = probe["endpoints"]
-    assert ep[ms.pmu_topic(3)] == sorted(["/g03/controller", "/run/recorder"])
+    assert ep[ms.pmu_topic(3)] == ["/run/recorder"]
     assert ep[ms.true_state_topic(3)] == sorted(["/g03/dse", "/run/recorder"])
     assert ep[ms.estimate_topic(3)] == sorted(["/g03/controller", "/run/recorder"])
 
@@ -330,7 +335,6 @@ def test_malformed_messages_rejected_and_counted(live_run):
     rej = b.events_of("rejected")
     by = {(e["node"], e["topic"]): e for e in rej}
     assert "values" in by[("/g05/dse", ms.true_state_topic(5))]["reason"]
-    assert "wants" in by[("/g05/controller", ms.pmu_topic(5))]["reason"]
     assert "layout version 7" in by[("/g05/controller", ms.estimate_topic(5))]["reason"]
     assert "non-finite" in by[("/grid/sim", ms.excitation_topic(5))]["reason"]
     assert summary["sim"]["n_rejected"] == 1
