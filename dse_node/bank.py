@@ -160,6 +160,26 @@ class UKFBank:
     def __len__(self):
         return self.G
 
+    def write_back(self, filters):
+        """The inverse of ``UKFBank(filters)``: each member's state, covariance, input memory, counters
+        and events written into the LocalUKF it was built from, so that filter can go on alone (the
+        DSE nodes of one process fall back to their own filters on an incomplete step, dse_node/group.py)."""
+        filters = list(filters)
+        if len(filters) != self.G or not all(isinstance(f, LocalUKF) for f in filters):
+            raise TypeError(f"write_back needs the {self.G} LocalUKF objects the bank was built from")
+        for i, f in enumerate(filters):
+            if f.gen != self.gens[i]:
+                raise ValueError(f"write_back: member {i} is G{self.gens[i]}, the filter given is G{f.gen}")
+            m = self.filters[i]
+            f.x = self.x[i].copy()
+            f.P = self.P[i].copy()
+            f._x_good = self._x_good[i].copy()
+            f.t_last, f.V_last, f.efd_last = m.t_last, m.V_last, m.efd_last
+            f.n_steps, f.n_rejected, f.n_nonfinite = m.n_steps, m.n_rejected, m.n_nonfinite
+            f.n_gate_released, f.n_cov_repairs = m.n_gate_released, m.n_cov_repairs
+            f.consecutive_rejects, f.last_nis = m.consecutive_rejects, m.last_nis
+            f.events = deque(self.events[i], maxlen=f.events.maxlen)
+
     def __repr__(self):
         return f"UKFBank({self.G} x {self.batch.name}, G{self.gens[0]}..G{self.gens[-1]})"
 

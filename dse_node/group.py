@@ -23,13 +23,12 @@ batching only groups updates that are the same cycle for every member.
 * Once all members have been updated at the same step again, the next complete step rebuilds
   the bank from the LocalUKF objects (0.25 ms).
 
-Moving a member's state from the bank back to its LocalUKF (:func:`bank_to_filters`) writes the
+Moving a member's state from the bank back to its LocalUKF (``UKFBank.write_back``) writes the
 filter attributes the bank is built from; tests/test_dse_group.py checks the round trip is exact
 against LocalUKF objects fed the same frames.
 """
 from __future__ import annotations
 
-from collections import deque
 from typing import NamedTuple
 
 import numpy as np
@@ -45,26 +44,6 @@ class Frame(NamedTuple):
     I: complex
     efd: float
     efd_start: float | None = None
-
-
-def bank_to_filters(bank, filters):
-    """Write each bank member's state, input memory, counters and events back into the LocalUKF it
-    was built from (the inverse of ``UKFBank(filters)``), so those filters can go on alone."""
-    for i, f in enumerate(filters):
-        m = bank.filters[i]
-        missing = [a for a in ("x", "P", "_x_good", "t_last", "V_last", "efd_last", "events") if not hasattr(f, a)]
-        if missing:
-            raise TypeError(f"bank_to_filters: {type(f).__name__} has no attribute(s) {', '.join(missing)}")
-        f.x = bank.x[i].copy()
-        f.P = bank.P[i].copy()
-        f._x_good = bank._x_good[i].copy()
-        f.t_last = m.t_last
-        f.V_last = m.V_last
-        f.efd_last = m.efd_last
-        f.n_steps, f.n_rejected, f.n_nonfinite = m.n_steps, m.n_rejected, m.n_nonfinite
-        f.n_gate_released, f.n_cov_repairs = m.n_gate_released, m.n_cov_repairs
-        f.consecutive_rejects, f.last_nis = m.consecutive_rejects, m.last_nis
-        f.events = deque(bank.events[i], maxlen=f.events.maxlen)
 
 
 class DSEBatch:
@@ -163,7 +142,7 @@ class DSEBatch:
 
     def _single(self, i, fr) -> tuple:
         if self.bank is not None:
-            bank_to_filters(self.bank, self.filters)
+            self.bank.write_back(self.filters)
             self.bank = None
         k = int(fr.step)
         es = fr.efd_start if k == self.last_step[i] + 1 else None
