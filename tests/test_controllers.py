@@ -432,6 +432,8 @@ def modal_json(tmp_path_factory):
                    "--out", str(out / c)]
             if MODAL_ROWS[c]:
                 cmd += ["--settle", str(MODAL_ROWS[c])]
+            if c == "LYP1":
+                cmd += ["--fmax", "10"]            # list its 5-8 Hz control modes too (G11's below)
             procs[c] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         c, p = next(iter(procs.items()))
         so, se = p.communicate(timeout=300)
@@ -462,6 +464,18 @@ def test_every_law_stabilizes_the_open_loop_inter_area_modes(modal_json):
     assert len(f_f2) == len(f_pss) == 4 and max(abs(a - b) for a, b in zip(f_f2, f_pss)) < 0.1
     assert modal_json["LYPF2"]["frozen_laws"] == list(range(1, 17))   # gamma frozen at its LQR value
     assert modal_json["LYP1"]["stationarity"]["settle_s"] >= 40
+
+
+def test_lyp1_g11_control_mode_is_the_least_damped(modal_json):
+    """docs/controllers.md, "The LYP1/G11 interaction": LYP1's sampled loop has a G11 control mode at
+    about 8.3 Hz with < 1 % damping (E'q, speed and psi1d of G11), the resonance the estimator noise
+    drives; the other machines' modes of that kind are damped 14 % or more."""
+    fast = [m for m in modal_json["LYP1"]["modes"] if 3.0 < m["freq_hz"] < 10.0]
+    m = min(fast, key=lambda m: m["damping_pct"])
+    assert 8.0 < m["freq_hz"] < 8.6 and 0.0 < m["damping_pct"] < 1.0, m
+    assert [n for n, _ in m["top_npf"][:3]] == ["Eq_G11", "omega_G11", "psi1d_G11"]
+    others = [x["damping_pct"] for x in fast if x is not m and not x["top_npf"][0][0].endswith("G11")]
+    assert min(others) > 10.0
 
 
 def test_compat_and_computation_studies_cli(tmp_path):
