@@ -27,6 +27,20 @@ import numpy as np
 from machine_models import OMEGA_S, SIXTH_STATES, THIRD_STATES, init_third_order
 
 
+def rk4(f, X, inputs, dt, substeps):
+    """Classical RK4 of dX/dt = f(X, *inputs) over ``dt`` in ``substeps`` equal steps, inputs held."""
+    h = dt / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(substeps):
+        k1 = f(X, *inputs)
+        k2 = f(X + h2 * k1, *inputs)
+        k3 = f(X + h2 * k2, *inputs)
+        k4 = f(X + h * k3, *inputs)
+        X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+    return X
+
+
 class _Model:
     name = "base"
     state_names: tuple = ()
@@ -40,17 +54,7 @@ class _Model:
 
     def propagate(self, X, Vr, Vi, Efd, dt, substeps):
         """Classical RK4 over ``dt`` in ``substeps`` equal steps, V and Efd held (all sigma points at once)."""
-        h = dt / substeps
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        f = self.rhs
-        for _ in range(substeps):
-            k1 = f(X, Vr, Vi, Efd)
-            k2 = f(X + h2 * k1, Vr, Vi, Efd)
-            k3 = f(X + h2 * k2, Vr, Vi, Efd)
-            k4 = f(X + h * k3, Vr, Vi, Efd)
-            X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-        return X
+        return rk4(self.rhs, X, (Vr, Vi, Efd), dt, substeps)
 
 
 class SixthOrderModel(_Model):
@@ -333,19 +337,9 @@ class _BatchModel:
         return np.array([float(getattr(m, attr)) for m in self.models]).reshape(-1, 1)
 
     def propagate(self, X, Vr, Vi, Efd, dt, substeps):
-        """RK4 over ``dt`` in ``substeps`` steps for every generator and sigma point (same scheme as
+        """RK4 over ``dt`` in ``substeps`` steps for every generator and sigma point (:func:`rk4`, as
         :meth:`_Model.propagate`); X (n, G, m), inputs (G, 1)."""
-        h = dt / substeps
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        f = self.rhs
-        for _ in range(substeps):
-            k1 = f(X, Vr, Vi, Efd)
-            k2 = f(X + h2 * k1, Vr, Vi, Efd)
-            k3 = f(X + h2 * k2, Vr, Vi, Efd)
-            k4 = f(X + h * k3, Vr, Vi, Efd)
-            X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-        return X
+        return rk4(self.rhs, X, (Vr, Vi, Efd), dt, substeps)
 
     def _rk4_folded(self, X, Mp, npairs, dt, substeps):
         """RK4 of dX = L [X; cos delta; sin delta; 1] + e_omega sum_k a_k b_k, where Mp (G, n + 2 npairs, n + 3)

@@ -117,7 +117,6 @@ class Plant:
         self.pss_on = np.zeros(self.n, dtype=bool)
         self._pss_gain = np.zeros(self.n)
         self.efd_direct = np.zeros(self.n, dtype=bool)
-        self._any_direct = False
         self._any_pss = False
         self.efd_cmd = self.Efd0.copy()
         self.tm_dist = np.zeros(self.n)
@@ -261,14 +260,14 @@ class Plant:
         A, r, R = self._A, self.row, len(self.state_rows)
         Af = A[:, :, :R + 4].copy()                      # drop the efd input column
         ce = A[:, r["Eq"], R + 4]                        # cEq: Efd enters the E'q row only
-        KA = self.ex.KA * (~self.efd_direct)
+        KA = self.ex.KA * (~self._efd_direct)
         k = self._pss_out
         Af[:, r["Eq"], r["Vr"]] -= ce * KA
         Af[:, r["Eq"], r["omega"]] += ce * KA * k[0]
         Af[:, r["Eq"], r["ps1"]] -= ce * KA * k[1]
         Af[:, r["Eq"], r["ps2"]] -= ce * KA * k[2]
         Af[:, r["Eq"], r["ps3"]] -= ce * KA * k[3]
-        self._Af, self._ce, self._folded_direct = Af, ce, self.efd_direct.copy()
+        self._Af, self._ce = Af, ce
 
     def _held(self):
         """The held inputs' part of dX/dt for the folded A (rows x machines): cEq times the constant part
@@ -287,8 +286,6 @@ class Plant:
         V, I, Id, Iq, Te, _ = self.algebraic(X)
         if self._Af is not None:
             if held is None:
-                if self._any_direct_changed():
-                    self._build_folded()
                 held = self._held()
             Z = np.concatenate((X, (Id, Iq, Te, np.abs(V))), axis=0)
             dX = np.matmul(self._Af, Z.T[:, :, None])[:, :, 0].T
@@ -336,21 +333,13 @@ class Plant:
     def integrate(self, h: float):
         """One classical RK4 step of length h with the inputs held."""
         X = self.X
-        held = None
-        if self._Af is not None:
-            if self._any_direct_changed():
-                self._build_folded()
-            held = self._held()
+        held = self._held() if self._Af is not None else None
         k1 = self.rhs(X, held)
         k2 = self.rhs(X + 0.5 * h * k1, held)
         k3 = self.rhs(X + 0.5 * h * k2, held)
         k4 = self.rhs(X + h * k3, held)
         self.X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         self.t += h
-
-    def _any_direct_changed(self):
-        """The direct-Efd mask differs from the one the folded A was built for (it is a public attribute)."""
-        return not np.array_equal(self.efd_direct, self._folded_direct)
 
     # ------------------------------------------------------------------ observations
     def bus_voltages(self, X=None):
@@ -379,6 +368,22 @@ class Plant:
         self._any_pss = bool(self.pss_on.any())
         self._build_linear()
 
+    @property
+    def efd_direct(self) -> np.ndarray:
+        """Which machines take ``efd_cmd`` as their field voltage (read-only array; assign a new mask)."""
+        return self._efd_direct
+
+    @efd_direct.setter
+    def efd_direct(self, mask):
+        # the folded RHS matrix depends on the mask: rebuilt here, once per change, not checked per RK4 step
+        m = np.array(mask, dtype=bool).reshape(self.n)
+        m.setflags(write=False)
+        changed = not np.array_equal(m, getattr(self, "_efd_direct", None))
+        self._efd_direct = m
+        self._any_direct = bool(m.any())
+        if changed and hasattr(self, "_A"):
+            self._build_folded()
+
     def set_excitation(self, vss=None, efd_direct=None, efd_cmd=None, pss_on=None):
         """Apply the controllers' commands (held until the next call)."""
         if pss_on is not None and not np.array_equal(pss_on, self.pss_on):
@@ -386,7 +391,6 @@ class Plant:
         if vss is not None:
             self.vss = np.asarray(vss, dtype=float).copy()
         if efd_direct is not None:
-            self.efd_direct = np.asarray(efd_direct, dtype=bool).copy()
-            self._any_direct = bool(self.efd_direct.any())
+            self.efd_direct = efd_direct
         if efd_cmd is not None:
             self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()

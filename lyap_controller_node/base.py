@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from machine_models import MachineParams, PSSParams, ST1AParams, init_sixth_order
+from machine_models.sixth_order import scalar_coefficients
 from machine_models.signals import LocalCommand, LocalEstimate, LocalMeasurement
 
 from .conditioning import Conditioner, as_signal_config
@@ -65,22 +66,8 @@ class LocalContext:
 
     @property
     def k(self) -> dict:
-        """The machine's Model 2.2 coefficients as Python floats (:func:`model22_coefficients`)."""
-        return self._cached("_k", lambda: model22_coefficients(self.machine))
-
-
-def model22_coefficients(p) -> dict:
-    """Model 2.2 coefficients of one machine as Python floats, grouped as the laws use them (the
-    equations of machine_models.sixth_order: sixth_order_rhs and stator_currents_from_v).  A law step
-    runs every 10 ms on scalars, where numpy scalars and the MachineParams properties (each K a
-    division) would cost more than the arithmetic itself."""
-    f = float
-    return dict(Kd1=f(p.Kd1), Kd2=f(p.Kd2), Kq1=f(p.Kq1), Kq2=f(p.Kq2), ra=f(p.ra), D=f(p.D),
-                xd=f(p.xd), xd1=f(p.xd1), xd2=f(p.xd2), xq=f(p.xq), xq1=f(p.xq1), xq2=f(p.xq2), Td10=f(p.Td10),
-                zs=complex(f(p.ra), f(p.xd2)), inv2H=1.0 / (2.0 * f(p.H)),
-                aEd=f(p.xq - p.xq1), bEd=f(p.Kq2 / (p.xq1 - p.xl)), iTq10=1.0 / f(p.Tq10),
-                aEq=f(p.xd - p.xd1), bEq=f(p.Kd2 / (p.xd1 - p.xl)), iTd10=1.0 / f(p.Td10),
-                a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20))
+        """The machine's Model 2.2 coefficients as Python floats (``machine_models.sixth_order.scalar_coefficients``)."""
+        return self._cached("_k", lambda: scalar_coefficients(self.machine))
 
 
 def rotor_frame(X: complex, delta: float):

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from machine_models.signals import LocalEstimate, LocalMeasurement
+from machine_models.sixth_order import scalar_coefficients
 
 VOLTAGE_SOURCES = ("pmu", "estimate")
 SPEED_SOURCES = ("estimate", "power")
@@ -89,19 +90,14 @@ def as_signal_config(signals) -> SignalConfig:
     raise TypeError(f"signals must be a SignalConfig, a dict, a voltage source name or None, got {signals!r}")
 
 
-def voltage_coefficients(p) -> tuple:
-    """(Kd1, Kd2, Kq1, Kq2, Ra + j x''d) of one machine as Python numbers (for :func:`model_voltage`)."""
-    return (float(p.Kd1), float(p.Kd2), float(p.Kq1), float(p.Kq2), complex(float(p.ra), float(p.xd2)))
-
-
 def model_voltage(p, x, I, k=None) -> complex:
     """V_hat = E''(x) - (Ra + j x''d) I: the terminal phasor of the local model at the estimate
     (the same arithmetic as ``machine_models.emf_network``, in scalar complex form).  ``k``: the
-    machine's :func:`voltage_coefficients`, precomputed (a law calls this every step)."""
-    Kd1, Kd2, Kq1, Kq2, zs = voltage_coefficients(p) if k is None else k
+    machine's ``scalar_coefficients``, precomputed (a law calls this every step: ``ctx.k``)."""
+    k = scalar_coefficients(p) if k is None else k
     d, _, Ed, Eq, psi1d, psi2q = x.tolist() if isinstance(x, np.ndarray) else x
-    E = complex(Kd1 * Eq + Kd2 * psi1d, Kq1 * Ed - Kq2 * psi2q) * complex(math.cos(d), math.sin(d))
-    return E - zs * I
+    E = complex(k["Kd1"] * Eq + k["Kd2"] * psi1d, k["Kq1"] * Ed - k["Kq2"] * psi2q) * complex(math.cos(d), math.sin(d))
+    return E - k["zs"] * I
 
 
 class Conditioner:
@@ -134,12 +130,11 @@ class Conditioner:
         self.state_names = tuple(names)
         self.z0 = np.array(z0, dtype=float)
         self.identity = config == RAW
-        self._vk = voltage_coefficients(ctx.machine)
         self._plain = self.identity or (not self._a and config.voltage == "estimate")
 
     def voltage(self, meas, est, I):
         if self.cfg.voltage == "estimate":
-            return model_voltage(self.ctx.machine, est.x, I, self._vk)
+            return model_voltage(self.ctx.machine, est.x, I, self.ctx.k)
         return meas.V
 
     def apply(self, z, meas: LocalMeasurement, est: LocalEstimate):

@@ -128,7 +128,7 @@ class LYPF2Law(ExcitationLaw):
     def f_model(self, xt, V, Tm=None):
         """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary.
 
-        Scalar arithmetic (the machine's coefficients as Python floats, ``base.model22_coefficients``): this runs
+        Scalar arithmetic (the machine's coefficients as Python floats, ``machine_models.sixth_order.scalar_coefficients``): this runs
         once per control step, where numpy's per-call overhead on 7-vectors would dominate."""
         c = self._k
         x0 = self._x0l

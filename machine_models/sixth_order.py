@@ -61,6 +61,19 @@ def sixth_order_rhs(p, omega, Ed, Eq, psi1d, psi2q, Id, Iq, Efd, Tm, Te, Edc=Non
     return ddelta, domega, dEd, dEq, dpsi1d, dpsi2q, dEdc
 
 
+def scalar_coefficients(p) -> dict:
+    """Model 2.2 coefficients of ONE machine as Python floats, grouped as in :func:`sixth_order_rhs` and
+    :func:`stator_currents_from_v`, for scalar code that runs every control step (the laws), where
+    numpy scalars and the MachineParams properties (each K a division) cost more than the arithmetic."""
+    f = float
+    return dict(Kd1=f(p.Kd1), Kd2=f(p.Kd2), Kq1=f(p.Kq1), Kq2=f(p.Kq2), ra=f(p.ra), D=f(p.D),
+                xd=f(p.xd), xd1=f(p.xd1), xd2=f(p.xd2), xq=f(p.xq), xq1=f(p.xq1), xq2=f(p.xq2), Td10=f(p.Td10),
+                zs=complex(f(p.ra), f(p.xd2)), inv2H=1.0 / (2.0 * f(p.H)),
+                aEd=f(p.xq - p.xq1), bEd=f(p.Kq2 / (p.xq1 - p.xl)), iTq10=1.0 / f(p.Tq10),
+                aEq=f(p.xd - p.xd1), bEq=f(p.Kd2 / (p.xd1 - p.xl)), iTd10=1.0 / f(p.Td10),
+                a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20))
+
+
 def field_voltage_free_dEq(p, Eq, psi1d, Id):
     """dE'q/dt without its Efd term (F_q of LYPF1, NOTES 4.3)."""
     return (-Eq + (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10

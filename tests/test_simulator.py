@@ -243,7 +243,7 @@ def test_batched_rhs_equals_term_by_term_equations(grid, pf):
         X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
         assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
         assert np.max(np.abs(pl.pss_output(X) - np.where(on, pl.pss_signals(X)[3], 0.0))) < 1e-12
-    # the direct-Efd mask set as an attribute (not through set_excitation): the folded matrix follows it
+    # the direct-Efd mask assigned as an attribute (not through set_excitation): the folded matrix follows it
     pl.efd_direct = np.arange(16) % 5 == 1
     X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
     assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
