@@ -43,20 +43,19 @@ import msgs_schema as ms
 DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.9,
                 expected_pmu_subscribers=1, start_timeout_s=120.0, stop_on_loss_of_sync=True,
                 output_dir=".", tve_pct=0.1, seed=0, exchange_dt=0.01, duration=1.0,
-                plant={"dt": 0.005, "efd_limits": False, "governors": True})
+                plant={"dt": 0.005, "exciter": "st1a", "governors": True})
 
 
 def build_simulation(cfg: dict):
     """The Simulation a run config describes (same construction as ``build_run``)."""
-    from machine_models import ST1AParams
-    from .plant import PlantConfig
+    from .plant import PlantConfig, exciter_params
     from .scenario import parse_scenario
     from .simulation import Simulation
     from .data import load_grid
     grid = load_grid()
     sc = parse_scenario(cfg["scenario"], name=cfg["scenario"].get("name", "scenario"), grid=grid)
     p = {**DEFAULTS["plant"], **cfg.get("plant", {})}
-    pc = PlantConfig(exciter=replace(ST1AParams(), limits=bool(p["efd_limits"])), dt=float(p["dt"]),
+    pc = PlantConfig(exciter=exciter_params(str(p.get("exciter", "st1a"))), dt=float(p["dt"]),
                      governors=bool(p["governors"]))
     return Simulation(sc, config=pc, exchange_dt=float(cfg["exchange_dt"]), tve_pct=float(cfg["tve_pct"]),
                       seed=int(cfg["seed"]), grid=grid, stop_on_loss_of_sync=bool(cfg["stop_on_loss_of_sync"]))

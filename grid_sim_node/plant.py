@@ -21,7 +21,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, st1a_efd, stack
+from machine_models import OMEGA_S, ST1AParams, TGOV1Params, field_current, init_sixth_order, stack
+from machine_models._jit import njit
+from machine_models.exciter import ceiling, clamp, regulator, st1a_ceiling, va_rate
 from machine_models.params import MachineParams
 
 from .data import GridData
@@ -32,7 +34,8 @@ from .powerflow import PowerFlowResult
 @dataclass(frozen=True)
 class PlantConfig:
     """Named modelling choices of the plant (defaults = the paper case, DESIGN.md)."""
-    exciter: ST1AParams = ST1AParams()          # KA 200, TR 0.01, no limits [NOTES C4]
+    exciter: ST1AParams = ST1AParams()          # KA 200, TR 0.01, IEEE 421.5 ceilings +/-5 Vt (model '421.5');
+                                                # ST1AParams(model='ideal') is the paper's unlimited exciter
     governor_tsv: float = 0.2                   # [choice C5]
     governor_tch: float = 0.3
     governor_droop: float = 0.05                # on the unit rating, rating = max(Pm0/0.9, mva/100)
@@ -40,6 +43,32 @@ class PlantConfig:
     pss_limits: bool = False                    # TF Vss limits +0.2/-0.05 as a variant [NOTES 2.3]
     fault_admittance: float = 1e6               # y_f, pu conductance [NOTES C16]
     dt: float = 0.005                           # RK4 step (s)
+
+
+EXCITERS = {
+    "st1a": "IEEE 421.5 ST1A ceilings Vt*VRMIN <= Efd <= Vt*VRMAX - KC*Ifd on every path (the default)",
+    "st1a-path": "the same ceilings through the regulator only (PSS, LYPF2, AVR); direct Efd commands unlimited",
+    "ideal": "the paper's exciter: Efd = KA (Vref + Vss - Vr), no limits on any path",
+}
+
+
+def exciter_params(name: str = "st1a", base: ST1AParams | None = None) -> ST1AParams:
+    """The exciter variant named ``name`` (``EXCITERS``) on top of ``base`` (default data)."""
+    base = base or ST1AParams()
+    if name == "st1a":
+        return replace(base, model="421.5", limit_direct=True)
+    if name == "st1a-path":
+        return replace(base, model="421.5", limit_direct=False)
+    if name == "ideal":
+        return replace(base, model="ideal")
+    raise ValueError(f"unknown exciter {name!r}; choose one of {', '.join(EXCITERS)}")
+
+
+def exciter_name(ex: ST1AParams) -> str:
+    """Inverse of ``exciter_params``: the variant name of an exciter parameter set."""
+    if ex.model == "ideal":
+        return "ideal"
+    return "st1a" if ex.limit_direct else "st1a-path"
 
 
 class Plant:
@@ -55,12 +84,23 @@ class Plant:
         rows = ["delta", "omega", "Ed", "Eq", "psi1d", "psi2q"]
         if self.dummy_coil:
             rows.append("Edc")
-        rows += ["Vr", "Tm", "Psv", "ps1", "ps2", "ps3"]
+        rows += ["Vr"]
+        ex = config.exciter
+        self.regulator_lag = bool(np.any(np.asarray(ex.TA, float) > 0))
+        if self.regulator_lag:                   # ST1A with TA > 0: the regulator output VA is a state
+            if not np.all(np.asarray(ex.TA, float) > 0):
+                raise ValueError("ST1A TA must be > 0 on every machine or on none")
+            rows.append("Va")
+        rows += ["Tm", "Psv", "ps1", "ps2", "ps3"]
         self.state_rows = tuple(rows)
         self.row = {r: k for k, r in enumerate(rows)}
         self.state_names = tuple(f"{r}_G{g:02d}" for r in rows for g in range(1, self.n + 1))
-        self.ex = replace(config.exciter, KA=np.full(self.n, config.exciter.KA, dtype=float)
-                          if np.ndim(config.exciter.KA) == 0 else np.asarray(config.exciter.KA, float))
+        # every numeric exciter field as a per-machine array (a scalar applies to all 16)
+        self.ex = replace(ex, **{f: np.broadcast_to(np.asarray(getattr(ex, f), float), (self.n,)).copy()
+                                 for f in ("KA", "TR", "VRMAX", "VRMIN", "KC", "VIMAX", "VIMIN", "TA", "VAMAX", "VAMIN")})
+        # the exciter kernel runs whenever Efd is not affine in the state (limits, PSS output limits, VA lag)
+        self._exciter_kernel = ex.model != "ideal" or config.pss_limits or self.regulator_lag
+        self._has_kc = bool(np.any(self.ex.KC != 0))
         # Conventional PSS (B.2)-(B.6): an analog device in each excitation system, continuous and
         # fed by the rotor slip.  Data: TF set on G1..G12; G13..G16 (no TF data) get the G1-G8 set
         # so that they can be switched on as a variant.  On/off per machine via ``pss_on``.
@@ -79,6 +119,7 @@ class Plant:
             a1d=(p.xd1 - p.xl), c1d=1.0 / p.Td20, a2q=(p.xq1 - p.xl), c2q=1.0 / p.Tq20,
             ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
         self._has_ra = bool(np.any(self._c["ra"] != 0))
+        self._zeros, self._ones = np.zeros(self.n), np.ones(self.n)
         self.initialize(pf)
 
     # ------------------------------------------------------------------ initialization
@@ -101,6 +142,8 @@ class Plant:
             X[self.row["Edc"]] = st["Edc"]
         Vt0 = np.abs(V)
         X[self.row["Vr"]] = Vt0
+        if self.regulator_lag:
+            X[self.row["Va"]] = st["Efd"]
         X[self.row["Tm"]] = st["Te"]
         X[self.row["Psv"]] = st["Te"]
         self.X = X
@@ -174,17 +217,47 @@ class Plant:
             out = np.clip(out, self.pss.Vs_min, self.pss.Vs_max)
         return out
 
-    def efd(self, X):
-        """Field voltage at state X (ST1A with Vss and PSS, or the direct command; optional limits)."""
-        vss = self.vss
-        if self._any_pss:
-            vss = vss + self.pss_output(X)
-        e = self.ex.KA * (self.Vref + vss - X[self.row["Vr"]])
-        if self._any_direct:
-            e = np.where(self.efd_direct, self.efd_cmd, e)
-        if self.ex.limits:
-            e = np.clip(e, self.ex.Efd_min, self.ex.Efd_max)
-        return e
+    def efd(self, X, V=None, Id=None):
+        """Field voltage at state X: the ST1A (with Vss and the PSS) or the direct command, through the
+        exciter's limits (machine_models/exciter.py).  ``V``, ``Id``: the network solution at X if known."""
+        if not self._exciter_kernel:
+            return self._field_voltage(X, None, None)[0]
+        if V is None:
+            V, _, Id = self.algebraic(X)[:3]
+        return self._field_voltage(X, np.abs(V), Id)[0]
+
+    def efd_ceiling(self, X, V=None, Id=None):
+        """(lower, upper) field voltage each exciter can deliver at state X (+/-inf for the ideal model)."""
+        if self.ex.model == "ideal":
+            return np.full(self.n, -np.inf), np.full(self.n, np.inf)
+        if V is None:
+            V, _, Id = self.algebraic(X)[:3]
+        Ifd = field_current(self.p, X[3], X[4], Id) if self._has_kc else self._zeros
+        return st1a_ceiling(self.ex, np.abs(V), Ifd)
+
+    def _field_voltage(self, X, Vt, Id, cmd=None):
+        """(Efd, Efd as the folded matrix assumes it, dVA/dt) per machine: the exciter kernel.
+        ``cmd``: the held commands as packed by ``_commands`` (once per RK4 step)."""
+        if Vt is None:
+            Vt = self._ones
+        Ifd = field_current(self.p, X[3], X[4], Id) if (self._has_kc and Id is not None) else self._zeros
+        return _excitation_kernel(X, Vt, Ifd, self._exc_par, self._commands() if cmd is None else cmd, self._exc_idx,
+                                  None)
+
+    def _commands(self):
+        """The held excitation commands packed for the kernel: rows (direct mask, efd_cmd, vss)."""
+        return np.stack((self._efd_direct.astype(float), self.efd_cmd, self.vss))
+
+    def _build_exciter_kernel(self):
+        """Pack the exciter parameters and the PSS output coefficients for ``_excitation_kernel``
+        (rebuilt with the PSS switches): one float matrix and one index vector instead of 30 arguments,
+        because numba's call cost grows with the number of arguments."""
+        ex, k, pp, r = self.ex, self._pss_out, self.pss, self.row
+        self._exc_par = np.ascontiguousarray(np.vstack((
+            self.Vref, k[0], k[1], k[2], k[3], pp.Vs_min, pp.Vs_max, ex.KA, ex.VIMAX, ex.VIMIN, ex.VAMAX,
+            ex.VAMIN, ex.VRMAX, ex.VRMIN, ex.KC, ex.TA, self._c["cEq"])), dtype=float)
+        self._exc_idx = np.array([r["Vr"], r.get("Va", -1), r["ps1"], r["ps2"], r["ps3"], int(self.cfg.pss_limits),
+                                  int(ex.model != "ideal"), int(bool(ex.limit_direct))], dtype=np.int64)
 
     # Input channels of the linear part: U = [Id, Iq, Te, Vt, Efd] (see _build_linear).
     _U = ("Id", "Iq", "Te", "Vt", "efd")
@@ -246,17 +319,15 @@ class Plant:
         self._A = A
         a2 = self._pss_lead[1]
         self._pss_out = ((1 + a2) * (1 + a1) * K, (1 + a2) * (1 + a1) * on, (1 + a2) * a1 * on, a2 * on)
+        self._build_exciter_kernel()
         self._build_folded()
 
     def _build_folded(self):
-        """A with the field voltage folded in, used whenever Efd is affine in the state (no ST1A limits,
-        no PSS output limits): Efd = where(efd_direct, efd_cmd, KA (Vref + vss + pss_out(X) - Vr)), so its
-        state part goes into the E'q row's columns and its held part into ``_held``.  Same equations as
-        the efd column of ``_A`` (which the limited case keeps using); rebuilt when the PSS or the
-        direct-Efd mask switch."""
-        if self.ex.limits or self.cfg.pss_limits:
-            self._Af = None
-            return
+        """A with the field voltage folded in as if it were affine in the state:
+        Efd = where(efd_direct, efd_cmd, KA (Vref + vss + pss_out(X) - Vr)), its state part in the E'q
+        row's columns and its held part in ``_held``.  Where the exciter's limits (or the PSS output limit,
+        or a regulator lag) make Efd differ, ``rhs`` adds cEq (Efd - Efd_affine) from the exciter kernel,
+        so the result is exact either way; rebuilt when the PSS or the direct-Efd mask switch."""
         A, r, R = self._A, self.row, len(self.state_rows)
         Af = A[:, :, :R + 4].copy()                      # drop the efd input column
         ce = A[:, r["Eq"], R + 4]                        # cEq: Efd enters the E'q row only
@@ -271,32 +342,30 @@ class Plant:
 
     def _held(self):
         """The held inputs' part of dX/dt for the folded A (rows x machines): cEq times the constant part
-        of Efd, the Tm disturbance and the governor set point."""
+        of Efd, the Tm disturbance and the governor set point; and the commands packed for the exciter
+        kernel (None when it does not run)."""
         b = np.zeros((len(self.state_rows), self.n))
         b[self.row["Eq"]] = self._ce * np.where(self.efd_direct, self.efd_cmd, self.ex.KA * (self.Vref + self.vss))
         b[1] = self.tm_dist * self._c["inv2H"]
         if self.cfg.governors:
             b[self.row["Psv"]] = self.Pc / self.gov.TSV
-        return b
+        return b, (self._commands() if self._exciter_kernel else None)
 
     def rhs(self, X, held=None):
         """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs).
 
         ``held``: ``_held()`` computed once for the RK4 step (the inputs are constant over it)."""
         V, I, Id, Iq, Te, _ = self.algebraic(X)
-        if self._Af is not None:
-            if held is None:
-                held = self._held()
-            Z = np.concatenate((X, (Id, Iq, Te, np.abs(V))), axis=0)
-            dX = np.matmul(self._Af, Z.T[:, :, None])[:, :, 0].T
-            dX += held
-            return dX
-        efd = self.efd(X)
-        Z = np.concatenate((X, (Id, Iq, Te, np.abs(V), efd)), axis=0)
-        dX = np.matmul(self._A, Z.T[:, :, None])[:, :, 0].T
-        dX[1] += self.tm_dist * self._c["inv2H"]
-        if self.cfg.governors:
-            dX[self.row["Psv"]] += self.Pc / self.gov.TSV
+        if held is None:
+            held = self._held()
+        b, cmd = held
+        Vt = np.abs(V)
+        Z = np.concatenate((X, (Id, Iq, Te, Vt)), axis=0)
+        dX = np.matmul(self._Af, Z.T[:, :, None])[:, :, 0].T
+        dX += b
+        if self._exciter_kernel:     # in place: dE'q/dt += cEq (Efd - Efd_affine), dVA/dt
+            Ifd = field_current(self.p, X[3], X[4], Id) if self._has_kc else self._zeros
+            _excitation_kernel(X, Vt, Ifd, self._exc_par, cmd, self._exc_idx, dX)
         return dX
 
     def rhs_reference(self, X):
@@ -307,7 +376,7 @@ class Plant:
         omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
         Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
         pss = self.pss_signals(X) if self._any_pss else None
-        efd = self.efd(X)
+        efd = self.efd(X, V, Id)
         dX = np.zeros_like(X)
         dX[0] = OMEGA_S * omega
         dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
@@ -319,6 +388,8 @@ class Plant:
             p = self.p
             dX[r["Edc"]] = ((p.xd2 - p.xq2) * Iq - X[r["Edc"]]) / p.Tc
         dX[r["Vr"]] = (np.abs(V) - Vr) * c["invTR"]
+        if self.regulator_lag:
+            dX[r["Va"]] = self._field_voltage(X, np.abs(V), Id)[2]
         if self.cfg.governors:
             dX[r["Tm"]] = (Psv - Tm) / self.gov.TCH
             dX[r["Psv"]] = (self.Pc - omega / self.gov.R - Psv) / self.gov.TSV
@@ -333,7 +404,7 @@ class Plant:
     def integrate(self, h: float):
         """One classical RK4 step of length h with the inputs held."""
         X = self.X
-        held = self._held() if self._Af is not None else None
+        held = self._held()
         k1 = self.rhs(X, held)
         k2 = self.rhs(X + 0.5 * h * k1, held)
         k3 = self.rhs(X + 0.5 * h * k2, held)
@@ -394,3 +465,50 @@ class Plant:
             self.efd_direct = efd_direct
         if efd_cmd is not None:
             self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()
+
+
+@njit
+def _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX):
+    """Per machine: the field voltage through the ST1A and its limits (machine_models.exciter's cores),
+    the affine value the folded RHS matrix assumes, and dVA/dt (TA > 0).  One compiled pass for all
+    machines.  ``par`` rows: Vref, PSS output coefficients k0..k3, Vs_min, Vs_max, KA, VIMAX, VIMIN,
+    VAMAX, VAMIN, VRMAX, VRMIN, KC, TA, cEq; ``cmd`` rows: direct mask, efd_cmd, vss; ``idx``: rows of Vr,
+    Va (-1: none), ps1..ps3 in X, then the flags pss_limits, limited (421.5 model), limit_direct.
+    With ``dX`` (the folded RHS) the kernel adds cEq (Efd - Efd_affine) to its E'q row and sets dVA/dt
+    in place (the RHS path); without it, it only returns the three arrays."""
+    iVr, iVa, ips1, ips2, ips3 = idx[0], idx[1], idx[2], idx[3], idx[4]
+    pss_lim, limited, limit_direct = idx[5] != 0, idx[6] != 0, idx[7] != 0
+    n = Vt.shape[0]
+    e = np.empty(n)
+    e_aff = np.empty(n)
+    dVa = np.zeros(n)
+    for i in range(n):
+        Vref, KA = par[0, i], par[7, i]
+        lo, hi = ceiling(Vt[i], Ifd[i], par[12, i], par[13, i], par[14, i])
+        if cmd[0, i] != 0.0:                      # a direct field-voltage command
+            efd = cmd[1, i]
+            e_aff[i] = efd
+            e[i] = clamp(efd, lo, hi) if (limited and limit_direct) else efd
+            continue
+        pss = par[1, i] * X[1, i] - par[2, i] * X[ips1, i] - par[3, i] * X[ips2, i] - par[4, i] * X[ips3, i]
+        e_aff[i] = KA * (Vref + cmd[2, i] + pss - X[iVr, i])
+        if pss_lim:
+            pss = clamp(pss, par[5, i], par[6, i])
+        u = Vref + cmd[2, i] + pss - X[iVr, i]
+        if iVa >= 0:
+            va = X[iVa, i]
+            if limited:
+                dVa[i] = va_rate(u, va, KA, par[8, i], par[9, i], par[10, i], par[11, i], par[15, i])
+            else:
+                dVa[i] = (KA * u - va) / par[15, i]
+        elif limited:
+            va = regulator(u, KA, par[8, i], par[9, i], par[10, i], par[11, i])
+        else:
+            va = KA * u
+        e[i] = clamp(va, lo, hi) if limited else va
+    if dX is not None:
+        for i in range(n):
+            dX[3, i] += par[16, i] * (e[i] - e_aff[i])
+            if iVa >= 0:
+                dX[iVa, i] = dVa[i]
+    return e, e_aff, dVa

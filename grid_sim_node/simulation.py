@@ -65,6 +65,7 @@ class Trajectory:
         self.plant = plant
         self.t, self.X, self.efd, self.Vbus, self.intertie_p, self.Pe = [], [], [], [], [], []
         self.vss, self.efd_direct = [], []
+        self.efd_lo, self.efd_hi = [], []
 
     def append(self, sim: "Simulation"):
         pl = sim.plant
@@ -72,7 +73,10 @@ class Trajectory:
         Vbus = pl._sol.Zbg @ (pl.y_gen * E)
         self.t.append(pl.t)
         self.X.append(pl.X.reshape(-1).copy())
-        self.efd.append(pl.efd(pl.X))
+        self.efd.append(pl.efd(pl.X, V, Id))
+        lo, hi = pl.efd_ceiling(pl.X, V, Id)
+        self.efd_lo.append(lo)
+        self.efd_hi.append(hi)
         self.Vbus.append(Vbus)
         self.Pe.append((V * np.conj(I)).real)
         self.vss.append(pl.vss.copy())
@@ -89,6 +93,7 @@ class Trajectory:
         out = {
             "t": np.array(self.t), "X": X, "state_names": np.array(pl.state_names),
             "efd": np.array(self.efd), "vss": np.array(self.vss), "efd_direct": np.array(self.efd_direct),
+            "efd_lo": np.array(self.efd_lo), "efd_hi": np.array(self.efd_hi),
             "Vbus": np.array(self.Vbus), "bus_numbers": pl.grid.bus_numbers,
             "intertie_60_61_p": np.array(self.intertie_p), "Pe": np.array(self.Pe),
             "gen_bus": pl.grid.gen_bus, "H": pl.p.H, "X0": pl.X0.reshape(-1), "Efd0": pl.Efd0,

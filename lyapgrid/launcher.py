@@ -470,7 +470,7 @@ class LaunchOptions:
     seed: int = 0
     tve_pct: float = 0.1
     exchange_dt: float = 0.01
-    plant: dict = field(default_factory=lambda: {"dt": 0.005, "efd_limits": False, "governors": True})
+    plant: dict = field(default_factory=lambda: {"dt": 0.005, "exciter": "st1a", "governors": True})
     mode: str = "lockstep"
     states: str = "estimated"        # estimated (UKF in each DSE node) or true (DSE nodes relay true states)
     layout: str = "per-node"
@@ -975,12 +975,13 @@ def add_launch_arguments(p):
 def options_from_args(args) -> LaunchOptions:
     from lyapgrid.closed_loop import controller_assignment
     from lyapgrid.commands._common import resolve_run
+    from grid_sim_node.plant import exciter_name
     r = resolve_run(args)
     pc = r["config"]
     return LaunchOptions(
         scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
         record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
-        plant={"dt": pc.dt, "efd_limits": bool(pc.exciter.limits), "governors": bool(pc.governors)},
+        plant={"dt": pc.dt, "exciter": exciter_name(pc.exciter), "governors": bool(pc.governors)},
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage, transport=args.transport, command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout, domain_id=args.domain_id, model=args.dse_model or "",

@@ -83,15 +83,36 @@ class MachineParams:
 
 @dataclass(frozen=True)
 class ST1AParams:
-    """ST1A static exciter (A15)-(A16): Tr dVr/dt = Vt - Vr, Efd = KA (Vref + Vss - Vr).
+    """ST1A static exciter (A15)-(A16) with the IEEE Std 421.5 limits (machine_models/exciter.py).
 
-    ``limits`` switches the output clamp [Efd_min, Efd_max] (default off: the paper prints none).
+    Data (docs/models.md, "ST1A"): TR, KA, VRMAX, VRMIN from the G9 ST1A record of the TF v3.3 data
+    (TA = 0 there), applied to all 16 machines [choice C4].  No source gives VIMAX/VIMIN, VAMAX/VAMIN
+    or KC for this system: the input and regulator limits are open (+/-inf, as in 421.5's sample data
+    for VI/VA: 999) and KC = 0 (a documented choice; 421.5's sample ST1A has 0.038).
+    ``model``: '421.5' (default, limits on) or 'ideal' (the paper's unlimited exciter).
+    ``limit_direct``: a direct Efd command (LYP1, LYP2, LYPF1) passes through the same output ceiling.
     """
     KA: object = 200.0
     TR: object = 0.01
-    Efd_max: object = 5.0
-    Efd_min: object = -5.0
-    limits: bool = False
+    VRMAX: object = 5.0
+    VRMIN: object = -5.0
+    KC: object = 0.0
+    VIMAX: object = np.inf
+    VIMIN: object = -np.inf
+    TA: object = 0.0
+    VAMAX: object = np.inf
+    VAMIN: object = -np.inf
+    model: str = "421.5"
+    limit_direct: bool = True
+
+    def __post_init__(self):
+        if self.model not in ("421.5", "ideal"):
+            raise ValueError(f"exciter model must be '421.5' or 'ideal', got {self.model!r}")
+
+    @property
+    def limits(self) -> bool:
+        """True when the exciter's ceilings act (the 421.5 model)."""
+        return self.model != "ideal"
 
 
 @dataclass(frozen=True)
@@ -125,8 +146,8 @@ def stack(items):
     out = {}
     for f in fields(cls):
         vals = [getattr(it, f.name) for it in items]
-        if isinstance(vals[0], bool):
-            out[f.name] = bool(vals[0])
+        if isinstance(vals[0], (bool, str)):
+            out[f.name] = vals[0]
         else:
             out[f.name] = np.asarray(vals, dtype=float)
     return cls(**out)

@@ -52,7 +52,7 @@ def sixth_order_rhs(p, omega, Ed, Eq, psi1d, psi2q, Id, Iq, Efd, Tm, Te, Edc=Non
     ddelta = OMEGA_S * omega
     domega = (Tm - Te - p.D * omega) / (2.0 * p.H)
     dEd = (-Ed - (p.xq - p.xq1) * (p.Kq1 * Iq + p.Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
-    dEq = (Efd - Eq + (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10
+    dEq = (Efd - field_current(p, Eq, psi1d, Id)) / p.Td10
     dpsi1d = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
     dpsi2q = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
     if Edc is None:
@@ -74,9 +74,16 @@ def scalar_coefficients(p) -> dict:
                 a1d=f(p.xd1 - p.xl), iTd20=1.0 / f(p.Td20), a2q=f(p.xq1 - p.xl), iTq20=1.0 / f(p.Tq20))
 
 
+def field_current(p, Eq, psi1d, Id):
+    """Field current X_ad I_fd (per unit where Ifd = Efd at steady state): (A4) reads
+    T'd0 dE'q/dt = Efd - X_ad I_fd, X_ad I_fd = E'q - (xd - x'd) [Kd1 Id + Kd2 (psi1d - E'q)/(x'd - xl)].
+    The ST1A's ceiling Vt VRMAX - KC Ifd uses it (machine_models/exciter.py)."""
+    return Eq - (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))
+
+
 def field_voltage_free_dEq(p, Eq, psi1d, Id):
-    """dE'q/dt without its Efd term (F_q of LYPF1, NOTES 4.3)."""
-    return (-Eq + (p.xd - p.xd1) * (p.Kd1 * Id + p.Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10
+    """dE'q/dt without its Efd term (F_q of LYPF1, NOTES 4.3): -X_ad I_fd / T'd0."""
+    return -field_current(p, Eq, psi1d, Id) / p.Td10
 
 
 def init_sixth_order(p, V, S):

@@ -67,5 +67,5 @@ def load_grid(path: str | None = None) -> GridData:
     return GridData(raw=raw, bus_numbers=np.array([b["bus"] for b in raw["buses"]]),
                     machines=machines, machine_stack=stack(list(machines)),
                     gen_bus=np.array([m.bus for m in machines]),
-                    st1a=ST1AParams(KA=st["KA"], TR=st["TR"], Efd_max=st["Efd_max"], Efd_min=st["Efd_min"]),
+                    st1a=ST1AParams(KA=st["KA"], TR=st["TR"], VRMAX=st["VRMAX"], VRMIN=st["VRMIN"], TA=st.get("TA", 0.0)),
                     pss=pss, base_mva=base, freq_hz=raw["freq_hz"])

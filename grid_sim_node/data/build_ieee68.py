@@ -61,7 +61,7 @@ def build(src_path: str) -> dict:
             "source_sha256": hashlib.sha256(raw_text.encode()).hexdigest(),
             "network_and_power_flow": "S2: GridCal 'NETS-NYPS 68 Bus System.raw' (PowerWorld v20), TF numbering",
             "machines": "S3: PSDC d_case68.m 'Original dynamic data' (Singh & Pal TF v3.3 layout); machine base",
-            "exciter": "ST1A of G9 (TF v3.3): TR=0.01 s, KA=200, limits +/-5; applied to all 16 machines [choice]",
+            "exciter": "ST1A of G9 (TF v3.3): TR=0.01 s, KA=200, TA=0, VRMAX/VRMIN=+/-5 (IEEE 421.5 ceiling Vt*VRMAX); applied to all 16 machines [choice]",
             "pss": "TF v3.3 PSS data (S3), G1..G12",
             "builder": "grid_sim_node/data/build_ieee68.py",
         },
@@ -70,7 +70,8 @@ def build(src_path: str) -> dict:
         "buses": buses,
         "branches": branches,
         "machines": machines,
-        "st1a": {"TR": st1a["TR"], "KA": st1a["KA"], "Efd_max": st1a["VRmax"], "Efd_min": st1a["VRmin"]},
+        "st1a": {"TR": st1a["TR"], "KA": st1a["KA"], "VRMAX": st1a["VRmax"], "VRMIN": st1a["VRmin"],
+                 "TA": st1a.get("TA_column", 0.0)},
         "pss": pss,
         "areas": {"NETS": list(range(1, 10)), "NYPS": [10, 11, 12, 13], "AREA3": [14], "AREA4": [15], "AREA5": [16]},
     }

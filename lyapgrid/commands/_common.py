@@ -20,16 +20,26 @@ def add_run_arguments(p, default_scenario="fault54", default_duration=None):
     p.add_argument("--dt", type=float, default=0.005, help="RK4 step, s (default 0.005)")
     p.add_argument("--fault-start", type=float, default=None, help="fault start, s (fault scenarios)")
     p.add_argument("--fault-duration", type=float, default=None, help="fault duration, s (fault scenarios)")
-    p.add_argument("--efd-limits", action="store_true", help="clamp Efd to +/-5 pu (G9 ST1A limits)")
+    add_exciter_argument(p)
     p.add_argument("--no-governor", action="store_true", help="hold Tm constant (no TGOV1)")
+
+
+def add_exciter_argument(p):
+    """``--exciter`` (and the old ``--efd-limits``, now the default) on any command that builds a plant."""
+    from grid_sim_node.plant import EXCITERS
+    p.add_argument("--exciter", choices=list(EXCITERS), default="st1a",
+                   help="exciter model: " + "; ".join(f"{k}: {v}" for k, v in EXCITERS.items()))
+    p.add_argument("--efd-limits", action="store_true",
+                   help="kept for old scripts: the ST1A ceilings are now the default (--exciter st1a)")
 
 
 def plant_config(args) -> PlantConfig:
     from ..cli import UserError
     if not (args.dt > 0):
         raise UserError(f"--dt must be positive, got {args.dt}")
-    return PlantConfig(exciter=replace(ST1AParams(), limits=bool(args.efd_limits)), dt=args.dt,
-                       governors=not args.no_governor)
+    from grid_sim_node.plant import exciter_params
+    name = "st1a" if getattr(args, "efd_limits", False) else getattr(args, "exciter", "st1a")
+    return PlantConfig(exciter=exciter_params(name), dt=args.dt, governors=not args.no_governor)
 
 
 def resolve_run(args):

@@ -22,6 +22,8 @@ def add_arguments(p):
 
 
 def run(args):
+    from grid_sim_node.plant import exciter_name
+    from machine_models import exciter_label
     from ..closed_loop import build_run
     from ..plots import run_figures
     r = resolve_run(args)
@@ -53,6 +55,10 @@ def run(args):
         "max_vt_deviation_pu": float(np.max(np.abs(a["Vt"] - a["Vt"][0]))),
         "events": [{"step": k, "t": t, "event": e} for k, t, e in sim.event_log],
         "wall_s": wall, "wall_per_sim_s": wall / max(a["t"][-1], 1e-9),
+        "exciter": exciter_label(r["config"].exciter), "exciter_variant": exciter_name(r["config"].exciter),
+        "efd_min_pu": float(np.min(a["efd"])), "efd_max_pu": float(np.max(a["efd"])),
+        "efd_within_ceiling": bool(np.all(a["efd"] <= a["efd_hi"] + 1e-9) and np.all(a["efd"] >= a["efd_lo"] - 1e-9))
+        if r["config"].exciter.limits else None,
         "tve_pct": r["tve_pct"], "seed": r["seed"], "exchange_dt": sim.T, "dt": r["config"].dt,
         "output": str(out / "trajectory.npz"),
     }
@@ -64,6 +70,7 @@ def run(args):
             print(f"  t = {t:7.3f} s  {e}")
         print(f"in synchronism: {sim.in_synchronism}"
               + ("" if sim.in_synchronism else f" (lost at t = {sim.lost_sync_time:.2f} s)"))
+        print(f"exciter {summary['exciter']}: Efd from {summary['efd_min_pu']:.2f} to {summary['efd_max_pu']:.2f} pu")
         print(f"max speed deviation {summary['max_speed_deviation_pu']:.3e} pu, "
               f"max angle from COI {sim.max_angle_sep_deg:.1f} deg")
         print(f"wall {wall:.2f} s ({summary['wall_per_sim_s']:.4f} s per simulated s)")

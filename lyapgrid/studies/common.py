@@ -24,7 +24,8 @@ class RunSpec:
     seed: int = 0
     fault_start: float | None = None
     fault_duration: float | None = None
-    efd_limits: bool = False
+    exciter: str = "st1a"          # grid_sim_node.plant.EXCITERS
+    governors: bool = True
     dt: float = 0.005
     keep: tuple = KEEP
     stop_on_loss: bool = True
@@ -36,10 +37,10 @@ def execute(spec: RunSpec) -> dict:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from grid_sim_node.plant import PlantConfig
     from grid_sim_node.scenario import load_scenario
-    from machine_models import ST1AParams
+    from grid_sim_node.plant import exciter_params
     from lyapgrid.closed_loop import build_run
     sc = load_scenario(spec.scenario).with_fault_timing(spec.fault_start, spec.fault_duration)
-    cfg = PlantConfig(exciter=ST1AParams(limits=spec.efd_limits), dt=spec.dt)
+    cfg = PlantConfig(exciter=exciter_params(spec.exciter), dt=spec.dt, governors=spec.governors)
     sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
                           tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss)
     t0 = time.perf_counter()
