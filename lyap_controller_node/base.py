@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from machine_models import MachineParams, PSSParams, ST1AParams, init_sixth_order
+from machine_models import MachineParams, PSSParams, ST1AParams, field_current, init_sixth_order, st1a_ceiling
 from machine_models.sixth_order import scalar_coefficients
 from machine_models.signals import LocalCommand, LocalEstimate, LocalMeasurement
 
@@ -151,6 +151,27 @@ class ExcitationLaw:
     def compute(self, meas: LocalMeasurement, est: LocalEstimate) -> float:
         raise NotImplementedError
 
+    # ------------------------------------------------------------------ the exciter's ceiling, seen locally
+    def field_ceiling(self, meas, est=None, Id=None):
+        """(lower, upper) field voltage this machine's exciter can deliver now, from its own PMU's Vt
+        (and the field current at the estimate when KC > 0): the same ``st1a_ceiling`` the plant applies.
+        None for the ideal exciter."""
+        ex = self.ctx.exciter
+        if not ex.limits:
+            return None
+        Ifd = 0.0
+        if ex.KC and est is not None:
+            x = est.x
+            if Id is None:
+                Id = rotor_frame(meas.I, float(x[0]))[1]
+            Ifd = float(field_current(self.ctx.machine, float(x[3]), float(x[4]), Id))
+        lo, hi = st1a_ceiling(ex, abs(meas.V), Ifd)
+        return float(lo), float(hi)
+
+    def direct_ceiling(self, meas, est=None, Id=None):
+        """The ceiling a direct Efd command passes through in the plant (None if it passes unlimited)."""
+        return self.field_ceiling(meas, est, Id) if self.ctx.exciter.limit_direct else None
+
     def _cond_slice(self):
         n = len(self._cond.state_names)
         return self._z[self._n_law:self._n_law + n]      # a view: the filters update in place
@@ -191,6 +212,9 @@ class ExcitationLaw:
                 self._z[-1] = value
             if lim.efd_limits:
                 value = saturate(value, lim.efd_min, lim.efd_max)
+            ceil = self.direct_ceiling(meas, est)
+            if ceil is not None:         # the bridge delivers no more: the command says what it will get
+                value = saturate(value, ceil[0], ceil[1])
         elif self.output == "vss" and lim.vss_limits:
             value = saturate(value, lim.vss_min, lim.vss_max)
         self._recover = False

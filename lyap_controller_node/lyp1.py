@@ -30,16 +30,19 @@ from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
 
 LYP_GAINS = (17.0, -18.0, 65.0)
+AW_RATE = 20.0
 LYP1_DERIV_N = 20.0   # rad/s: N = 100 leaves a G11 8.4 Hz mode unstable at Ts = 10 ms (docs)
 
 
 class LYP1Law(ExcitationLaw):
     name = "LYP1"
     output = "efd"
-    state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
+    # derivative-filter states of Id and Iq (system base); aw_dVt: the anti-windup model's Vt deficit
+    state_names = ("xf_Id", "xf_Iq", "aw_dVt")
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, eq_choice="R", omega_unit="rad/s",
-                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1, signals=LAW_SIGNALS):
+                 pe_base="rating", N=LYP1_DERIV_N, vq_min=0.1, signals=LAW_SIGNALS, anti_windup=True,
+                 aw_rate=AW_RATE):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if omega_unit not in ("rad/s", "pu"):
@@ -49,21 +52,40 @@ class LYP1Law(ExcitationLaw):
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.eq_choice, self.omega_unit, self.pe_base = eq_choice, omega_unit, pe_base
         self.N, self.vq_min = float(N), float(vq_min)
+        self.anti_windup, self.aw_rate = bool(anti_windup), float(aw_rate)
         super().__init__(ctx, limits, signals)
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
         self.last = {}
 
     def initial_state(self):
-        return np.array([self.ctx.eq["Id"], self.ctx.eq["Iq"]])
+        return np.array([self.ctx.eq["Id"], self.ctx.eq["Iq"], 0.0])
 
     def virtual_input(self, meas, est):
-        """v = -k1 dPe - k2 dw - k3 dVt (the commanded dVt/dt, pu/s)."""
+        """v = -k1 dPe - k2 dw - k3 dVt (the commanded dVt/dt, pu/s); dVt as the anti-windup model
+        corrects it (exactly the measured dVt while the ceiling has not acted)."""
         ctx = self.ctx
         dP = ((meas.V * meas.I.conjugate()).real - ctx.Pe0) * self._pscale
         dw = float(est.x[1]) * self._wscale
-        dV = abs(meas.V) - ctx.Vt0
+        dV = abs(meas.V) - ctx.Vt0 - float(self._z[2])
         return -self.k1 * dP - self.k2 * dw - self.k3 * dV
+
+    def anti_windup_step(self, meas, est, efd, gain, Id):
+        """Model-recovery anti-windup (docs/controllers.md, "Under the ceiling"): the design model's
+        voltage response to the part of the command the exciter could not deliver,
+        d(dVt_aw)/dt = gain (Efd_applied - Efd_cmd) - aw_rate dVt_aw, gain = dVt/dt per pu Efd of the
+        design model (C2 of LYP1, S2 of LYPF1); backward Euler at Ts.  The law then sees the voltage the
+        machine would have had with an unlimited exciter, so its feedback stops pushing against the
+        ceiling (no relay-like limit cycle) while the deficit lasts, and the state decays to 0 after."""
+        if not self.anti_windup:
+            return
+        z, Ts = self._z, self.ctx.Ts
+        ceil = self.direct_ceiling(meas, est, Id)
+        excess = 0.0
+        if ceil is not None:
+            excess = min(max(efd, ceil[0]), ceil[1]) - efd
+        if excess != 0.0 or z[2] != 0.0:
+            z[2] = (float(z[2]) + Ts * gain * excess) / (1.0 + self.aw_rate * Ts)
 
     def third_order_eq(self, meas, est, Id):
         c = self.ctx.k
@@ -84,5 +106,6 @@ class LYP1Law(ExcitationLaw):
         Eq = self.third_order_eq(meas, est, Id)
         Vqg = max(Vq, self.vq_min)
         efd = Eq + c["Td10"] * ((Vt * v + Vd * c["xq1"] * dIq) / Vqg - c["xd1"] * dId)
+        self.anti_windup_step(meas, est, efd, Vqg / (Vt * c["Td10"]), Id)          # C2 = Vq/(Vt T'd0)
         self.last = dict(v=v, Eq=Eq, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd)
         return efd

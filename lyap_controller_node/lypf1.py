@@ -21,22 +21,23 @@ from machine_models import OMEGA_S
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
-from .lyp1 import LYP_GAINS, LYP1Law
+from .lyp1 import AW_RATE, LYP_GAINS, LYP1Law
 
 
 class LYPF1Law(ExcitationLaw):
     name = "LYPF1"
     output = "efd"
-    state_names = ("xf_Id", "xf_Iq")    # derivative-filter states of Id and Iq (system base)
+    state_names = LYP1Law.state_names   # derivative filters of Id, Iq; the anti-windup model's Vt deficit
 
     def __init__(self, ctx, limits=None, gains=LYP_GAINS, omega_unit="rad/s", pe_base="rating",
-                 N=DERIV_N, vq_min=0.1, signals=LAW_SIGNALS):
+                 N=DERIV_N, vq_min=0.1, signals=LAW_SIGNALS, anti_windup=True, aw_rate=AW_RATE):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         if pe_base not in ("machine", "system", "rating"):
             raise ValueError(f"pe_base must be 'machine', 'system' or 'rating', got {pe_base!r}")
         self.k1, self.k2, self.k3 = (float(g) for g in gains)
         self.N, self.vq_min = float(N), float(vq_min)
+        self.anti_windup, self.aw_rate = bool(anti_windup), float(aw_rate)
         super().__init__(ctx, limits, signals)
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
@@ -45,6 +46,7 @@ class LYPF1Law(ExcitationLaw):
     # the same derivative-filter initial state and the same virtual input v as LYP1 (paper eqs. 1 and 11)
     initial_state = LYP1Law.initial_state
     virtual_input = LYP1Law.virtual_input
+    anti_windup_step = LYP1Law.anti_windup_step
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
@@ -68,5 +70,6 @@ class LYPF1Law(ExcitationLaw):
         Vqg = max(Vq, self.vq_min)
         Td10 = c["Td10"]
         efd = (Td10 / Kd1) * ((Vt * v - Vd * dVd) / Vqg - Kd2 * dpsi1d - c["xd2"] * dId) - Td10 * Fq
+        self.anti_windup_step(meas, est, efd, Kd1 * Vqg / (Vt * Td10), Id)           # S2 = Kd1 Vq/(Vt T'd0)
         self.last = dict(v=v, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd, Fq=Fq)
         return efd
