@@ -53,7 +53,7 @@ class LYP2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, q=(5.0, 5.0, 5.0), rho1=1.0, rho2=156.0, alpha=0.1,
                  eq_choice="R", x3_source="pe", iq_min=0.1, N=DERIV_N, adapt_gain=1.0,
-                 input_gain="nominal", signals=LAW_SIGNALS):
+                 input_gain="nominal", signals=LAW_SIGNALS, anti_windup=True):
         if eq_choice not in ("R", "P"):
             raise ValueError(f"eq_choice must be 'R' or 'P', got {eq_choice!r}")
         if x3_source not in ("pe", "wdot"):
@@ -61,6 +61,7 @@ class LYP2Law(ExcitationLaw):
         if input_gain not in ("nominal", "measured"):
             raise ValueError(f"input_gain must be 'nominal' or 'measured', got {input_gain!r}")
         self.input_gain = input_gain
+        self.anti_windup = bool(anti_windup)
         self.q1, self.q2, self.q3 = (float(v) for v in q)
         self.rho1, self.rho2, self.alpha = float(rho1), float(rho2), float(alpha)
         self.eq_choice, self.x3_source = eq_choice, x3_source
@@ -111,14 +112,6 @@ class LYP2Law(ExcitationLaw):
         beta_eta = b1 + b2 * e2 + b3 * e3
         s = beta_eta * z3
         u = -self.a2 * z2 - self.q3 * z3 - (th1 * x2 + th2 * x3) - self.rho1 * math.atan(self.rho2 * s) * beta_eta
-        # adaptive laws (forward Euler for theta, implicit in the sigma-leakage for beta)
-        g = self.adapt_gain * Ts
-        z[0] = th1 + g * x2 * z3
-        z[1] = th2 + g * x3 * z3
-        den = 1.0 + g * self.alpha
-        z[2] = (b1 + g * sabs(z3)) / den
-        z[3] = (b2 + g * sabs(e2 * z3)) / den
-        z[4] = (b3 + g * sabs(e3 * z3)) / den
         Iq, Id = rotor_frame(I, delta)
         Eq = abs(V + 1j * p.xq * I) if self.eq_choice == "R" else x[3] - (p.xd - p.xd1) * Id
         if self.input_gain == "nominal":
@@ -126,5 +119,18 @@ class LYP2Law(ExcitationLaw):
         else:
             Iqg = Iq if abs(Iq) >= self.iq_min else math.copysign(self.iq_min, Iq if Iq != 0 else 1.0)
         efd = Eq + p.Td10 * u / Iqg
-        self.last = dict(z1=z1, z2=z2, z3=z3, u=u, x1=x1, x2=x2, x3=x3, Eq=Eq, efd=efd, Iq=Iq)
+        # adaptive laws (forward Euler for theta, implicit in the sigma-leakage for beta), halted while the
+        # exciter cannot deliver the command (conditional adaptation, docs/controllers.md "Under the ceiling"):
+        # z3 then measures the ceiling, not a parameter error, and adapting on it winds theta and beta up.
+        ceil = self.direct_ceiling(meas, est, Id) if self.anti_windup else None
+        saturated = ceil is not None and not (ceil[0] <= efd <= ceil[1])
+        if not saturated:
+            g = self.adapt_gain * Ts
+            z[0] = th1 + g * x2 * z3
+            z[1] = th2 + g * x3 * z3
+            den = 1.0 + g * self.alpha
+            z[2] = (b1 + g * sabs(z3)) / den
+            z[3] = (b2 + g * sabs(e2 * z3)) / den
+            z[4] = (b3 + g * sabs(e3 * z3)) / den
+        self.last = dict(z1=z1, z2=z2, z3=z3, u=u, x1=x1, x2=x2, x3=x3, Eq=Eq, efd=efd, Iq=Iq, saturated=saturated)
         return efd

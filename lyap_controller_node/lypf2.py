@@ -84,12 +84,13 @@ class LYPF2Law(ExcitationLaw):
 
     def __init__(self, ctx, limits=None, alpha1=7.6, alpha2=1.0, Tw=10.0, omega_unit="pu",
                  gamma0=None, adapt=True, gamma_bound=10.0, use_tm_estimate=True, design_x_ext=None,
-                 angle_ref="terminal", signals=LAW_SIGNALS):
+                 angle_ref="terminal", signals=LAW_SIGNALS, anti_windup=True):
         if omega_unit not in ("rad/s", "pu"):
             raise ValueError(f"omega_unit must be 'rad/s' or 'pu', got {omega_unit!r}")
         self.alpha1, self.alpha2, self.Tw = float(alpha1), float(alpha2), float(Tw)
         self.wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self.use_tm_estimate = bool(use_tm_estimate)
+        self.anti_windup = bool(anti_windup)
         p, ex, eq = ctx.machine, ctx.exciter, ctx.eq
         self.KA = float(ex.KA)
         self.TR = float(ex.TR)
@@ -260,8 +261,17 @@ class LYPF2Law(ExcitationLaw):
         mu2 = -self.rho(x[0], meas.V) * (Vt - self._Vt0)
         z[1], vss = washout_step(z[1], mu1 + mu2, self.Tw, self._Ts)
         e = None
-        if not self.frozen:
+        # The critic learns from the HJB residual of a model whose field voltage is KA (Vref + Vss - Vr);
+        # while the exciter sits at its ceiling that model is wrong and the residual says nothing about
+        # gamma: adaptation is halted (docs/controllers.md, "Under the ceiling").
+        saturated = False
+        if self.anti_windup and not self.frozen:
+            ceil = self.field_ceiling(meas, est)
+            if ceil is not None:
+                demand = self.KA * (self._Vref + vss - vr)
+                saturated = not (ceil[0] <= demand <= ceil[1])
+        if not self.frozen and not saturated:
             gnew, e = self.adapt_step(gamma, xt, Vm, Tm, self._Ts, mu1)
             z[2:2 + NM] = gnew
-        self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt)
+        self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt, saturated=saturated)
         return vss

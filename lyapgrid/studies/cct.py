@@ -3,8 +3,9 @@
 CCT: fault at t = 1 s, cleared by opening the named line; bisection on the fault duration to
 ``tol_ms`` (default 1 ms).  A case is unstable if some rotor angle leaves the centre of inertia
 by more than 180 deg at any time, or the residual slip 10 s after clearing exceeds 1e-3 pu
-(NOTES 6.3 [choice C17]).  The result depends on the fault admittance (1e6 pu), the Efd limits
-(none by default; ``--efd-limits`` for +/-5 pu) and the step: all recorded with the result.
+(NOTES 6.3 [choice C17]).  The result depends on the fault admittance (1e6 pu), the exciter (IEEE 421.5
+ST1A ceilings by default, ``--exciter ideal`` for the paper's unlimited one), the governors
+(``--no-governor`` holds Tm) and the step: all recorded with the result.
 """
 from __future__ import annotations
 
@@ -30,19 +31,25 @@ def add_arguments(p):
                    help="fault bus (54, 47, 60); repeatable; default all three")
     p.add_argument("--controller", action="append", help="law(s); default the paper's five")
     p.add_argument("--states", choices=["true", "estimated"], default="true")
-    p.add_argument("--tol-ms", type=float, default=1.0)
-    p.add_argument("--efd-limits", action="store_true")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")
+    from lyapgrid.commands._common import add_exciter_argument
+    add_exciter_argument(p)
+    p.add_argument("--no-governor", action="store_true", help="hold Tm constant (no TGOV1)")
+    p.add_argument("--seed", type=int, default=0, help="PMU noise seed (estimated states)")
     p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
     p.add_argument("--limits-variant", action="store_true",
-                   help="also bisect the bus-54 fault with Efd limits +/-5 pu on every machine (all laws)")
+                   help="also bisect the bus-54 fault with the paper's ideal (unlimited) exciter, all laws")
 
 
-def is_stable(fault_bus, controller, duration, states="true", efd_limits=False, seed=0, post=10.0):
+def _exciter_opt(opts) -> str:
+    return "st1a" if opts.get("efd_limits") else str(opts.get("exciter") or "st1a")
+
+
+def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True):
     from lyapgrid.metrics import synchronism
     name = FAULTS[fault_bus][0]
     spec = RunSpec(scenario=name, controller=controller, duration=1.0 + duration + post, states=states,
-                   fault_start=1.0, fault_duration=duration, efd_limits=efd_limits, seed=seed,
+                   fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors, seed=seed,
                    keep=("t", "X", "state_names", "H"))
     r = execute(spec)
     if not r["in_synchronism"]:
@@ -50,16 +57,19 @@ def is_stable(fault_bus, controller, duration, states="true", efd_limits=False, 
     return synchronism(r)["stable"]
 
 
-def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
-               hi_max=1.2):
+def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
+               hi_max=1.2, governors=True):
     """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations."""
     n = 0
-    stable_lo = is_stable(fault_bus, controller, lo, states, efd_limits, seed); n += 1
+
+    def stable(d):
+        return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors)
+    stable_lo = stable(lo); n += 1
     if not stable_lo:
         return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],
                 "simulations": n}
     while True:
-        st = is_stable(fault_bus, controller, hi, states, efd_limits, seed); n += 1
+        st = stable(hi); n += 1
         if not st:
             break
         lo, hi = hi, hi * 2
@@ -68,7 +78,7 @@ def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, l
                     "simulations": n}
     while (hi - lo) * 1000 > tol_ms:
         mid = 0.5 * (lo + hi)
-        if is_stable(fault_bus, controller, mid, states, efd_limits, seed):
+        if stable(mid):
             lo = mid
         else:
             hi = mid
@@ -79,12 +89,12 @@ def bisect_cct(fault_bus, controller, states="true", efd_limits=False, seed=0, l
 def _job(args):
     kind = args[0]
     if kind in ("cct", "cct_lim"):
-        _, fb, c, states, lim, seed, tol = args
-        return (kind, fb, c, bisect_cct(fb, c, states, lim, seed, tol_ms=tol))
-    _, c, states, lim, seed = args
+        _, fb, c, states, exc, gov, seed, tol = args
+        return (kind, fb, c, bisect_cct(fb, c, states, exc, seed, tol_ms=tol, governors=gov))
+    _, c, states, exc, gov, seed = args
     from lyapgrid.metrics import transient_energy, block
     r = execute(RunSpec(scenario="fault54", controller=c, duration=30.0, states=states, fault_start=1.0,
-                        fault_duration=0.18, efd_limits=lim, seed=seed, stop_on_loss=False,
+                        fault_duration=0.18, exciter=exc, governors=gov, seed=seed, stop_on_loss=False,
                         keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p")))
     w = transient_energy(r)
     from lyapgrid.metrics import synchronism
@@ -99,16 +109,19 @@ def run(opts, progress):
     faults = opts.get("fault") or sorted(FAULTS)
     laws = opts.get("controller") or available_laws(LAWS_PAPER)
     states = opts.get("states", "true")
-    lim = bool(opts.get("efd_limits", False))
+    exc = _exciter_opt(opts)
+    gov = not opts.get("no_governor", False)
     seed = int(opts.get("seed", 0))
-    jobs = [("cct", fb, c, states, lim, seed, float(opts.get("tol_ms", 1.0))) for fb in faults for c in laws]
+    tol = float(opts.get("tol_ms", 1.0))
+    jobs = [("cct", fb, c, states, exc, gov, seed, tol) for fb in faults for c in laws]
     if not opts.get("no_wtk") and 54 in faults:
-        jobs += [("wtk", c, states, lim, seed) for c in laws]
-    variant = bool(opts.get("limits_variant")) and not lim
+        jobs += [("wtk", c, states, exc, gov, seed) for c in laws]
+    variant = bool(opts.get("limits_variant")) and exc != "ideal"
     if variant:
-        jobs += [("cct_lim", 54, c, states, True, seed, float(opts.get("tol_ms", 1.0))) for c in laws]
+        jobs += [("cct_lim", 54, c, states, "ideal", gov, seed, tol) for c in laws]
     res = {"cct": {str(fb): {} for fb in faults}, "wtk": {}, "laws": laws, "states": states,
-           "efd_limits": lim, "criterion": "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing",
+           "exciter": exc, "governors": gov, "efd_limits": exc != "ideal",
+           "criterion": "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing",
            "fault_admittance_pu": 1e6}
     if variant:
         res["cct_limits_variant"] = {"54": {}}
@@ -119,7 +132,7 @@ def run(opts, progress):
             kind, fb, c, val = f.result()
             if kind == "cct_lim":
                 res["cct_limits_variant"]["54"][c] = val
-                progress(f"{k + 1}/{len(jobs)} CCT fault 54, Efd +/-5 pu, {c}: {val['cct_ms']} ms")
+                progress(f"{k + 1}/{len(jobs)} CCT fault 54, ideal exciter, {c}: {val['cct_ms']} ms")
             elif kind == "cct":
                 res["cct"][str(fb)][c] = val
                 progress(f"{k + 1}/{len(jobs)} CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)")
@@ -136,6 +149,10 @@ def run(opts, progress):
     return res
 
 
+_EXC_TITLE = {"st1a": "ST1A 421.5 (ceilings Vt*VRMIN..Vt*VRMAX on every path)",
+              "st1a-path": "ST1A 421.5 ceilings on the regulator path only", "ideal": "ideal (no limits)"}
+
+
 def render(res) -> str:
     laws = res["laws"]
     rows = []
@@ -143,15 +160,16 @@ def render(res) -> str:
         line = FAULTS[int(fb)][1]
         rows.append([f"bus {fb}, line {line} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws])
         rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
-    txt = ["CCT (ms), " + ("Efd limits +/-5 pu" if res["efd_limits"] else "no Efd limits") + f", states {res['states']}"
+    txt = ["CCT (ms), exciter " + _EXC_TITLE.get(res.get("exciter", "st1a" if res["efd_limits"] else "ideal"), "?")
+           + (", TGOV1" if res.get("governors", True) else ", Tm constant") + f", states {res['states']}"
            + "; '-' = no bracket (see notes below)", md_table(["case"] + laws, rows)]
     notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
     if "cct_limits_variant" in res:
         per = res["cct_limits_variant"]["54"]
-        txt += ["", "Variant: Efd limited to +/-5 pu on every machine (the ST1A ceiling, applied to direct Efd commands too)",
-                md_table(["case"] + laws, [["bus 54, line 53-54, Efd +/-5 pu (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
+        txt += ["", "Variant: the paper's ideal exciter (no ceiling on any path)",
+                md_table(["case"] + laws, [["bus 54, line 53-54, ideal exciter (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
                                            ["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws]])]
-        notes += [f"{c} bus 54 with limits: {v['note']}" for c, v in per.items() if v.get("note")]
+        notes += [f"{c} bus 54 with the ideal exciter: {v['note']}" for c, v in per.items() if v.get("note")]
     if notes:
         txt += ["", "Notes: " + "; ".join(notes) + "."]
     if res["wtk"]:
@@ -179,7 +197,7 @@ def COMMENT(res) -> str:
         if lyap:
             out.append("Lyapunov laws vs paper: " + ", ".join(
                 f"{c} {fin[c]:.0f} ms ({100 * (fin[c] / PAPER_CCT[54][c] - 1):+.0f} %)" for c in lyap) + ".")
-    if "PSS" in fin and not res["efd_limits"]:
+    if "PSS" in fin and res.get("exciter") == "ideal":
         out.append(f"Without Efd limits the PSS+AVR (KA = 200) CCT is {fin['PSS']:.0f} ms against the paper's 190 ms: "
                    "unbounded field forcing of all 16 ST1A exciters holds the machines together; the paper's PSS "
                    "figure is only approached with an exciter ceiling (variant table).")
@@ -190,11 +208,10 @@ def COMMENT(res) -> str:
         out.append(f"Faults at buses 47 and 60 barely depress the generator terminal voltages in our model (the ST1A "
                    f"exciters hold them near 1 pu), so {', '.join(never)} survive faults of more than 1.2 s there; "
                    "the paper's nearly equal CCTs at the three buses are not reproduced.")
-    bad = [c for c, v in lv.items() if v.get("cct_ms") is None and c != "PSS"]
-    if bad:
-        out.append(f"With the +/-5 pu ceiling on direct Efd commands, {', '.join(bad)} saturate and fall into a "
-                   "sustained bang-bang oscillation even for short faults (residual slip above the 1e-3 pu criterion): "
-                   "the feedback-linearizing laws assume an unbounded Efd, which the paper does not discuss.")
+    if lv:
+        fl = {c: v.get("cct_ms") for c, v in lv.items()}
+        out.append("With the paper's ideal exciter instead: " + ", ".join(
+            f"{c} {'-' if v is None else f'{v:.0f} ms'}" for c, v in fl.items()) + ".")
     if res["wtk"]:
         r = {c: v.get("ratio_to_pss") for c, v in res["wtk"].items()}
         fin_r = {c: v for c, v in r.items() if v is not None and np.isfinite(v)}

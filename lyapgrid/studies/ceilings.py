@@ -1,0 +1,145 @@
+"""Which hidden assumption reproduces the paper's CCT ordering?  (issue 17; paper Table IV)
+
+The bus-54 CCT (fault at t = 1 s cleared by opening 53-54, bisection to ``tol_ms``) of every controller
+under each combination of
+
+* exciter: ``ideal`` (the paper's, no limits), ``st1a-path`` (IEEE 421.5 ceilings through the regulator
+  only: PSS and LYPF2 limited, LYP1/LYP2/LYPF1's direct Efd commands not), ``st1a`` (the ceilings on
+  every path, the default of every other command);
+* governors: TGOV1, or Tm constant;
+
+with Kendall's rank correlation tau of each combination's ordering against the paper's
+(LYP1 > LYPF2 > LYPF1 > PSS > LYP2).  A CCT without a bracket is ranked at its bound (stable up to
+1.2 s ranks as 1200 ms, unstable already at 50 ms as 0): censored, not dropped.  The verdict names
+the combination that agrees best and says whether any reproduces the ordering.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+import numpy as np
+
+from .cct import PAPER_CCT, bisect_cct
+from .common import LAWS_PAPER, available_laws, md_table, workers
+
+NAME = "ceilings"
+TITLE = "Exciter ceilings and governors: which assumption reproduces the paper's CCT ordering (Table IV)"
+EXCITERS = ("ideal", "st1a-path", "st1a")
+PAPER_ORDER = ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2")
+
+
+def add_arguments(p):
+    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
+    p.add_argument("--exciters", default=",".join(EXCITERS), help=f"comma-separated subset of {', '.join(EXCITERS)}")
+    p.add_argument("--governors", default="on,off", help="'on' (TGOV1), 'off' (Tm constant) or both")
+    p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")
+    p.add_argument("--states", choices=["true", "estimated"], default="true")
+
+
+def _job(args):
+    exc, gov, c, states, tol = args
+    return exc, gov, c, bisect_cct(54, c, states, exc, tol_ms=tol, governors=gov)
+
+
+def ranked_value(v: dict) -> float:
+    """CCT for ranking: the bisected value, or the bound of a censored result."""
+    if v.get("cct_ms") is not None:
+        return float(v["cct_ms"])
+    lo, hi = v.get("bracket_ms", [0.0, 0.0])
+    return float(lo) if np.isfinite(hi) else float(lo)
+
+
+def kendall_tau(ours: dict, laws) -> float | None:
+    from scipy.stats import kendalltau
+    common = [c for c in laws if c in PAPER_CCT[54] and c in ours]
+    if len(common) < 3:
+        return None
+    tau = kendalltau([ranked_value(ours[c]) for c in common], [PAPER_CCT[54][c] for c in common]).statistic
+    return None if tau != tau else float(tau)
+
+
+def run(opts, progress):
+    laws = opts.get("controller") or available_laws(LAWS_PAPER)
+    excs = [e.strip() for e in str(opts.get("exciters") or ",".join(EXCITERS)).split(",") if e.strip()]
+    bad = [e for e in excs if e not in EXCITERS]
+    if bad:
+        from lyapgrid.errors import UserError
+        raise UserError(f"unknown exciter(s) {', '.join(bad)}; choose from {', '.join(EXCITERS)}")
+    govs = [{"on": True, "off": False}[g.strip()] for g in str(opts.get("governors", "on,off")).split(",") if g.strip()]
+    states, tol = opts.get("states", "true"), float(opts.get("tol_ms", 1.0))
+    jobs = [(e, g, c, states, tol) for e in excs for g in govs for c in laws]
+    res = {"laws": laws, "states": states, "paper": PAPER_CCT[54], "paper_order": list(PAPER_ORDER), "combos": []}
+    found = {}
+    with ProcessPoolExecutor(max_workers=workers()) as ex:
+        futs = [ex.submit(_job, j) for j in jobs]
+        for k, f in enumerate(as_completed(futs)):
+            e, g, c, val = f.result()
+            found.setdefault((e, g), {})[c] = val
+            progress(f"{k + 1}/{len(jobs)} {e}, {'TGOV1' if g else 'Tm const'}, {c}: {val['cct_ms']} ms")
+    for e in excs:
+        for g in govs:
+            per = found.get((e, g), {})
+            order = sorted(per, key=lambda c: ranked_value(per[c]), reverse=True)
+            res["combos"].append({"exciter": e, "governors": g, "cct": per, "order": order,
+                                  "kendall_tau": kendall_tau(per, laws),
+                                  "lyapunov_beats_pss": _best_lyap_vs_pss(per)})
+    res["verdict"] = verdict(res)
+    return res
+
+
+def _best_lyap_vs_pss(per):
+    if "PSS" not in per:
+        return None
+    lyap = {c: ranked_value(v) for c, v in per.items() if c != "PSS" and c != "AVR"}
+    if not lyap:
+        return None
+    best = max(lyap, key=lyap.get)
+    return {"law": best, "cct_ms": lyap[best], "pss_ms": ranked_value(per["PSS"]), "beats": lyap[best] > ranked_value(per["PSS"])}
+
+
+def verdict(res) -> str:
+    combos = [c for c in res["combos"] if c["kendall_tau"] is not None]
+    if not combos:
+        return "no combination has enough bracketed CCTs to compare."
+    best = max(combos, key=lambda c: c["kendall_tau"])
+    name = f"{best['exciter']} exciter with {'TGOV1' if best['governors'] else 'Tm constant'}"
+    exact = [c for c in combos if c["order"] == [x for x in PAPER_ORDER if x in c["order"]]]
+    txt = (f"Best agreement with the paper's ordering: {name} (Kendall tau {best['kendall_tau']:+.2f}, "
+           f"ours {' > '.join(best['order'])}).")
+    txt += (" The paper's ordering is reproduced exactly by: "
+            + ", ".join(f"{c['exciter']}/{'TGOV1' if c['governors'] else 'Tm const'}" for c in exact) + "."
+            if exact else " No combination reproduces the paper's ordering exactly.")
+    real = [c for c in combos if c["exciter"] == "st1a"]
+    for c in real:
+        b = c["lyapunov_beats_pss"]
+        if b:
+            txt += (f" With real ceilings on every path ({'TGOV1' if c['governors'] else 'Tm constant'}) the best "
+                    f"Lyapunov law is {b['law']} at {b['cct_ms']:.0f} ms against the PSS's {b['pss_ms']:.0f} ms: "
+                    + ("it beats the PSS, as the paper claims." if b["beats"] else "it does not beat the PSS."))
+    return txt
+
+
+def render(res) -> str:
+    laws = res["laws"]
+    rows = []
+    for c in res["combos"]:
+        label = f"{c['exciter']}, {'TGOV1' if c['governors'] else 'Tm constant'}"
+        rows.append([label] + [c["cct"].get(x, {}).get("cct_ms") for x in laws]
+                    + [" > ".join(c["order"]), None if c["kendall_tau"] is None else round(c["kendall_tau"], 2)])
+    rows.append(["paper"] + [res["paper"].get(x) for x in laws] + [" > ".join(res["paper_order"]), 1.0])
+    notes = [f"{c['exciter']}/{'TGOV1' if c['governors'] else 'Tm'} {x}: {v['note']}"
+             for c in res["combos"] for x, v in c["cct"].items() if v.get("note")]
+    txt = [f"Bus-54 CCT (ms), states {res['states']}; tau = Kendall rank correlation with the paper's ordering",
+           md_table(["exciter, governors"] + laws + ["ordering", "tau"], rows)]
+    if notes:
+        txt += ["", "Unbracketed: " + "; ".join(notes) + " (ranked at their bound)."]
+    txt += ["", "Verdict: " + res["verdict"]]
+    return "\n".join(txt)
+
+
+def COMMENT(res) -> str:
+    return res["verdict"]
+
+
+def figures(res, out):
+    return []
