@@ -23,8 +23,9 @@ import numpy as np
 
 from machine_models import OMEGA_S, ST1AParams, TGOV1Params, field_current, init_sixth_order, stack
 from machine_models._jit import njit
-from machine_models.exciter import ceiling, clamp, regulator, st1a_ceiling, va_rate
-from machine_models.params import MachineParams
+from machine_models.exciter import (ceiling, clamp, regulator, st1a_ceiling, st1a_direct_efd, st1a_efd, st1a_va_rhs,
+                                    va_rate)
+from machine_models.params import MachineParams, pick
 
 from .data import GridData
 from .network import Network, Topology
@@ -120,6 +121,9 @@ class Plant:
             ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
         self._has_ra = bool(np.any(self._c["ra"] != 0))
         self._zeros, self._ones = np.zeros(self.n), np.ones(self.n)
+        self._natural = np.full(self.n, NATURAL, dtype=np.int64)
+        self._mode = self._natural                 # clamp branches frozen during a step (integrate)
+        self._kout = np.zeros((3, self.n))         # kernel side outputs: natural branch, VA - upper, VA - lower
         self.initialize(pf)
 
     # ------------------------------------------------------------------ initialization
@@ -242,7 +246,7 @@ class Plant:
             Vt = self._ones
         Ifd = field_current(self.p, X[3], X[4], Id) if (self._has_kc and Id is not None) else self._zeros
         return _excitation_kernel(X, Vt, Ifd, self._exc_par, self._commands() if cmd is None else cmd, self._exc_idx,
-                                  None)
+                                  None, self._natural, self._kout)
 
     def _commands(self):
         """The held excitation commands packed for the kernel: rows (direct mask, efd_cmd, vss)."""
@@ -365,7 +369,7 @@ class Plant:
         dX += b
         if self._exciter_kernel:     # in place: dE'q/dt += cEq (Efd - Efd_affine), dVA/dt
             Ifd = field_current(self.p, X[3], X[4], Id) if self._has_kc else self._zeros
-            _excitation_kernel(X, Vt, Ifd, self._exc_par, cmd, self._exc_idx, dX)
+            _excitation_kernel(X, Vt, Ifd, self._exc_par, cmd, self._exc_idx, dX, self._mode, self._kout)
         return dX
 
     def rhs_reference(self, X):
@@ -376,7 +380,13 @@ class Plant:
         omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
         Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
         pss = self.pss_signals(X) if self._any_pss else None
-        efd = self.efd(X, V, Id)
+        # Efd from machine_models' readable ST1A functions (not the plant's kernel): an independent path
+        Vt = np.abs(V)
+        Ifd = field_current(self.p, Eq, psi1d, Id)
+        vss = self.vss + (pss[3] if pss is not None else 0.0)
+        Va = X[r["Va"]] if self.regulator_lag else None
+        efd = np.where(self.efd_direct, st1a_direct_efd(self.ex, self.efd_cmd, Vt, Ifd),
+                       st1a_efd(self.ex, self.Vref, vss, Vr, Vt, Ifd, Va))
         dX = np.zeros_like(X)
         dX[0] = OMEGA_S * omega
         dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
@@ -389,7 +399,9 @@ class Plant:
             dX[r["Edc"]] = ((p.xd2 - p.xq2) * Iq - X[r["Edc"]]) / p.Tc
         dX[r["Vr"]] = (np.abs(V) - Vr) * c["invTR"]
         if self.regulator_lag:
-            dX[r["Va"]] = self._field_voltage(X, np.abs(V), Id)[2]
+            dX[r["Va"]] = [0.0 if self.efd_direct[i] else
+                           st1a_va_rhs(pick(self.ex, i), self.Vref[i], vss[i] if np.ndim(vss) else vss, Vr[i], Va[i])
+                           for i in range(self.n)]
         if self.cfg.governors:
             dX[r["Tm"]] = (Psv - Tm) / self.gov.TCH
             dX[r["Psv"]] = (self.Pc - omega / self.gov.R - Psv) / self.gov.TSV
@@ -401,16 +413,90 @@ class Plant:
             dX[r["ps3"]] = np.where(on, p3 / self.pss.T22, 0.0)
         return dX
 
-    def integrate(self, h: float):
-        """One classical RK4 step of length h with the inputs held."""
-        X = self.X
-        held = self._held()
+    def _rk4(self, X, h, held):
         k1 = self.rhs(X, held)
         k2 = self.rhs(X + 0.5 * h * k1, held)
         k3 = self.rhs(X + 0.5 * h * k2, held)
         k4 = self.rhs(X + h * k3, held)
-        self.X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def _clamp_state(self, X, held):
+        """Natural clamp branch per machine and the switching functions (VA - upper, VA - lower) at X."""
+        self._mode = self._natural
+        self.rhs(X, held)
+        k = self._kout
+        return k[0].astype(np.int64), k[1].copy(), k[2].copy()
+
+    def integrate(self, h: float):
+        """One classical RK4 step of length h with the inputs held.
+
+        With the exciter's limits (421.5 model) Efd is continuous but its slope jumps where a ceiling
+        starts or stops acting, which costs RK4 its order (docs/simulator.md, "Limit crossings").  So the
+        clamp branches are frozen for the step; if the step ends with a machine on another branch, the
+        crossing instant is located on that machine's switching function (secant, to 1e-9 pu), the step
+        is taken to it, the branch switched, and the rest of the step integrated: every RK4 stage then
+        sees a smooth right-hand side, and the result converges at fourth order through the crossings."""
+        X = self.X
+        held = self._held()
+        if not self._exciter_kernel or self.ex.model == "ideal":
+            self.X = self._rk4(X, h, held)
+            self.t += h
+            return
+        mode, g_hi, g_lo = self._clamp_state(X, held)
+        left = h
+        try:
+            for _ in range(4 * self.n + 4):          # at most a few crossings per step
+                self._mode = mode
+                Xn = self._rk4(X, left, held)
+                nat, n_hi, n_lo = self._clamp_state(Xn, held)
+                changed = np.nonzero(nat != mode)[0]
+                if len(changed) == 0:
+                    X = Xn
+                    break
+                theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
+                self._mode = mode
+                X = self._rk4(X, theta * left, held)
+                left -= theta * left
+                mode = mode.copy()
+                mode[i] = new
+                _, g_hi, g_lo = self._clamp_state(X, held)
+                if left <= 1e-12:
+                    break
+        finally:
+            self._mode = self._natural
+        self.X = X
         self.t += h
+
+    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
+        """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
+        best = (1.0, int(changed[0]), int(nat[changed[0]]))
+        for i in changed:
+            m, nm = int(mode[i]), int(nat[i])
+            # the switching function that changed sign: leaving or reaching the upper or the lower ceiling
+            use_hi = m == 1 or nm == 1
+            g0, g1 = (g_hi[i], n_hi[i]) if use_hi else (g_lo[i], n_lo[i])
+            new = 0 if m != 0 else nm
+            if g0 == g1:
+                continue
+            a, b, ga, gb = 0.0, 1.0, g0, g1
+            th = min(max(ga / (ga - gb), 0.0), 1.0)
+            for _ in range(8):                         # Illinois-style secant on the frozen-branch flow
+                self._mode = mode
+                Xt = self._rk4(X, th * left, held)
+                _, t_hi, t_lo = self._clamp_state(Xt, held)
+                gt = t_hi[i] if use_hi else t_lo[i]
+                if abs(gt) < 1e-9:
+                    break
+                if (gt > 0) == (ga > 0):
+                    a, ga = th, gt
+                    gb *= 0.5
+                else:
+                    b, gb = th, gt
+                    ga *= 0.5
+                th = min(max(a + (b - a) * ga / (ga - gb), a), b)
+            if th < best[0]:
+                best = (th, int(i), new)
+        return best
 
     # ------------------------------------------------------------------ observations
     def bus_voltages(self, X=None):
@@ -467,13 +553,21 @@ class Plant:
             self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()
 
 
+NATURAL = 2   # mode value: decide the clamp from the state (no freezing)
+
+
 @njit
-def _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX):
+def _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX, mode, out):
     """Per machine: the field voltage through the ST1A and its limits (machine_models.exciter's cores),
     the affine value the folded RHS matrix assumes, and dVA/dt (TA > 0).  One compiled pass for all
     machines.  ``par`` rows: Vref, PSS output coefficients k0..k3, Vs_min, Vs_max, KA, VIMAX, VIMIN,
     VAMAX, VAMIN, VRMAX, VRMIN, KC, TA, cEq; ``cmd`` rows: direct mask, efd_cmd, vss; ``idx``: rows of Vr,
     Va (-1: none), ps1..ps3 in X, then the flags pss_limits, limited (421.5 model), limit_direct.
+
+    ``mode`` per machine: NATURAL (clamp as the state says), or the output clamp's branch frozen for an
+    integration step (-1 at Vt VRMIN, 0 inside, +1 at the upper ceiling), which keeps the ODE smooth
+    inside the step so that ``Plant.integrate`` can locate the crossing (``out`` receives, per machine,
+    the natural branch and the switching functions VA - upper and VA - lower).
     With ``dX`` (the folded RHS) the kernel adds cEq (Efd - Efd_affine) to its E'q row and sets dVA/dt
     in place (the RHS path); without it, it only returns the three arrays."""
     iVr, iVa, ips1, ips2, ips3 = idx[0], idx[1], idx[2], idx[3], idx[4]
@@ -486,26 +580,35 @@ def _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX):
         Vref, KA = par[0, i], par[7, i]
         lo, hi = ceiling(Vt[i], Ifd[i], par[12, i], par[13, i], par[14, i])
         if cmd[0, i] != 0.0:                      # a direct field-voltage command
-            efd = cmd[1, i]
-            e_aff[i] = efd
-            e[i] = clamp(efd, lo, hi) if (limited and limit_direct) else efd
-            continue
-        pss = par[1, i] * X[1, i] - par[2, i] * X[ips1, i] - par[3, i] * X[ips2, i] - par[4, i] * X[ips3, i]
-        e_aff[i] = KA * (Vref + cmd[2, i] + pss - X[iVr, i])
-        if pss_lim:
-            pss = clamp(pss, par[5, i], par[6, i])
-        u = Vref + cmd[2, i] + pss - X[iVr, i]
-        if iVa >= 0:
-            va = X[iVa, i]
-            if limited:
-                dVa[i] = va_rate(u, va, KA, par[8, i], par[9, i], par[10, i], par[11, i], par[15, i])
-            else:
-                dVa[i] = (KA * u - va) / par[15, i]
-        elif limited:
-            va = regulator(u, KA, par[8, i], par[9, i], par[10, i], par[11, i])
+            va = cmd[1, i]
+            e_aff[i] = va
+            clamped = limited and limit_direct
         else:
-            va = KA * u
-        e[i] = clamp(va, lo, hi) if limited else va
+            pss = par[1, i] * X[1, i] - par[2, i] * X[ips1, i] - par[3, i] * X[ips2, i] - par[4, i] * X[ips3, i]
+            e_aff[i] = KA * (Vref + cmd[2, i] + pss - X[iVr, i])
+            if pss_lim:
+                pss = clamp(pss, par[5, i], par[6, i])
+            u = Vref + cmd[2, i] + pss - X[iVr, i]
+            if iVa >= 0:
+                va = X[iVa, i]
+                if limited:
+                    dVa[i] = va_rate(u, va, KA, par[8, i], par[9, i], par[10, i], par[11, i], par[15, i])
+                else:
+                    dVa[i] = (KA * u - va) / par[15, i]
+            elif limited:
+                va = regulator(u, KA, par[8, i], par[9, i], par[10, i], par[11, i])
+            else:
+                va = KA * u
+            clamped = limited
+        if not clamped:
+            e[i] = va
+            continue
+        nat = 1 if va > hi else (-1 if va < lo else 0)
+        m = nat if mode[i] == 2 else mode[i]
+        e[i] = hi if m == 1 else (lo if m == -1 else va)
+        out[0, i] = nat
+        out[1, i] = va - hi
+        out[2, i] = va - lo
     if dX is not None:
         for i in range(n):
             dX[3, i] += par[16, i] * (e[i] - e_aff[i])

@@ -90,7 +90,11 @@ class LYPF2Law(ExcitationLaw):
         self.alpha1, self.alpha2, self.Tw = float(alpha1), float(alpha2), float(Tw)
         self.wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self.use_tm_estimate = bool(use_tm_estimate)
-        self.anti_windup = bool(anti_windup)
+        if anti_windup is True or anti_windup is False:
+            anti_windup = "model" if anti_windup else "off"
+        if anti_windup not in ("model", "freeze", "off"):
+            raise ValueError(f"anti_windup must be 'model', 'freeze' or 'off', got {anti_windup!r}")
+        self.anti_windup = anti_windup
         p, ex, eq = ctx.machine, ctx.exciter, ctx.eq
         self.KA = float(ex.KA)
         self.TR = float(ex.TR)
@@ -218,20 +222,26 @@ class LYPF2Law(ExcitationLaw):
         """-g4 P[3] x~ with P[3, j] read straight from gamma (P_33 = gamma_33, P_3j = gamma_3j / 2)."""
         return -self.g4 * float((gamma[_ROW3] * _ROW3_W) @ xt)
 
-    def hjb_residual(self, xt, V, gamma, Tm=None, mu=None):
+    def hjb_residual(self, xt, V, gamma, Tm=None, mu=None, ceil=None):
         """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20));
-        ``mu``: mu'(x~, gamma) when the caller has it already."""
+        ``mu``: mu'(x~, gamma) when the caller has it already.  ``ceil``: the exciter's (lower, upper)
+        field-voltage bounds; the model's field voltage KA (Vref - Vr + mu') is then clamped as the
+        plant's is (the saturation-consistent critic, docs/controllers.md "Under the ceiling")."""
         if mu is None:
             mu = self.mu_prime(xt, gamma)
         F = self.f_model(xt, V, Tm)
-        F[3] += self.g4 * mu
+        if ceil is None:
+            F[3] += self.g4 * mu
+        else:
+            free = self.KA * (self._Vref - (self._x0l[6] + xt[6]))
+            F[3] += (min(max(free + self.KA * mu, ceil[0]), ceil[1]) - free) * self._k["iTd10"]
         r = basis_rate(xt, F)
         return float(r @ gamma + xt @ xt + mu * mu), r, mu
 
-    def adapt_step(self, gamma, xt, V, Tm=None, dt=None, mu=None):
+    def adapt_step(self, gamma, xt, V, Tm=None, dt=None, mu=None, ceil=None):
         """One Euler step of (B.1); returns (new gamma, residual e)."""
         dt = self.ctx.Ts if dt is None else dt
-        e, r, _ = self.hjb_residual(xt, V, gamma, Tm, mu)
+        e, r, _ = self.hjb_residual(xt, V, gamma, Tm, mu, ceil)
         den = (float(r @ r) + self.alpha2) ** 2
         g = gamma - (dt * self.alpha1 * e / den) * r
         nrm = math.sqrt(float(g @ g))
@@ -265,13 +275,15 @@ class LYPF2Law(ExcitationLaw):
         # while the exciter sits at its ceiling that model is wrong and the residual says nothing about
         # gamma: adaptation is halted (docs/controllers.md, "Under the ceiling").
         saturated = False
-        if self.anti_windup and not self.frozen:
+        ceil = None
+        if self.anti_windup != "off" and not self.frozen:
             ceil = self.field_ceiling(meas, est)
             if ceil is not None:
                 demand = self.KA * (self._Vref + vss - vr)
                 saturated = not (ceil[0] <= demand <= ceil[1])
-        if not self.frozen and not saturated:
-            gnew, e = self.adapt_step(gamma, xt, Vm, Tm, self._Ts, mu1)
+        if not self.frozen and not (saturated and self.anti_windup == "freeze"):
+            gnew, e = self.adapt_step(gamma, xt, Vm, Tm, self._Ts, mu1,
+                                      ceil if (saturated and self.anti_windup == "model") else None)
             z[2:2 + NM] = gnew
         self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt, saturated=saturated)
         return vss

@@ -6,6 +6,8 @@ x_e = 0.1 pu to the infinite source E_b = V0 - j x_e I0, so the SMIB equilibrium
 68-bus one.  LYP1/LYP2 run on the third-order model (A11)-(A13) with the printed x'q (their
 design model, NOTES 1.3/4.1), LYPF1 on the sixth-order Model 2.2; the law sees only the terminal
 phasors and the true states, like in the closed loop.  The closed-loop tests use the 68-bus system.
+Design-model tests see the paper's ideal exciter (their subject is the law inside the limits, where it
+must be exactly the paper's); the exciter's ceiling has its own tests ("Under the ceiling").
 """
 from __future__ import annotations
 
@@ -29,11 +31,13 @@ LYAP = ("LYP1", "LYP2", "LYPF1", "LYPF2")
 
 
 # --------------------------------------------------------------------------- design models
-def _context(gen=9, Ts=0.01):
+def _context(gen=9, Ts=0.01, exciter="ideal"):
+    from grid_sim_node.plant import PlantConfig, exciter_params
     from grid_sim_node.scenario import load_scenario
     from grid_sim_node.simulation import Simulation
     from lyapgrid.closed_loop import local_contexts
-    sim = Simulation(load_scenario("none"), tve_pct=0.0, exchange_dt=Ts)
+    sim = Simulation(load_scenario("none"), tve_pct=0.0, exchange_dt=Ts,
+                     config=PlantConfig(exciter=exciter_params(exciter)))
     return local_contexts(sim)[gen - 1]
 
 
@@ -148,7 +152,7 @@ def _dvt_tracking_error(name, ctx9, Ts, N):
     x = m.x0.copy()
     assert np.max(np.abs(m.rhs(x, m.Efd0))) < 1e-12          # the SMIB is at equilibrium
     _, _, Id, Iq = m.alg(x)
-    law.set_state([Id, Iq])                                  # derivative filters at rest
+    law.set_state([Id, Iq, 0.0])                             # derivative filters at rest, no anti-windup deficit
     x[0] += 0.05                                             # rotor-angle step of 0.05 rad
     rec = simulate(m, law, x, Ts, 0.5)
     t = np.array([r["t"] for r in rec])
@@ -368,7 +372,10 @@ def test_base_case_lypf_keep_equilibrium_lyp_shift_it(base_case):
         assert len(r["efd_shift"]) == 16
 
 
-def _fault_run(law, duration, T=5.0, **kw):
+def _fault_run(law, duration, T=None, **kw):
+    """Bus-54 fault of ``duration`` s from t = 1 s, run to 10 s after clearing (the CCT criterion's
+    residual-slip instant) unless ``T`` says otherwise; true states, default (421.5) exciter."""
+    T = 1.0 + duration + 10.0 if T is None else T
     from grid_sim_node.scenario import load_scenario
     from lyapgrid import metrics
     from lyapgrid.closed_loop import build_run

@@ -161,9 +161,11 @@ def matrix_pencil(y, dt, order=24):
     return np.log(z.astype(complex)) / dt
 
 
-def pulse_fit(controller, mode, amp=0.01, dur=0.1, t_end=15.0, decim=5):
+def pulse_fit(controller, mode, amp=0.003, dur=0.1, t_end=15.0, decim=5):
     """Tm pulse (+amp on the leading machine of one side, -amp on the other's) for dur s; fit the
-    area-COI speed difference of the two sides from 0.5 s after the pulse by the matrix pencil."""
+    area-COI speed difference of the two sides from 0.5 s after the pulse by the matrix pencil.
+    The pulse is small enough that no exciter reaches its ceiling (checked): the linearization is
+    the one inside the limits."""
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.closed_loop import build_run
     sim, loop = build_run(load_scenario("none"), controllers=controller, tve_pct=0.0, stop_on_loss_of_sync=False)
@@ -181,6 +183,9 @@ def pulse_fit(controller, mode, amp=0.01, dur=0.1, t_end=15.0, decim=5):
         w = pl.X[1]
         ys.append(sum(sg * M[i] @ w[i] / M[i].sum() for sg, i in zip((1, -1), sides)))
         sim.apply(loop(sim.frame(), sim))
+        lo, hi = pl.efd_ceiling(pl.X)
+        e = pl.efd(pl.X)
+        assert np.all((e < hi) & (e > lo)), "the pulse drove an exciter to its ceiling"
         sim.advance()
     y = np.array(ys)[int(round((dur + 0.5) / sim.T))::decim]
     lam = matrix_pencil(y, sim.T * decim)

@@ -126,13 +126,22 @@ def test_short_fault_stays_long_fault_loses_synchronism():
     assert np.all(np.isfinite(a["X"]))
 
 
-def test_step_halving_converges():
+@pytest.mark.parametrize("exciter", ["ideal", "st1a"])
+def test_step_halving_converges(exciter):
     """RK4: halving h from 5 ms to 2.5 ms changes the fault54 trajectory by < 1e-3 in any state
-    and < 1e-5 rad in any rotor angle (measured: 1.9e-4 and 2.0e-6 against a 1.25 ms reference)."""
+    and < 1e-5 rad in any rotor angle (measured, ideal exciter: 1.9e-4 and 2.0e-6 against a 1.25 ms
+    reference).  With the 421.5 ceilings the field voltage's slope jumps at every limit crossing; the
+    located crossings keep the same accuracy (measured 9e-5 and 9e-7 against 0.625 ms; without them
+    3e-3 rad in the rotor angles, first-to-second order)."""
+    from grid_sim_node.plant import exciter_params
     runs = {}
     for dt in (0.005, 0.0025):
-        sim, loop = build_run(load_scenario("fault54"), "PSS", config=PlantConfig(dt=dt), tve_pct=0.0)
+        sim, loop = build_run(load_scenario("fault54"), "PSS", config=PlantConfig(dt=dt, exciter=exciter_params(exciter)),
+                              tve_pct=0.0)
         runs[dt] = sim.run(3.0, loop).arrays()
+    if exciter == "st1a":       # the ceilings really act in this run
+        a = runs[0.005]
+        assert np.mean((a["efd"] >= a["efd_hi"] - 1e-9) | (a["efd"] <= a["efd_lo"] + 1e-9)) > 0.01
     d = np.abs(runs[0.005]["X"] - runs[0.0025]["X"])
     assert d.max() < 1e-3
     assert d[:, :16].max() < 1e-5
@@ -247,14 +256,24 @@ def test_batched_rhs_equals_term_by_term_equations(grid, pf):
     pl.efd_direct = np.arange(16) % 5 == 1
     X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
     assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
-    # with ST1A or PSS limits Efd is not affine in the state: the unfolded path, same equations
-    from grid_sim_node.plant import PlantConfig
-    from machine_models import ST1AParams
-    for cfg in (PlantConfig(exciter=ST1AParams(limits=True)), PlantConfig(pss_limits=True)):
+    # with the 421.5 limits, the PSS output limits or a regulator lag, Efd is not affine in the state: the
+    # exciter kernel corrects the folded matrix; the reference forms Efd with machine_models.exciter's
+    # readable functions.  Commands large enough that some machines sit at a ceiling, some not.
+    from dataclasses import replace
+    from grid_sim_node.plant import PlantConfig, exciter_params
+    for cfg in (PlantConfig(), PlantConfig(exciter=exciter_params("st1a-path")), PlantConfig(pss_limits=True),
+                PlantConfig(exciter=replace(exciter_params("st1a"), KC=0.04, VIMAX=0.02, VIMIN=-0.03)),
+                PlantConfig(exciter=replace(exciter_params("st1a"), TA=0.02, VAMAX=4.0, VAMIN=-3.0))):
         pl = Plant(grid, pf, cfg)
-        assert pl._Af is None
         pl.set_pss(np.arange(16) < 12)
-        pl.set_excitation(vss=rng.normal(size=16) * 0.01, efd_direct=np.arange(16) % 4 == 0,
-                          efd_cmd=rng.normal(size=16) + 2)
+        pl.set_excitation(vss=rng.normal(size=16) * 0.02, efd_direct=np.arange(16) % 4 == 0,
+                          efd_cmd=rng.normal(size=16) * 6 + 2)
         X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
-        assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
+        if pl.regulator_lag:
+            X[pl.row["Va"]] = pl.X0[pl.row["Va"]] + rng.normal(size=16) * 3
+        lo, hi = pl.efd_ceiling(X)
+        e = pl.efd(X)
+        at = (np.abs(e - hi) < 1e-12) | (np.abs(e - lo) < 1e-12)
+        assert 0 < at.sum() < 16 or not pl.ex.limits
+        ref = pl.rhs_reference(X)
+        assert np.max(np.abs(pl.rhs(X) - ref) / np.maximum(1.0, np.abs(ref))) < 1e-11
