@@ -161,11 +161,12 @@ def matrix_pencil(y, dt, order=24):
     return np.log(z.astype(complex)) / dt
 
 
-def pulse_fit(controller, mode, amp=0.003, dur=0.1, t_end=15.0, decim=5):
+def pulse_fit(controller, mode, amp=0.003, dur=0.1, t_end=12.0, decim=5):
     """Tm pulse (+amp on the leading machine of one side, -amp on the other's) for dur s; fit the
     area-COI speed difference of the two sides from 0.5 s after the pulse by the matrix pencil.
-    The pulse is small enough that no exciter reaches its ceiling (checked): the linearization is
-    the one inside the limits."""
+    The pulse is small enough, and the fit window short enough, that no exciter reaches its ceiling
+    (checked): the linearization is the one inside the limits.  (The AVR-only loop has unstable local
+    modes; with the 421.5 ceilings their growth ends at the ceiling after about 14 s of this pulse.)"""
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.closed_loop import build_run
     sim, loop = build_run(load_scenario("none"), controllers=controller, tve_pct=0.0, stop_on_loss_of_sync=False)
