@@ -27,13 +27,14 @@ PAPER_TVE = (1.0, 1.5, 2.0)
 
 
 def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=("sixth", "third"),
-                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=False):
+                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=False, config=None):
     """Run the plant with ``controller`` on true states and estimators alongside.
 
     ``tuning``: a DSETuning or a dict {model: DSETuning}; its ``tve_pct`` is replaced by the run's TVE
     (the filter is told its PMU's accuracy class).  ``gens``: 1-based generators to estimate (default all 16).
     ``corrupt``: optional callable ``(k, gen, V, I) -> (V, I)`` applied to the measured phasors (bad-data
-    tests).  Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
+    tests).  ``config``: the plant's PlantConfig (default: the default plant, 421.5 exciter).
+    Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
     """
     from dataclasses import replace
 
@@ -44,7 +45,8 @@ def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=
 
     if isinstance(scenario, str):
         scenario = load_scenario(scenario, load_grid())
-    sim, loop = build_run(scenario, controller, states="true", tve_pct=tve_pct, seed=seed)
+    kw = {} if config is None else {"config": config}
+    sim, loop = build_run(scenario, controller, states="true", tve_pct=tve_pct, seed=seed, **kw)
     pl = sim.plant
     gens = list(range(1, pl.n + 1)) if gens is None else list(gens)
     tun = {}

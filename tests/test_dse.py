@@ -15,6 +15,14 @@ from lyapgrid.dse_study import rmse, run_tracking
 from machine_models import SIXTH_STATES
 from machine_models.signals import LocalEstimate, LocalMeasurement
 
+from grid_sim_node.plant import PlantConfig, exciter_params
+
+# The estimator tests were calibrated on the paper's ideal exciter, and their subject is the filter: they
+# run there.  Under the IEEE 421.5 ceilings (the default plant) the swings are larger and the gate rejects
+# more frames: measured and bounded in test_estimates_under_the_exciter_ceilings (docs/dse.md).
+IDEAL = PlantConfig(exciter=exciter_params("ideal"))
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Per-state RMSE bounds at 0.1 % TVE over 0-10 s of the fault54 case, all 16 machines, sixth order.
@@ -27,7 +35,7 @@ BOUNDS_01 = {"delta": 1.5e-2, "omega": 6e-4, "Ed": 1.2e-2, "Eq": 1e-2, "psi1d": 
 
 @pytest.fixture(scope="module")
 def fault54_01():
-    return run_tracking("fault54", tve_pct=0.1, seed=1, duration=10.0)
+    return run_tracking(config=IDEAL, scenario="fault54", tve_pct=0.1, seed=1, duration=10.0)
 
 
 def test_sixth_order_tracks_all_16_machines(fault54_01):
@@ -53,11 +61,11 @@ def test_third_order_speed_error_clearly_larger_on_g13(fault54_01):
 def test_rmse_grows_with_tve_and_is_reproducible():
     vals = []
     for tve in (1.0, 1.5, 2.0):
-        r = run_tracking("fault54", tve_pct=tve, seed=0, duration=10.0, gens=[13], models=("sixth",))
+        r = run_tracking(config=IDEAL, scenario="fault54", tve_pct=tve, seed=0, duration=10.0, gens=[13], models=("sixth",))
         vals.append(rmse(r, "sixth")[13])
     for s in ("delta", "omega", "Eq", "psi1d", "psi2q"):
         assert vals[0][s] < vals[1][s] < vals[2][s], (s, [v[s] for v in vals])
-    r = run_tracking("fault54", tve_pct=1.0, seed=0, duration=10.0, gens=[13], models=("sixth",))
+    r = run_tracking(config=IDEAL, scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, gens=[13], models=("sixth",))
     assert rmse(r, "sixth")[13] == vals[0]
 
 
@@ -74,8 +82,8 @@ def test_bad_data_rejected_and_counted():
             return complex(float("nan"), 0.0), I
         return V, I
 
-    clean = run_tracking("fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",))
-    dirty = run_tracking("fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",),
+    clean = run_tracking(config=IDEAL, scenario="fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",))
+    dirty = run_tracking(config=IDEAL, scenario="fault54", tve_pct=0.1, seed=3, duration=6.0, gens=[13], models=("sixth",),
                          corrupt=corrupt)
     ec, ed = clean["estimators"]["sixth"][0], dirty["estimators"]["sixth"][0]
     assert ed.n_nonfinite == 1 and ec.n_nonfinite == 0
@@ -97,7 +105,7 @@ def _ctx13():
     from lyapgrid.closed_loop import build_run
     from grid_sim_node.scenario import load_scenario
     from grid_sim_node.data import load_grid
-    sim, loop = build_run(load_scenario("none", load_grid()), "PSS", states="true", tve_pct=0.1, seed=0)
+    sim, loop = build_run(load_scenario("none", load_grid()), "PSS", config=IDEAL, states="true", tve_pct=0.1, seed=0)
     return sim, loop, loop.ctx[12]
 
 
@@ -185,7 +193,7 @@ def test_closed_loop_runs_on_estimates():
     from lyapgrid.closed_loop import build_run
     from grid_sim_node.scenario import load_scenario
     from grid_sim_node.data import load_grid
-    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="estimated", tve_pct=0.1, seed=0)
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", config=IDEAL, states="estimated", tve_pct=0.1, seed=0)
     sim.run(1.5, loop, record=False)
     assert len(loop.estimates_log) == 150 and loop.estimates_log[0].shape == (16, 6)
     X = sim.plant.X
@@ -202,7 +210,7 @@ def fault54_frames():
     from grid_sim_node.data import load_grid
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.closed_loop import build_run
-    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="true", tve_pct=1.0, seed=4)
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", config=IDEAL, states="true", tve_pct=1.0, seed=4)
     frames = []
     for _ in range(300):
         fr = sim.frame()
@@ -346,7 +354,7 @@ def test_closed_loop_bank_equals_per_generator_filters():
     from dse_node import LocalUKF, UKFBank
     logs = []
     for factory in (None, make_estimator_for_context):
-        sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
+        sim = Simulation(load_scenario("fault54", load_grid()), config=IDEAL, tve_pct=0.1, seed=0)
         loop = ClosedLoop(sim, "PSS", states="estimated", estimator_factory=factory)
         if factory is None:
             assert isinstance(loop.bank, UKFBank) and len(loop.estimators) == 16
@@ -397,7 +405,7 @@ def test_lypf2_on_estimates_keeps_synchronism():
         def update(self, meas, efd):
             return self.e.update(meas, efd=efd)
 
-    sim = Simulation(load_scenario("fault54", load_grid()), tve_pct=0.1, seed=0)
+    sim = Simulation(load_scenario("fault54", load_grid()), config=IDEAL, tve_pct=0.1, seed=0)
     loop = ClosedLoop(sim, "LYPF2", states="estimated")
     loop.laws = [LYPF2Law(c, omega_unit="rad/s") for c in loop.ctx]
     sim.run(2.5, loop, record=False)
@@ -445,7 +453,7 @@ def test_efd_command_steps_are_no_model_error():
     rows = None
     res = {}
     for name, factory in (("applied", None), ("pre-command", PreCommandEfdOnly)):
-        sim = Simulation(load_scenario("none", load_grid()), tve_pct=0.1, seed=0)
+        sim = Simulation(load_scenario("none", load_grid()), config=IDEAL, tve_pct=0.1, seed=0)
         loop = ClosedLoop(sim, "AVR", states="estimated", estimator_factory=factory)
         loop.laws = [_SquareWaveVss(c) for c in loop.ctx]
         rows = [sim.plant.row[s] for s in SIXTH_STATES]
@@ -493,7 +501,7 @@ def test_closed_loop_filters_know_the_pmu_tve():
     from lyapgrid.closed_loop import build_run
     from grid_sim_node.scenario import load_scenario
     from grid_sim_node.data import load_grid
-    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="estimated", tve_pct=1.0, seed=0)
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", config=IDEAL, states="estimated", tve_pct=1.0, seed=0)
     sim.run(2.0, loop, record=False)
     assert all(t.tve_pct == 1.0 for t in loop.bank.tunings)
     assert loop.bank.n_rejected.sum() < 0.05 * 16 * 200
@@ -521,3 +529,18 @@ def test_bank_general_path_with_armature_resistance(fault54_frames, model):
         d[:, 0] = np.abs(wrap_angle(r[:, 0] - x6[:, 0]))
         assert d.max() < 1e-9, (k, d.max())
     assert [f.counters for f in ref] == [g.counters for g in bank.filters]
+
+
+def test_estimates_under_the_exciter_ceilings():
+    """The default plant (IEEE 421.5 ceilings): the PSS loop on estimates at 1 % TVE through the bus-54
+    fault.  The swings are larger than with the ideal exciter, so the innovation gate rejects more frames
+    (measured 330 of 3200 here, against < 160 with the ideal exciter): bounded at 15 %, and the speed
+    estimates converge as before."""
+    from grid_sim_node.data import load_grid
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.closed_loop import build_run
+    sim, loop = build_run(load_scenario("fault54", load_grid()), "PSS", states="estimated", tve_pct=1.0, seed=0)
+    assert sim.plant.ex.limits
+    sim.run(2.0, loop)
+    assert loop.bank.n_rejected.sum() < 0.15 * 16 * 200
+    assert np.all(np.abs(loop.estimates_log[-1][:, 1] - sim.plant.X[1]) < 2e-3)
