@@ -195,6 +195,12 @@ def test_lyp2_errors_decay_and_estimates_stay_bounded(ctx9):
         assert np.all(beta >= 0) and np.max(beta) < 1.0
         # absolute angle pinned to the law's delta0 (x1 -> 0; delta0 is the plant's sixth-order angle)
         assert abs(rec[-1]["x"][0] - law.delta0) < 1e-8 and abs(rec[-1]["x"][1]) < 1e-10
+        # the adaptive laws really run: the estimates moved, and without them the run is another one
+        assert np.max(np.abs(theta[-1] - law.theta_star)) > 1e-4 and np.max(beta[-1]) > 1e-4
+        m0, frozen = SMIB3(ctx9), LYP2Law(ctx9, eq_choice="P", input_gain=gain, signals=RAW, adapt_gain=0.0)
+        rec0 = simulate(m0, frozen, x, ctx9.Ts, 1.0)
+        assert np.all(np.array([r["z"] for r in rec0])[:, :5] == np.array([*frozen.theta_star, 0, 0, 0]))
+        assert max(abs(a["efd"] - b["efd"]) for a, b in zip(rec, rec0)) > 1e-3
 
 
 def test_lyp2_theta_star_and_error_dynamics(ctx9):
