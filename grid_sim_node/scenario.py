@@ -93,6 +93,45 @@ class Scenario:
         ts += [e["time"] for e in self.line_trips + self.load_steps + self.tm_steps]
         return max(ts)
 
+    def timed_events(self) -> list:
+        """(what, time) of every timed event, e.g. ("fault at bus 54", 1.0), ("fault clearing", 1.18)."""
+        ev = []
+        if self.fault:
+            f = self.fault
+            ev.append((f"fault at bus {f['bus']}", float(f["start"])))
+            ev.append((f"clearing of the bus-{f['bus']} fault", float(f["start"]) + float(f["duration"])))
+        ev += [(f"trip of line {e['line'][0]}-{e['line'][1]}", float(e["time"])) for e in self.line_trips]
+        ev += [(f"load step at bus {e['bus']}", float(e["time"])) for e in self.load_steps]
+        ev += [("Tm step", float(e["time"])) for e in self.tm_steps]
+        return sorted(ev, key=lambda e: e[1])
+
+    def events_after(self, t_end: float) -> list:
+        """The timed events a run that ends at ``t_end`` does not reach (an event at t_end itself
+        does not fire: the last interval ends there)."""
+        return [(what, t) for what, t in self.timed_events() if t >= t_end - 1e-9]
+
+    def summary(self) -> str:
+        """One line of what the scenario does, built from its contents (for ``lyapgrid scenarios``)."""
+        parts = []
+        for e in self.load_add:
+            parts.append(f"operating point +{e.get('p_mw', 0):g} MW" + (f" +{e['q_mvar']:g} Mvar" if e.get("q_mvar") else "")
+                         + f" at bus {e['bus']}")
+        if self.fault:
+            f = self.fault
+            parts.append(f"fault at bus {f['bus']}, {f['start']:g} s, {1e3 * f['duration']:g} ms"
+                         + (f", opens {f['open_line'][0]}-{f['open_line'][1]}" if "open_line" in f else ""))
+        for e in self.line_trips:
+            parts.append(f"line {e['line'][0]}-{e['line'][1]} trips at {e['time']:g} s")
+        for e in self.load_steps:
+            amount = f"{e['pct']:+g} %" if "pct" in e else f"{e.get('p_mw', 0):+g} MW"
+            parts.append(f"load at bus {e['bus']} {amount} at {e['time']:g} s")
+        for e in self.tm_steps:
+            gens = "every machine" if e.get("gens", "all") == "all" else "G" + ",".join(map(str, e["gens"]))
+            parts.append(f"Tm {100 * e['fraction']:+g} % on {gens} at {e['time']:g} s")
+        if "duration" in self.run:
+            parts.append(f"runs {self.run['duration']:g} s")
+        return "; ".join(parts) or "no disturbance"
+
     def validate_values(self, grid=None):
         """Check numbers, times and that named buses and lines exist."""
         where = f"scenario '{self.name}'"

@@ -12,8 +12,6 @@ simulator node drives; ``run`` is the in-process loop.
 from __future__ import annotations
 
 import math
-import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,6 +47,13 @@ def operating_point(grid: GridData, scenario: Scenario):
     for e in scenario.load_add:
         add[grid.bus_index(e["bus"])] += complex(e.get("p_mw", 0.0), e.get("q_mvar", 0.0)) / grid.base_mva
     return solve_power_flow(grid, load_add=add if scenario.load_add else None)
+
+
+def steps_for(duration: float, T: float) -> int:
+    """Exchange steps of a run of ``duration`` s; ScenarioError unless duration is finite and > 0."""
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"run duration must be a finite number of seconds > 0, got {duration!r}")
+    return int(round(duration / T))
 
 
 @dataclass
@@ -252,11 +257,12 @@ class Simulation:
     def in_synchronism(self):
         return self.lost_sync_time is None
 
-    def run(self, duration: float, controller=None, progress: bool = False, record: bool = True):
-        """In-process loop: frame -> controller(frame, sim) -> apply -> advance, until duration."""
-        n_steps = int(round(duration / self.T))
-        t0 = time.perf_counter()
-        last = t0
+    def run(self, duration: float, controller=None, progress=None, record: bool = True):
+        """In-process loop: frame -> controller(frame, sim) -> apply -> advance, until duration.
+
+        ``progress``: optional callable ``progress(sim)`` after every exchange step (the command
+        line draws its progress bar and prints the plant events as they happen from it)."""
+        n_steps = steps_for(duration, self.T)
         for _ in range(n_steps):
             fr = self.frame()
             if record:
@@ -264,11 +270,10 @@ class Simulation:
             if controller is not None:
                 self.apply(controller(fr, self))
             self.advance()
+            if progress is not None:
+                progress(self)
             if self.lost_sync_time is not None and self.stop_on_loss:
                 break
-            if progress and time.perf_counter() - last > 1.0:
-                last = time.perf_counter()
-                print(f"  t = {self.t:6.2f} / {duration:.2f} s  ({100 * self.k / n_steps:3.0f} %)", file=sys.stderr)
         if record:
             self.trajectory.append(self)
         return self.trajectory

@@ -208,18 +208,96 @@ def dse_rmse(run: dict) -> dict:
     return {"per_state": mean, "per_generator": {f"G{g:02d}": v for g, v in per_gen.items()}}
 
 
+# ---------------------------------------------------------------------------- fallbacks and law swaps
+def _intervals(flags, t, dt):
+    """(start_s, end_s, n_steps) of the runs of True in ``flags`` (end = start of the first step back)."""
+    out = []
+    f = np.asarray(flags, dtype=bool)
+    k = 0
+    while k < len(f):
+        if f[k]:
+            j = k
+            while j < len(f) and f[j]:
+                j += 1
+            out.append((float(t[k]), float(t[j]) if j < len(f) else float(t[-1]) + dt, j - k, j == len(f)))
+            k = j
+        else:
+            k += 1
+    return out
+
+
+def fallbacks(b, run: dict, dt: float) -> list:
+    """Every time a generator ran on its AVR instead of its law, in time order: ``simulator`` (no valid
+    command reached the simulator in time; its reason from /grid/events) or ``law`` (the law itself
+    commanded the AVR: missing, invalid or stale estimate, bad frame)."""
+    t = np.asarray(run["t"])
+    out = []
+    sim_fb = np.asarray(run["fallback"]) > 0.5
+    reasons = {}
+    for e in b.events_of("fallback"):
+        reasons.setdefault(int(e.get("gen", 0)), []).append((float(e.get("t", 0.0)), e.get("reason", "")))
+    for i in range(sim_fb.shape[1] if sim_fb.ndim == 2 else 0):
+        for t0, t1, n, to_end in _intervals(sim_fb[:, i], t, dt):
+            why = [r for te, r in reasons.get(i + 1, []) if te <= t0 + dt + 1e-9]
+            out.append({"gen": i + 1, "kind": "simulator", "from_s": t0, "to_s": None if to_end else t1, "steps": n,
+                        "reason": why[-1] if why else "no command in time"})
+    steps = np.asarray(run["steps"])
+    for g in range(1, ms.N_GEN + 1):
+        if not b._rows.get(ms.excitation_topic(g)):
+            continue
+        ex = b.excitation(g)
+        common, ie, ir = np.intersect1d(ex["step"], steps, return_indices=True)
+        flags = np.zeros(len(steps), dtype=bool)
+        flags[ir] = ex["fallback"][ie] > 0.5
+        for t0, t1, n, to_end in _intervals(flags, t, dt):
+            out.append({"gen": g, "kind": "law", "from_s": t0, "to_s": None if to_end else t1, "steps": n,
+                        "reason": "the law commanded its AVR (missing, invalid or stale estimate, or a bad frame)"})
+    return sorted(out, key=lambda f: (f["from_s"], f["gen"]))
+
+
+def law_swaps(b, dt: float) -> list:
+    """Controller changes made on the running graph (``lyapgrid set-controller``), accepted and rejected,
+    in time order; ``t_s`` is when the new law took effect (its first step)."""
+    out = []
+    for d in b.controller_types:
+        if d.get("reason") == "parameter":
+            k = d.get("effective_step")
+            out.append({"gen": d.get("gen"), "controller": d.get("controller"), "previous": d.get("previous"),
+                        "effective_step": k, "t_s": None if k is None else float(k) * dt, "accepted": True})
+    for e in b.events_of("controller_rejected"):
+        out.append({"gen": e.get("gen"), "controller": e.get("requested"), "previous": e.get("kept"),
+                    "effective_step": None, "t_s": float(e.get("t", 0.0)), "accepted": False,
+                    "reason": e.get("reason")})
+    return sorted(out, key=lambda s: (s["t_s"] if s["t_s"] is not None else 0.0, s["gen"] or 0))
+
+
+def run_title(scenario_name, controllers, swaps=()) -> str:
+    """Plot title: scenario, the initial law(s) and every accepted mid-run swap."""
+    title = f"{scenario_name or '?'}, {_ctrl_label(controllers)}"
+    acc = [s for s in swaps if s["accepted"]]
+    if acc:
+        title += "; " + ", ".join(f"G{s['gen']:02d} {s['previous']}->{s['controller']} at {s['t_s']:.2f} s" for s in acc[:3])
+        if len(acc) > 3:
+            title += f" (+{len(acc) - 3} more swaps)"
+    return title
+
+
 # ---------------------------------------------------------------------------- plots
-def write_plots(run: dict, out: Path, title: str) -> list:
+def write_plots(run: dict, out: Path, title: str, marks=()) -> list:
+    """Slips, terminal voltages, intertie flow (lyapgrid.plots), Efd and the DSE of one generator.
+    ``marks``: (t, label) vertical lines (law swaps)."""
     from lyapgrid import plots
+    from lyapgrid.metrics import STATE_UNITS
     import matplotlib.pyplot as plt
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    files = plots.run_figures(run, out, title)
+    files = plots.run_figures(run, out, title, marks=marks)
     t = run["t"]
     fig, ax = plt.subplots(figsize=(8, 4))
     for i in range(ms.N_GEN):
         ax.plot(t, run["efd"][:, i], lw=0.8, label=f"G{i + 1}")
-    ax.set_xlabel("time (s)"); ax.set_ylabel("Efd (pu)"); ax.set_title(f"Field voltage - {title}")
+    plots.mark(ax, marks)
+    ax.set_xlabel("time (s)"); ax.set_ylabel("Efd (pu)"); ax.set_title(f"Field voltage - {title}", fontsize=9)
     ax.legend(ncol=8, fontsize=6); ax.grid(alpha=0.3)
     fig.tight_layout(); f = out / "efd.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
     est = run.get("estimates") or {}
@@ -227,12 +305,14 @@ def write_plots(run: dict, out: Path, title: str) -> list:
         names = list(run["state_names"])
         g = 13 if 13 in est else sorted(est)[0]
         e = est[g]
+        labels = {"delta": "rotor angle delta", "omega": "speed deviation omega"}
         fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
         for ax, s in zip(axes, ("delta", "omega")):
             ax.plot(t, np.asarray(run["X"])[:, names.index(f"{s}_G{g:02d}")], label="true", lw=1.2)
             ax.plot(e["t"], e["x"][:, ms.SIXTH_STATES.index(s)], "--", label="estimate", lw=1.0)
-            ax.set_ylabel(s); ax.grid(alpha=0.3); ax.legend(fontsize=8)
-        axes[-1].set_xlabel("time (s)"); axes[0].set_title(f"G{g} estimate vs true - {title}")
+            plots.mark(ax, marks)
+            ax.set_ylabel(f"{labels[s]} ({STATE_UNITS[s]})"); ax.grid(alpha=0.3); ax.legend(fontsize=8)
+        axes[-1].set_xlabel("time (s)"); axes[0].set_title(f"G{g} estimate vs true - {title}", fontsize=9)
         fig.tight_layout(); f = out / f"dse_G{g:02d}.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
     return files
 
@@ -243,15 +323,18 @@ def analyse(path, plots_dir=None, plots: bool = True) -> dict:
     meta = b.metadata
     run = run_from_bag(b)
     sc = meta.get("scenario", {})
-    n_expected = meta.get("n_steps") or int(round(float(meta.get("duration", 0)) / float(meta.get("exchange_dt", 0.01))))
+    dt = float(meta.get("exchange_dt", 0.01))
+    n_expected = meta.get("n_steps") or int(round(float(meta.get("duration", 0)) / dt))
     K = len(run["t"])
     complete = bool(b.finished and K >= n_expected and run["contiguous"])
+    # the bag holds the states at t_0 .. t_{K-1}: K steps simulate K * dt seconds (what launch reports)
     res = {"bag": str(b.bag), "scenario": sc.get("name"), "controllers": meta.get("controllers"),
            "states": meta.get("states"), "mode": meta.get("mode"), "layout": meta.get("layout"),
            "seed": meta.get("seed"), "code_version": meta.get("code_version"),
-           "steps": K, "steps_expected": n_expected, "simulated_s": float(run["t"][-1]) if K else 0.0,
+           "steps": K, "steps_expected": n_expected, "simulated_s": K * dt,
+           "states_recorded_s": [float(run["t"][0]), float(run["t"][-1])] if K else [],
            "complete": complete, "finished_event": b.finished, "metadata_yaml": b.complete_metadata,
-           "metrics": scenario_metrics(run, sc)}
+           "metrics": scenario_metrics(run, sc), "metric_units": dict(M.INDEX_UNITS, dse_rmse=M.STATE_UNITS)}
     r = dse_rmse(run) if meta.get("states", "estimated") == "estimated" else {}
     if r:
         res["metrics"]["dse_rmse"] = r["per_state"]
@@ -261,21 +344,24 @@ def analyse(path, plots_dir=None, plots: bool = True) -> dict:
         ev[e.get("kind", "?")] = ev.get(e.get("kind", "?"), 0) + 1
     res["events"] = ev
     res["fallback_steps"] = int(np.sum(np.asarray(run["fallback"]) > 0.5))
-    res["switches"] = [{"gen": d.get("gen"), "controller": d.get("controller"), "previous": d.get("previous"),
-                        "effective_step": d.get("effective_step")}
-                       for d in b.controller_types if d.get("reason") == "parameter"]
+    res["fallbacks"] = fallbacks(b, run, dt)
+    swaps = law_swaps(b, dt)
+    res["switches"] = [{k: s[k] for k in ("gen", "controller", "previous", "effective_step", "t_s")}
+                       for s in swaps if s["accepted"]]
+    res["rejected_switches"] = [s for s in swaps if not s["accepted"]]
     st = b._rows.get(ms.STEP_STATS_TOPIC)
     if st:
         s = b.step_stats()
         rt = s["roundtrip"]
         res["roundtrip_median_ms"] = 1e3 * float(np.median(rt))
         res["roundtrip_p99_ms"] = 1e3 * float(np.percentile(rt, 99))
-        res["wall_per_sim_s"] = float(s["wall"][-1] / max(s["t"][-1] + float(meta.get("exchange_dt", 0.01)), 1e-9))
+        res["wall_per_sim_s"] = float(s["wall"][-1] / max(s["t"][-1] + dt, 1e-9))
     res["rejected_in_bag"] = len(b.rejected)
     if plots:
         out = Path(plots_dir) if plots_dir else (b.bag.parent / "analysis" if b.bag.name == "bag" else b.bag / "analysis")
-        title = f"{sc.get('name', '?')}, {_ctrl_label(meta.get('controllers'))}"
-        res["plots"] = [str(f) for f in write_plots(run, out, title)]
+        marks = [(s["t_s"], f"G{s['gen']:02d} -> {s['controller']}") for s in swaps if s["accepted"]]
+        res["plots"] = [str(f) for f in write_plots(run, out, run_title(sc.get("name"), meta.get("controllers"), swaps),
+                                                    marks=marks)]
     return res
 
 
@@ -287,33 +373,46 @@ def _ctrl_label(ctrls):
 
 
 def format_table(res: dict) -> str:
+    from lyapgrid.metrics import INDEX_UNITS, STATE_UNITS
     m = res["metrics"]
     lines = [f"run   {res['bag']}",
-             f"      scenario {res['scenario']}, controllers {_ctrl_label(res['controllers'])}, states {res['states']}, "
-             f"{res['mode']} ({res['layout']}), seed {res['seed']}, code {res['code_version']}",
+             f"      scenario {res['scenario']}, controllers {_ctrl_label(res['controllers'])} at the start, "
+             f"states {res['states']}, {res['mode']} ({res['layout']}), seed {res['seed']}, code {res['code_version']}",
              f"      {res['steps']} of {res['steps_expected']} steps ({res['simulated_s']:.2f} s simulated)"
              + ("" if res["complete"] else "  ** CUT SHORT: metrics over the recorded part **")]
     rows = [("note", m["note"])] if "note" in m else []
     rows += [("in synchronism", str(m["in_synchronism"])),
-            ("max angle from COI (deg)", f"{m['max_angle_from_coi_deg']:.2f}"),
-            ("final slip (pu)", f"{m['final_slip_pu']:.3e}")]
-    labels = {"CE": "control effort CE", "SD": "state deviation SD", "total_cost": "total cost CE+SD",
-              "VR_avg": "VR_avg (%)", "VR_max": "VR_max (%)", "W_tk": "W_tk (k_n = 1/sum M)",
-              "final_frequency_hz": "final frequency (Hz)", "max_efd_drift_pu": "max Efd drift (pu)"}
+             ("max angle from COI (deg)", f"{m['max_angle_from_coi_deg']:.2f}"),
+             ("final slip (pu)", f"{m['final_slip_pu']:.3e}")]
+    u = INDEX_UNITS
+    labels = {"CE": f"control effort CE ({u['CE']})", "SD": f"state deviation SD ({u['SD']}, COI)",
+              "total_cost": f"total cost CE+SD ({u['total_cost']})", "VR_avg": "VR_avg (%)", "VR_max": "VR_max (%)",
+              "W_tk": f"W_tk ({u['W_tk']}, k_n = 1/sum M)", "final_frequency_hz": "final frequency (Hz)",
+              "max_efd_drift_pu": "max Efd drift (pu)"}
     for k, lab in labels.items():
         if k in m:
             rows.append((lab, f"{m[k]:.6g}"))
     if "cost_window" in m:
-        rows.append(("cost window (s)", f"{m['cost_window'][0]:g} - {m['cost_window'][1]:g}"))
+        rows.append(("cost window (s)", f"{m['cost_window'][0]:g} - {m['cost_window'][1]:g} (sums over 16 machines "
+                                        "and the samples at the exchange rate)"))
     if "dse_rmse" in m:
-        rows.append(("DSE RMSE (mean over gens)", ", ".join(f"{s} {v:.2e}" for s, v in m["dse_rmse"].items())))
+        rows.append(("DSE RMSE (mean over gens)", ", ".join(f"{s} {v:.2e} {STATE_UNITS.get(s, '')}".rstrip()
+                                                            for s, v in m["dse_rmse"].items())))
     if "roundtrip_median_ms" in res:
         rows.append(("round trip median / p99 (ms)", f"{res['roundtrip_median_ms']:.2f} / {res['roundtrip_p99_ms']:.2f}"))
         rows.append(("wall s per simulated s", f"{res['wall_per_sim_s']:.3f}"))
     rows.append(("fallback generator-steps", str(res["fallback_steps"])))
-    if res["switches"]:
-        rows.append(("controller switches", "; ".join(f"G{s['gen']:02d} {s['previous']}->{s['controller']} @ step "
-                                                       f"{s['effective_step']}" for s in res["switches"])))
+    for f in res.get("fallbacks", []):
+        until = f"until {f['to_s']:.2f} s" if f["to_s"] is not None else "to the end"
+        who = "simulator: " if f["kind"] == "simulator" else "law: "
+        rows.append((f"  G{f['gen']:02d} on its AVR", f"from {f['from_s']:.2f} s {until} ({f['steps']} steps; "
+                                                     f"{who}{f['reason']})"))
+    for s in res["switches"]:
+        rows.append((f"law swap G{s['gen']:02d}", f"{s['previous']} -> {s['controller']} at t = {s['t_s']:.2f} s "
+                                                  f"(step {s['effective_step']})"))
+    for s in res.get("rejected_switches", []):
+        rows.append((f"rejected swap G{s['gen']:02d}", f"{s['controller']} at t = {s['t_s']:.2f} s, kept "
+                                                       f"{s['previous']}: {s.get('reason')}"))
     if res["events"]:
         rows.append(("events", ", ".join(f"{k} {v}" for k, v in sorted(res["events"].items()))))
     w = max(len(r[0]) for r in rows)

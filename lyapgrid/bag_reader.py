@@ -36,7 +36,10 @@ def _typestore():
 
 
 def _bag_dir(path: Path) -> Path:
+    """The bag folder of a run folder, a bag folder, or a file inside the bag (bag.db3, metadata.yaml)."""
     path = Path(path)
+    if path.is_file() and path.suffix in (".db3", ".mcap", ".yaml"):
+        return path.parent
     if (path / "bag").is_dir():
         return path / "bag"
     return path

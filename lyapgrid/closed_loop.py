@@ -160,3 +160,55 @@ def build_run(scenario: Scenario, controllers="AVR", states="true", config: Plan
                      stop_on_loss_of_sync=stop_on_loss_of_sync)
     loop = ClosedLoop(sim, controllers=controllers, states=states)
     return sim, loop
+
+
+def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true", config: PlantConfig = PlantConfig(),
+                       duration=20.0, exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True,
+                       plots=True, on_step=None, warnings=()) -> dict:
+    """One in-process run saved to ``out`` (trajectory.npz, summary.json, PNG plots): the work of
+    ``lyapgrid simulate``.  ``on_step(sim)`` is called after every exchange step (progress, events).
+    Returns the summary (also written as summary.json)."""
+    import json
+    import time
+    from pathlib import Path
+
+    from grid_sim_node.plant import exciter_name
+    from machine_models import exciter_label
+    sim, loop = build_run(scenario, controllers=controller, states=states, config=config, exchange_dt=exchange_dt,
+                          tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=stop_on_loss_of_sync)
+    t0 = time.perf_counter()
+    traj = sim.run(duration, loop, progress=on_step)
+    wall = time.perf_counter() - t0
+    a = traj.arrays()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if loop.estimates_log:
+        a["X_est"] = np.array(loop.estimates_log)
+    np.savez_compressed(out / "trajectory.npz", **a)
+    names = list(a["state_names"])
+    iw = names.index("omega_G01")
+    w = a["X"][:, iw:iw + sim.plant.n]
+    summary = {
+        "scenario": scenario.name, "controller": controller, "states": states,
+        "duration_s": duration, "simulated_s": float(a["t"][-1]),
+        "in_synchronism": sim.in_synchronism, "lost_sync_time_s": sim.lost_sync_time,
+        "max_angle_from_coi_deg": sim.max_angle_sep_deg,
+        "max_speed_deviation_pu": float(np.max(np.abs(w))),
+        "final_speed_deviation_pu": float(np.max(np.abs(w[-1]))),
+        "max_vt_deviation_pu": float(np.max(np.abs(a["Vt"] - a["Vt"][0]))),
+        "events": [{"step": k, "t": t, "event": e} for k, t, e in sim.event_log],
+        "warnings": list(warnings),
+        "wall_s": wall, "wall_per_sim_s": wall / max(a["t"][-1], 1e-9),
+        "exciter": exciter_label(config.exciter), "exciter_variant": exciter_name(config.exciter),
+        "efd_min_pu": float(np.min(a["efd"])), "efd_max_pu": float(np.max(a["efd"])),
+        "efd_within_ceiling": bool(np.all(a["efd"] <= a["efd_hi"] + 1e-9) and np.all(a["efd"] >= a["efd_lo"] - 1e-9))
+        if config.exciter.limits else None,
+        "tve_pct": tve_pct, "seed": seed, "exchange_dt": sim.T, "dt": config.dt,
+        "output": str(out / "trajectory.npz"),
+    }
+    if plots:
+        from lyapgrid.plots import run_figures
+        label = controller if isinstance(controller, str) else "mixed"
+        summary["plots"] = [str(f) for f in run_figures(a, out, f"{scenario.name}, {label}")]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    return summary

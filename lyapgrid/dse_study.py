@@ -6,12 +6,12 @@ Reusable by the ``lyapgrid dse`` command, the tests and the report generator.
 """
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
 
 from machine_models import SIXTH_STATES, wrap_angle
+from lyapgrid.metrics import STATE_UNITS
 from machine_models.signals import LocalMeasurement
 
 #: Table VII of the paper, G13, RMSE at TVE 1 %, 1.5 %, 2 % (sixth-order DSE).
@@ -27,13 +27,13 @@ PAPER_TVE = (1.0, 1.5, 2.0)
 
 
 def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=("sixth", "third"),
-                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=False):
+                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=None):
     """Run the plant with ``controller`` on true states and estimators alongside.
 
     ``tuning``: a DSETuning or a dict {model: DSETuning}; its ``tve_pct`` is replaced by the run's TVE
     (the filter is told its PMU's accuracy class).  ``gens``: 1-based generators to estimate (default all 16).
     ``corrupt``: optional callable ``(k, gen, V, I) -> (V, I)`` applied to the measured phasors (bad-data
-    tests).  Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
+    tests).  ``progress``: optional callable ``progress(sim)`` after every step.  Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
     """
     from dataclasses import replace
 
@@ -53,11 +53,12 @@ def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=
         tun[m] = replace(base, tve_pct=max(tve_pct, 1e-3))   # the filter is told the PMU's TVE class
     ests = {m: [make_estimator(loop.ctx[g - 1], model=m, tuning=tun[m]) for g in gens] for m in models}
     rows = [pl.row[s] for s in SIXTH_STATES]
-    n_steps = int(round(duration / sim.T))
+    from grid_sim_node.simulation import steps_for
+    n_steps = steps_for(duration, sim.T)
     T, TRUE, EST = [], [], {m: [] for m in models}
     Vt, It = [], []
     wall_est = 0.0
-    t0 = last = time.perf_counter()
+    t0 = time.perf_counter()
     for k in range(n_steps + 1):
         fr = sim.frame()
         efd = pl.efd(pl.X)
@@ -79,9 +80,8 @@ def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=
             break
         sim.apply(loop(fr, sim))
         sim.advance()
-        if progress and time.perf_counter() - last > 1.0:
-            last = time.perf_counter()
-            print(f"  TVE {tve_pct} %: t = {sim.t:5.2f} / {duration:.2f} s", file=sys.stderr)
+        if progress is not None:
+            progress(sim)
         if sim.lost_sync_time is not None:
             break
     return dict(t=np.array(T), true=np.array(TRUE), est={m: np.array(v) for m, v in EST.items()},
@@ -106,7 +106,7 @@ def rmse(res, model, t_min=None, t_max=None) -> dict:
     return out
 
 
-def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=False, tuning=None):
+def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=None, tuning=None):
     """RMSE per state for generator ``gen`` at each TVE, both models.  {tve: {model: {state: rmse}}}."""
     out = {}
     runs = {}
@@ -122,7 +122,7 @@ def format_table_vii(tab, gen=13) -> str:
     tves = sorted(tab)
     head = f"RMSE of G{gen} estimates, fault at bus 54 (cleared 1.18 s, 53-54 opened), 0-10 s\n"
     cols = "".join(f"  ours {t:g}%   paper {t:g}%" for t in tves)
-    lines = [head, f"{'model':6s} {'state':6s}" + cols]
+    lines = [head, f"{'model':6s} {'state (unit)':13s}" + cols]
     for m in ("sixth", "third"):
         if m not in tab[tves[0]]:
             continue
@@ -131,7 +131,7 @@ def format_table_vii(tab, gen=13) -> str:
             for t in tves:
                 pv = PAPER_TABLE_VII[s][PAPER_TVE.index(t)] if (m == "sixth" and t in PAPER_TVE) else None
                 cells += f"  {tab[t][m][s]:9.3e}  " + (f"{pv:9.2e}" if pv is not None else f"{'-':>9s}")
-            lines.append(f"{m:6s} {s:6s}" + cells)
+            lines.append(f"{m:6s} {s + ' (' + STATE_UNITS[s] + ')':13s}" + cells)
     return "\n".join(lines)
 
 
@@ -156,3 +156,35 @@ def plot_speed(res, gen, path, title=""):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def tracking_study(scenario="fault54", gen=13, tve_pct=1.0, duration=10.0, seed=0, out="runs/dse", table=True,
+                   progress=None) -> dict:
+    """The ``lyapgrid dse`` work: G``gen`` tracked at ``tve_pct`` (plot, RMSE) and, with ``table``, at the
+    other TVE levels of Table VII; writes the speed plot and summary.json into ``out``.
+    ``progress(tve)`` returns the per-step callable of that run (or None)."""
+    import json
+    from pathlib import Path
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = {}
+    for tve in [tve_pct] + ([t for t in PAPER_TVE if t != tve_pct] if table else []):
+        runs[tve] = run_tracking(scenario, tve_pct=tve, seed=seed, duration=duration, gens=[gen],
+                                 progress=progress(tve) if progress else None)
+    main = runs[tve_pct]
+    res = {m: rmse(main, m)[gen] for m in main["est"]}
+    png = plot_speed(main, gen, out / f"dse_G{gen:02d}_speed_tve{tve_pct:g}.png",
+                     f"G{gen} speed, {scenario}, TVE {tve_pct:g} %: true vs sixth- and third-order UKF")
+    tab = {tve: {m: rmse(r, m)[gen] for m in r["est"]} for tve, r in runs.items() if tve in PAPER_TVE}
+    summary = {
+        "rmse": res, "rmse_units": {s: STATE_UNITS[s] for s in SIXTH_STATES},
+        "generator": gen, "scenario": scenario, "tve_pct": tve_pct, "seed": seed, "duration_s": duration,
+        "third_over_sixth_omega_rmse": res["third"]["omega"] / res["sixth"]["omega"],
+        "table_vii": {f"{t:g}": v for t, v in tab.items()},
+        "counters": {m: main["estimators"][m][0].counters for m in main["est"]},
+        "plot": str(png), "wall_s": time.perf_counter() - t0,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    summary["_table"] = tab
+    return summary

@@ -36,6 +36,18 @@ from grid_sim_node.modal import ModalResult, analyze
 from grid_sim_node.plant import PlantConfig
 from grid_sim_node.scenario import Scenario, ScenarioError
 
+#: Table I of the paper: inter-area modes (damping %, frequency Hz) per controller (one copy: the modes command
+#: and the modes study print it beside their results).
+PAPER_TABLE_I = {
+    "AVR": [(-0.44, 0.40), (0.94, 0.53), (-3.86, 0.61), (3.32, 0.78)],
+    "PSS": [(15.72, 0.35), (14.78, 0.52), (4.69, 0.54), (3.50, 0.77)],
+    "LYP1": [(83.17, 0.06), (35.35, 0.10), (32.59, 0.14), (26.26, 0.24)],
+    "LYP2": [(99.48, 0.09), (99.90, 0.10), (32.13, 0.66)],
+    "LYPF1": [(83.17, 0.06), (37.66, 0.10), (33.53, 0.14), (27.60, 0.24)],
+    "LYPF2": [(36.01, 0.31), (20.21, 0.49), (24.58, 0.52), (19.63, 0.73)],
+}
+
+
 DEFAULT_REL_STEP = 1e-6
 
 
@@ -360,3 +372,29 @@ def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), excha
         final.append(m)
     return {"law": law, "path": path, "start": [m.to_dict() for m in start], "final": [m.to_dict() for m in final],
             "s0_modes_vs_continuous_avr": None}
+
+
+def write_modes(res, out, fmax=2.0, top=5, plot=True) -> dict:
+    """The ``lyapgrid modes`` document of a ModalResult: modes 0.1-``fmax`` Hz, Table I/II rows, the
+    paper's Table I for a single law; writes ``out``/modes.json (with every eigenvalue) and the
+    eigenvalue plot.  Returns the document (without the full eigenvalue list)."""
+    import json
+    from pathlib import Path
+
+    from msgs_schema import jsonable
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    controller = res.meta["controller"]
+    label = controller if isinstance(controller, str) else "mixed"
+    doc = res.to_dict(0.1, fmax, top)
+    doc["label"] = label
+    doc["table"] = [{k: v for k, v in r.items() if k != "top_npf_short"} for r in res.table_rows(top)]
+    if label in PAPER_TABLE_I:
+        doc["paper_table_I"] = [{"damping_pct": z, "freq_hz": f} for z, f in PAPER_TABLE_I[label]]
+    full = dict(doc, all_eigenvalues=res.all_eigenvalues_dict(), state_names=list(res.state_names))
+    (out / "modes.json").write_text(json.dumps(full, indent=1, default=jsonable))
+    doc["output"] = str(out / "modes.json")
+    if plot:
+        from lyapgrid.plots import eigen_plot
+        doc["plot"] = str(eigen_plot(res, out / "eigenvalues.png", f"closed-loop eigenvalues, {label}"))
+    return doc

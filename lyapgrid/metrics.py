@@ -17,6 +17,16 @@ from machine_models import SIXTH_STATES
 
 N_GEN = 16
 
+#: Units of the sixth-order states as recorded (plant, estimates, DSE RMSE).
+STATE_UNITS = {"delta": "rad", "omega": "pu", "Ed": "pu", "Eq": "pu", "psi1d": "pu", "psi2q": "pu"}
+#: Units of the indices, for every printed table.  CE and SD are sums over the 16 machines and the
+#: samples of the window (100 Hz; 1501 samples for Table III's 10-25 s), not rates: SD adds rad^2
+#: (COI angle) and pu^2 (COI speed, fluxes).  W_tk = k_n * total variation of sum M_i S_i^2 with
+#: M_i = 2 H_i (s) and k_n = 1/sum M (1/s), so pu^2.
+INDEX_UNITS = {"CE": "pu^2", "SD": "rad^2 + pu^2", "total_cost": "pu^2 + rad^2", "W_tk": "pu^2",
+               "VR_avg": "%", "VR_max": "%", "final_frequency_hz": "Hz", "max_efd_drift_pu": "pu",
+               "max_angle_from_coi_deg": "deg", "final_slip_pu": "pu"}
+
 
 def block(run: dict, state: str) -> np.ndarray:
     """(K, 16) trajectory of one state kind, e.g. ``block(run, "omega")``."""

@@ -18,7 +18,7 @@ DEFAULT_OPTS = {"cct": {"limits_variant": True}}   # the report also shows the b
 
 CHOICES = """\
 * Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA
-  system base; consistent signs of NOTES.md 1.1 (positive K2, d axis leading); x''d = x''q so E'dc = 0; D = 0.
+  system base; consistent signs of NOTES 1.1 (positive K2, d axis leading); x''d = x''q so E'dc = 0; D = 0.
 * Network: the S2 network and published power flow (reproduced to 7.6e-6 pu / 0.001 deg), constant-impedance
   loads, generator Norton admittances, sparse LU per topology; bus faults as 1e6 pu shunts at t = 1 s,
   cleared by opening the named circuit (one circuit of the double line 47-48).
@@ -32,7 +32,7 @@ CHOICES = """\
 * Indices: CE/SD over 10-25 s at 100 Hz after a 1 % Tm step, SD in the centre-of-inertia frame;
   CCT by bisection to 1 ms (loss of synchronism: angle from COI > 180 deg or residual slip > 1e-3 pu);
   W_tk with k_n = 1/sum(M) and ratios to PSS; VR from the mean of the last second of a 20 s window.
-* Details and every choice's reason: docs/*.md and ../shared/paper/NOTES.md (labels C1-C20).
+* Details and every choice's reason: docs/*.md and docs/reconstruction_notes.md (labels NOTES 0-8 and C1-C20).
 """
 
 
@@ -41,15 +41,15 @@ def verdicts(results: dict) -> list:
     out = []
     c = results.get("compat")
     if c and "laws" in c:
+        from lyapgrid.studies.compat import MOVED_TOL, moved
         laws = c["laws"]
-        # "kept" = the issue's criterion: every speed deviation below 1e-6 pu and no Efd shift above 1e-6 pu
-        moved = {k: (v.get("max_speed_dev_pu", 0.0) >= 1e-6 or max(abs(x) for x in v["efd_shift"]) > 1e-6)
-                 for k, v in laws.items()}
-        ok = all(moved.get(k) for k in ("LYP1", "LYP2") if k in moved) and not any(
-            moved.get(k) for k in ("LYPF1", "LYPF2") if k in moved)
+        mv = {k: moved(v) for k, v in laws.items()}
+        ok = all(mv.get(k) for k in ("LYP1", "LYP2") if k in mv) and not any(
+            mv.get(k) for k in ("LYPF1", "LYPF2") if k in mv)
         out.append(("LYP1/LYP2 move the base-case equilibrium, LYPF1/LYPF2 do not", ok,
-                    ", ".join(f"{k}: max |dEfd| {max(abs(x) for x in v['efd_shift']):.3g} pu, max |dw| "
-                              f"{v.get('max_speed_dev_pu', float('nan')):.2g} pu, f {v['final_freq_hz']:.6f} Hz"
+                    f"moved = max |dEfd| or max |speed dev| > {MOVED_TOL:g} pu; " +
+                    "; ".join(f"{k} {'moved' if mv[k] else 'kept'}: max |dEfd| {v['max_abs_efd_shift']:.3g} pu, "
+                              f"max |speed dev| {v['max_speed_dev_pu']:.2g} pu, final f {v['final_freq_hz']:.6f} Hz"
                               for k, v in laws.items())))
     r = results.get("cct")
     if r and "54" in r.get("cct", {}):
@@ -79,9 +79,10 @@ def verdicts(results: dict) -> list:
             elif lf2:
                 ok1 = (min(x["damping_pct"] for x in lf2) > min(pss_z) and
                        all(abs(a - b) < 0.1 for a, b in zip(sorted(x["freq_hz"] for x in lf2), sorted(pss_f))))
+            modes = (lambda pairs: ", ".join(f"{z:.2f} %/{f:.3f} Hz" for z, f in pairs) or "n/a")
             out.append(("LYPF2 keeps inter-area frequencies near the PSS values with higher damping", ok1,
-                        f"PSS {['%.2f%%/%.3fHz' % (z, f) for z, f in zip(pss_z, pss_f)]}; LYPF2 "
-                        f"{['%.2f%%/%.3fHz' % (x['damping_pct'], x['freq_hz']) for x in lf2] if lf2 else 'n/a'}"))
+                        f"damping/frequency, PSS: {modes(zip(pss_z, pss_f))}; LYPF2: "
+                        f"{modes((x['damping_pct'], x['freq_hz']) for x in (lf2 or []))}"))
             have = {k: v for k, v in low.items() if v}
             ok2 = all(min(v) < 0.2 for v in have.values()) if len(have) == 3 else None
             out.append(("LYP1/LYP2/LYPF1 push inter-area frequencies below 0.2 Hz", ok2,
@@ -93,7 +94,7 @@ def verdicts(results: dict) -> list:
         tot = {k: v["total"] for k, v in co["cost"].items()}
         want = [k for k in ("PSS", "LYPF2", "LYPF1", "LYP1", "LYP2") if k in tot]
         ok = all(tot[a] < tot[b] for a, b in zip(want, want[1:])) if len(want) == 5 else None
-        ev = ", ".join(f"{k} {tot[k]:.4g}" for k in want)
+        ev = "total cost (CE + SD): " + ", ".join(f"{k} {tot[k]:.4g}" for k in want)
         if co.get("cost_ideal"):
             idl = {k: v["total"] for k, v in co["cost_ideal"].items()}
             ev += "; true states, no noise: " + ", ".join(f"{k} {idl[k]:.4g}" for k in want if k in idl)
@@ -105,66 +106,101 @@ def verdicts(results: dict) -> list:
         others = [avg[k] for k in ("LYP1", "LYPF1", "LYPF2") if k in avg]
         ok = (avg["LYP2"] > 5 * max(others)) if ("LYP2" in avg and others) else None
         out.append(("LYP2 regulates voltage poorly (VR far above the others)", ok,
-                    ", ".join(f"{k} {x:.3g} %" for k, x in avg.items())))
+                    f"VR_avg, {ev}: " + ", ".join(f"{k} {x:.3g} %" for k, x in avg.items())))
     n = results.get("noise")
     if n:
         tv = [t for t in n["tves"] if t <= 1.0]
         ch = {k: n["change_pct"][str(tv[-1])][k] for k in n["laws"]} if tv else {}
         ok = all(abs(x) < 5 for k, x in ch.items() if k != "LYP2") if ch else None
         out.append(("Costs barely change up to 1 % TVE (Lyapunov laws except LYP2: < 5 %)", ok,
-                    ", ".join(f"{k} {x:+.2f} %" for k, x in ch.items())))
+                    (f"total-cost change {n['tves'][0]:g} -> {tv[-1]:g} % TVE: " if tv else "")
+                    + ", ".join(f"{k} {x:+.2f} %" for k, x in ch.items())))
     o = results.get("oppoints")
     if o:
         worst = {k: max(abs(o["change_pct"][c][k]) for c in o["cases"]) for k in o["laws"]}
         ok = all(x < 5 for x in worst.values())
         out.append(("Costs barely change with the operating point (< 5 %)", ok,
-                    ", ".join(f"{k} max {x:.2f} %" for k, x in worst.items())))
+                    "largest total-cost change from the base case: "
+                    + ", ".join(f"{k} {x:.2f} %" for k, x in worst.items())))
     return out
 
 
+def run_study(name: str, opts: dict, out, progress=None) -> dict:
+    """Run one study and write ``out``/NAME.md, NAME.json and its figures (``lyapgrid study NAME``).
+    Returns {"result": the result without trajectories (+ "figures"), "text": its Markdown,
+    "markdown": the .md path, "figures": [paths]}."""
+    from lyapgrid.studies.common import json_default, progress_printer, strip_arrays
+    mod = study(name)
+    progress = progress or progress_printer(True, prefix=f"{name}: ")
+    res = mod.run(opts, progress)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    text = study_text(mod, res)
+    md = out / f"{name}.md"
+    md.write_text(f"# {mod.TITLE}\n\n{text}\n")
+    files = [str(f) for f in mod.figures(res, out)]
+    clean = strip_arrays(res)
+    clean["figures"] = files
+    (out / f"{name}.json").write_text(json.dumps(clean, indent=1, default=json_default))
+    return {"result": clean, "text": text, "markdown": str(md), "figures": files}
+
+
+def study_text(mod, res) -> str:
+    """A study's Markdown: its tables (``render``) and, if it has one, its comment in words."""
+    text = mod.render(res)
+    note = getattr(mod, "COMMENT", None)
+    return text + ("\n\n" + note(res) if callable(note) else "")
+
+
+def render_report(results: dict, figures: dict, timing: dict, version: str, generated: str | None = None,
+                  note: str = "") -> str:
+    """The report's Markdown from the studies' results (``results[name]`` as ``run`` returns it, or as
+    report.json stores it: tables re-rendered from saved results are the same)."""
+    from lyapgrid.studies.common import md_table
+    names = [n for n in ORDER if n in results] + [n for n in results if n not in ORDER]
+    v = verdicts(results)
+    lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
+             "", f"Code version `{version}`; generated {generated or time.strftime('%Y-%m-%d %H:%M:%S')}; "
+             f"total {sum(timing.values()):.0f} s." + (f" {note}" if note else ""), "",
+             "Every number below is computed by this project from its own runs; the paper's numbers stand beside "
+             "ours. Absolute values depend on modelling choices the paper does not state (governor data, exciter "
+             "limits, SD frame); orderings and ratios are the comparable part.", "",
+             "## Modelling choices", "", CHOICES, "",
+             "## The paper's conclusions: reproduced?", "",
+             md_table(["conclusion", "reproduced", "our evidence"],
+                      [[claim, "yes" if ok else ("no" if ok is False else "n/a"), ev] for claim, ok, ev in v])]
+    for name in names:
+        mod = study(name)
+        lines += ["", f"## {mod.TITLE}", "", study_text(mod, results[name]), ""]
+        for f in figures.get(name, []):
+            lines.append(f"![{f}]({f})")
+    lines += ["", "## Time per study (s)", "",
+              md_table(["study", "wall s"], [[k, f"{t:.1f}"] for k, t in timing.items()]
+                       + [["total", f"{sum(timing.values()):.1f}"]])]
+    return "\n".join(lines) + "\n"
+
+
 def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -> dict:
+    from lyapgrid.studies.common import json_default, strip_arrays
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     opts_by_study = opts_by_study or {}
-    results, timing, texts, figs = {}, {}, {}, {}
+    results, timing, figs = {}, {}, {}
     for name in studies:
         mod = study(name)
         t0 = time.perf_counter()
         progress(f"== {name}: {mod.TITLE}")
         opts = {**DEFAULT_OPTS.get(name, {}), **opts_by_study.get(name, {})}
         res = mod.run(opts, lambda m, n=name: progress(f"   {n}: {m}"))
-        texts[name] = mod.render(res)
         figs[name] = [Path(f).name for f in mod.figures(res, out)]
         timing[name] = time.perf_counter() - t0
         results[name] = res
         progress(f"   {name} done in {timing[name]:.1f} s")
-    v = verdicts(results)
     version = code_version()
-    lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
-             "", f"Code version `{version}`; generated {time.strftime('%Y-%m-%d %H:%M:%S')}; "
-             f"total {sum(timing.values()):.0f} s.", "",
-             "Every number below is computed by this project from its own runs; the paper's numbers stand beside "
-             "ours. Absolute values depend on modelling choices the paper does not state (governor data, exciter "
-             "limits, SD frame); orderings and ratios are the comparable part.", "",
-             "## Modelling choices", "", CHOICES, "",
-             "## The paper's conclusions: reproduced?", "",
-             "| conclusion | reproduced | our evidence |", "|---|---|---|"]
-    for claim, ok, ev in v:
-        lines.append(f"| {claim} | {'yes' if ok else ('no' if ok is False else 'n/a')} | {ev} |")
-    for name in studies:
-        mod = study(name)
-        lines += ["", f"## {mod.TITLE}", "", texts[name], ""]
-        note = getattr(mod, "COMMENT", None)
-        if callable(note):
-            lines += [note(results[name]), ""]
-        for f in figs[name]:
-            lines.append(f"![{f}]({f})")
-    lines += ["", "## Time per study (s)", "", "| study | wall s |", "|---|---|"]
-    lines += [f"| {k} | {t:.1f} |" for k, t in timing.items()] + [f"| total | {sum(timing.values()):.1f} |"]
-    (out / "README.md").write_text("\n".join(lines) + "\n")
-    from lyapgrid.commands.study import strip_arrays, _default
+    (out / "README.md").write_text(render_report(results, figs, timing, version))
+    v = verdicts(results)
     summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
-               "timing_s": timing, "code_version": version,
+               "timing_s": timing, "code_version": version, "figures": figs,
                "results": {k: strip_arrays(r) for k, r in results.items()}}
-    (out / "report.json").write_text(json.dumps(summary, indent=1, default=_default))
+    (out / "report.json").write_text(json.dumps(summary, indent=1, default=json_default))
     return summary

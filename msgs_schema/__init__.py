@@ -407,7 +407,7 @@ def encode_json(kind: str, step: int, t: float, **payload):
     """A std_msgs/String with one JSON object: {"kind", "v", "step", "t", ...payload}."""
     from std_msgs.msg import String
     d = {"kind": kind, "v": JSON_VERSION, "step": int(step), "t": float(t), **payload}
-    return String(data=json.dumps(d, default=_jsonable))
+    return String(data=json.dumps(d, default=jsonable))
 
 
 def decode_json(msg, kind: str | None = None) -> dict:
@@ -424,7 +424,9 @@ def decode_json(msg, kind: str | None = None) -> dict:
     return d
 
 
-def _jsonable(o):
+def jsonable(o):
+    """``json.dumps(..., default=jsonable)``: numpy arrays and scalars, complex as [re, im].  The one
+    converter of the project (messages, the command line's --json, the studies' JSON files)."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):

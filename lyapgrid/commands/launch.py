@@ -11,7 +11,7 @@ def add_arguments(p):
 
 
 def run(args):
-    from ..cli import UserError
+    from ..errors import UserError
     from ..launcher import LaunchError, launch_from_args
     try:
         out = launch_from_args(args)

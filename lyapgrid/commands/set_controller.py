@@ -5,7 +5,7 @@
     lyapgrid set-controller --gen 3 --type PSS --domain-id 42
 
 It calls the ``rcl_interfaces/srv/SetParameters`` service of ``/gNN/controller`` (parameter
-``controller_type``) from a node of its own in the run's ROS domain.  The controller node decides:
+``controller_type``) from a node of its own in the run's ROS domain (``lyapgrid.graph_client``).  The controller node decides:
 an unknown law is rejected with the node's reason (printed, exit status 2) and the node keeps
 its law; an accepted switch takes effect from the node's next step and is recorded in the bag
 (``/gNN/controller_type``, ``/grid/events``, the law code of every ``/gNN/excitation``).
@@ -16,8 +16,6 @@ Which graph: ``--domain-id`` if given, else the ``graph.json`` of ``--run DIR``,
 from __future__ import annotations
 
 import json
-import os
-import time
 from pathlib import Path
 
 NAME = "set-controller"
@@ -30,7 +28,8 @@ def add_arguments(p):
     p.add_argument("--type", dest="type", default=None, help="AVR, PSS, LYP1, LYP2, LYPF1, LYPF2")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the running graph")
     p.add_argument("--run", default=None, help="run folder of the running graph (reads its graph.json)")
-    p.add_argument("--timeout", type=float, default=10.0, help="s to wait for each node's parameter service")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="seconds to wait for each node's parameter service (default 10)")
 
 
 def _generators(spec) -> list:
@@ -76,72 +75,6 @@ def _graph(args) -> dict:
         raise UserError(f"{gj}: unreadable graph.json ({e})") from None
 
 
-def set_controller(gens, law: str, domain_id: int, transport: str = "udp", timeout: float = 10.0,
-                   context=None) -> list:
-    """Call each controller node's set_parameters service; one result dict per generator.
-
-    With ``context`` (an initialised rclpy Context in the right domain) no new ROS context is made."""
-    import rclpy
-    from rcl_interfaces.msg import Parameter as ParamMsg, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    import msgs_schema as ms
-    own = context is None
-    if own:
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        if transport == "udp":
-            os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
-        from rclpy.signals import SignalHandlerOptions
-        context = rclpy.Context()
-        rclpy.init(context=context, domain_id=int(domain_id), signal_handler_options=SignalHandlerOptions.NO)
-    node = Node(f"set_controller_{os.getpid()}", namespace="/run", context=context)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    results = []
-    try:
-        clients = {}
-        for g in gens:
-            ns, name = ms.controller_node_name(g)
-            srv = f"{ns}/{name}/set_parameters"
-            clients[g] = (srv, node.create_client(SetParameters, srv))
-        deadline = time.monotonic() + timeout          # one discovery wait for all of them
-        while time.monotonic() < deadline and not all(c.service_is_ready() for _, c in clients.values()):
-            ex.spin_once(timeout_sec=0.05)
-        for g in gens:
-            srv, cli = clients[g]
-            t0 = time.perf_counter()
-            res = {"gen": g, "service": srv, "requested": law}
-            if not cli.service_is_ready():
-                res.update(successful=False, reason=f"no service {srv} in ROS domain {domain_id} after {timeout} s")
-                results.append(res)
-                continue
-            req = SetParameters.Request()
-            req.parameters = [ParamMsg(name="controller_type",
-                                       value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=law))]
-            fut = cli.call_async(req)
-            end = time.monotonic() + timeout
-            while not fut.done() and time.monotonic() < end:
-                ex.spin_once(timeout_sec=0.05)
-            if not fut.done():
-                res.update(successful=False, reason=f"{srv}: no answer within {timeout} s")
-            else:
-                r = fut.result().results[0]
-                res.update(successful=bool(r.successful), reason=r.reason, answered=True)
-            res["took_ms"] = 1e3 * (time.perf_counter() - t0)
-            results.append(res)
-        for _, cli in clients.values():
-            node.destroy_client(cli)
-    finally:
-        ex.remove_node(node)
-        node.destroy_node()
-        ex.shutdown(timeout_sec=1.0)
-        if own:
-            rclpy.shutdown(context=context)
-    return results
-
-
 def run(args):
     from ..errors import UserError
     law = args.type or args.law
@@ -151,6 +84,7 @@ def run(args):
         raise UserError("say which law: --type NAME (AVR, PSS, LYP1, LYP2, LYPF1, LYPF2)")
     gens = _generators(args.gen)
     g = _graph(args)
+    from ..graph_client import set_controller
     results = set_controller(gens, law, g["domain_id"], g.get("transport", "udp"), args.timeout)
     out = {"domain_id": g["domain_id"], "law": law, "results": results,
            "ok": all(r["successful"] for r in results)}
@@ -162,7 +96,11 @@ def run(args):
                   + (f" ({r['took_ms']:.1f} ms)" if "took_ms" in r else ""))
     if not out["ok"]:
         bad = [r for r in results if not r["successful"]]
-        verb = "rejected" if bad[0].get("answered") else "not set"
-        raise UserError(f"G{bad[0]['gen']:02d}: {law!r} {verb}: {bad[0]['reason']}"
-                        + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+        names = ", ".join(f"G{r['gen']:02d}" for r in bad)
+        if args.json:       # nothing printed yet: the error line carries the first reason
+            verb = "rejected" if bad[0].get("answered") else "not set"
+            raise UserError(f"G{bad[0]['gen']:02d}: {law!r} {verb}: {bad[0]['reason']}"
+                            + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+        # the reasons are printed above, one line per generator; the error line only sums up
+        raise UserError(f"{law!r} not set on {len(bad)} of {len(results)} generator(s) ({names}); reasons above")
     return out

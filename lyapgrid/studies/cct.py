@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import LAWS_PAPER, RunSpec, available_laws, execute, md_table, workers
+from lyapgrid.options import add_exciter_argument, exciter_choice
+
+from .common import LAWS_PAPER, RunSpec, add_law_arguments, available_laws, execute, md_table, workers
 
 NAME = "cct"
 TITLE = "Critical clearing time and transient energy (Tables IV-V, Figs. 9-11)"
@@ -29,20 +31,17 @@ PAPER_WTK = {"PSS": 1.531, "LYP1": 0.112, "LYP2": 4.576, "LYPF1": 0.121, "LYPF2"
 def add_arguments(p):
     p.add_argument("--fault", type=int, action="append", choices=sorted(FAULTS),
                    help="fault bus (54, 47, 60); repeatable; default all three")
-    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
-    p.add_argument("--states", choices=["true", "estimated"], default="true")
-    p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")
-    from lyapgrid.commands._common import add_exciter_argument
+    add_law_arguments(p, LAWS_PAPER, states="true")
+    p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance on the fault duration, ms (default 1)")
     add_exciter_argument(p)
     p.add_argument("--no-governor", action="store_true", help="hold Tm constant (no TGOV1)")
-    p.add_argument("--seed", type=int, default=0, help="PMU noise seed (estimated states)")
     p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
     p.add_argument("--limits-variant", action="store_true",
                    help="also bisect the bus-54 fault with the paper's ideal (unlimited) exciter, all laws")
 
 
 def _exciter_opt(opts) -> str:
-    return "st1a" if opts.get("efd_limits") else str(opts.get("exciter") or "st1a")
+    return exciter_choice(opts)
 
 
 def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True):
@@ -162,23 +161,23 @@ def render(res) -> str:
         rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
     txt = ["CCT (ms), exciter " + _EXC_TITLE.get(res.get("exciter", "st1a" if res["efd_limits"] else "ideal"), "?")
            + (", TGOV1" if res.get("governors", True) else ", Tm constant") + f", states {res['states']}"
-           + "; '-' = no bracket (see notes below)", md_table(["case"] + laws, rows)]
+           + "; '-' = no bracket (see notes below)", "", md_table(["case"] + laws, rows)]
     notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
     if "cct_limits_variant" in res:
         per = res["cct_limits_variant"]["54"]
         txt += ["", "Variant: the paper's ideal exciter (no ceiling on any path)",
-                md_table(["case"] + laws, [["bus 54, line 53-54, ideal exciter (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
+                "", md_table(["case"] + laws, [["bus 54, line 53-54, ideal exciter (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
                                            ["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws]])]
         notes += [f"{c} bus 54 with the ideal exciter: {v['note']}" for c, v in per.items() if v.get("note")]
     if notes:
         txt += ["", "Notes: " + "; ".join(notes) + "."]
     if res["wtk"]:
-        rows = [["W_tk raw (k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws],
+        rows = [["W_tk raw (pu^2, k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws],
                 ["W_tk scaled to PSS = 1.531"] + [res["wtk"].get(c, {}).get("W_tk_paper_scale") for c in laws],
                 ["stable (180 ms fault)"] + [res["wtk"].get(c, {}).get("stable") for c in laws],
                 ["W_tk paper"] + [PAPER_WTK.get(c) for c in laws]]
         txt += ["", "Transient energy W_tk, 180 ms fault at bus 54 cleared by opening 53-54, 30 s",
-                md_table(["index"] + laws, rows)]
+                "", md_table(["index"] + laws, rows)]
     return "\n".join(txt)
 
 

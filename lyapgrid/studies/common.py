@@ -83,12 +83,48 @@ def run_many(specs, progress=None, n_workers=None):
 
 
 def progress_printer(enabled=True, prefix=""):
+    """``progress(msg)`` of the studies: one line per message on stderr, with the time since the start."""
+    from lyapgrid.progress import write
     t0 = time.perf_counter()
 
     def p(msg):
         if enabled:
-            print(f"  [{time.perf_counter() - t0:6.1f} s] {prefix}{msg}", file=sys.stderr, flush=True)
+            write(f"  [{time.perf_counter() - t0:6.1f} s] {prefix}{msg}", file=sys.stderr)
     return p
+
+
+# ---------------------------------------------------------------------------- options and JSON
+def add_law_arguments(p, default_laws, states=None, seed=True, tve=None):
+    """The options most studies share (one edit here changes every study's).  ``states``/``tve``: their
+    default, or None for a study without that option."""
+    p.add_argument("--controller", action="append", metavar="LAW",
+                   help=f"law(s) to run, repeat the option for several (default {' '.join(default_laws)})")
+    if states is not None:
+        p.add_argument("--states", choices=["true", "estimated"], default=states,
+                       help=f"laws act on the true plant states or on the local UKF estimates (default {states})")
+    if tve is not None:
+        p.add_argument("--tve", type=float, default=tve, help=f"PMU total vector error, percent (default {tve:g})")
+    if seed:
+        p.add_argument("--seed", type=int, default=0, help="PMU noise seed (default 0)")
+
+
+def strip_arrays(d):
+    """A result without its bulky trajectories ("traj" and "_" keys), for JSON files and --json."""
+    if isinstance(d, dict):
+        return {k: strip_arrays(v) for k, v in d.items() if k != "traj" and not str(k).startswith("_")}
+    if isinstance(d, list):
+        return [strip_arrays(v) for v in d]
+    return d
+
+
+def json_default(o):
+    """``default=`` of the studies' JSON files: numpy via msgs_schema.jsonable, anything else as its str()
+    (run specifications, paths)."""
+    from msgs_schema import jsonable
+    try:
+        return jsonable(o)
+    except TypeError:
+        return str(o)
 
 
 def available_laws(wanted=LAWS_PAPER):
@@ -98,10 +134,21 @@ def available_laws(wanted=LAWS_PAPER):
 
 
 def md_table(header, rows) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    """A GitHub Markdown table.  Cells are escaped (``|`` -> ``\\|``, line breaks -> spaces), so a cell
+    such as "max |dEfd| (pu)" stays one cell; a row with another number of cells than the header is
+    a bug (ValueError), not a silently broken table.  Preceded by a blank line where it is used."""
+    out = ["| " + " | ".join(md_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
     for r in rows:
-        out.append("| " + " | ".join(_fmt(c) for c in r) + " |")
+        r = list(r)
+        if len(r) != len(header):
+            raise ValueError(f"table row has {len(r)} cells, the header {len(header)}: {r!r}")
+        out.append("| " + " | ".join(md_cell(c) for c in r) + " |")
     return "\n".join(out)
+
+
+def md_cell(c) -> str:
+    """One Markdown table cell: formatted (numbers, None, NaN), ``|`` escaped, on one line."""
+    return " ".join(_fmt(c).replace("|", "\\|").split())
 
 
 def _fmt(c):

@@ -17,16 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import RunSpec, available_laws, md_table, run_many
+from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "compat"
 TITLE = "Compatibility with the sixth-order plant: undisturbed base case (Section VI-C, Fig. 5)"
 LAWS = ("LYP1", "LYP2", "LYPF1", "LYPF2")
 KEEP = ("t", "X", "state_names", "efd", "Vt", "H")
+#: A law "moves the equilibrium" when some field voltage settles more than MOVED_TOL pu away from its
+#: power-flow value or some machine's speed leaves synchronous speed by more than MOVED_TOL pu: six orders
+#: of magnitude above the round-off of a law that keeps the equilibrium (LYPF1/LYPF2: ~1e-13 pu).
+MOVED_TOL = 1e-6
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append", help="law(s); default LYP1, LYP2, LYPF1, LYPF2")
+    add_law_arguments(p, LAWS, seed=False)
     p.add_argument("--duration", type=float, default=20.0, help="seconds of undisturbed run (default 20)")
 
 
@@ -61,6 +65,12 @@ def score(r, window=2.0) -> dict:
             "in_synchronism": bool(r["in_synchronism"]), "duration_s": float(t[-1])}
 
 
+def moved(v: dict) -> bool:
+    """Did the undisturbed run of ``v`` (one law's :func:`score`) leave the power-flow equilibrium?
+    (The one criterion of the table and of the report's conclusion.)"""
+    return bool(v["max_abs_efd_shift"] > MOVED_TOL or v["max_speed_dev_pu"] > MOVED_TOL)
+
+
 def run(opts, progress):
     laws = opts.get("controller") or available_laws(LAWS)
     duration = float(opts.get("duration", 20.0) or 20.0)
@@ -72,7 +82,7 @@ def run(opts, progress):
         from lyapgrid.metrics import coi
         _, wc = coi(r)
         res["traj"][c] = {"t": np.asarray(r["t"]), "freq_hz": 60.0 * (1.0 + wc)}
-    res["moved"] = {c: v["max_abs_efd_shift"] > 1e-3 for c, v in res["laws"].items()}
+    res["moved"] = {c: moved(v) for c, v in res["laws"].items()}
     return res
 
 
@@ -81,10 +91,10 @@ def render(res) -> str:
     rows = []
     for c in laws:
         v = res["laws"][c]
-        rows.append([c, v["final_freq_hz"], f"{v['freq_shift_hz'] * 1e3:+.4f}", v["max_speed_dev_pu"],
-                     v["max_abs_efd_shift"], v["max_abs_vt_shift"], "yes" if res["moved"][c] else "no"])
+        rows.append([c, f"{v['final_freq_hz']:.6f}", f"{v['freq_shift_hz'] * 1e3:+.4f}", v["max_speed_dev_pu"],
+                     v["max_abs_efd_shift"], v["max_abs_vt_shift"], "yes" if moved(v) else "no"])
     head = md_table(["law", "final COI f (Hz)", "f shift (mHz)", "max |speed dev| (pu)", "max |dEfd| (pu)",
-                     "max |dVt| (pu)", "new equilibrium"], rows)
+                     "max |dVt| (pu)", f"new equilibrium (|dEfd| or |speed dev| > {MOVED_TOL:g} pu)"], rows)
     per = [[f"G{i + 1}"] + [f"{res['laws'][c]['efd_shift'][i]:+.4f}" for c in laws] for i in range(16)]
     tab = md_table(["machine"] + [f"dEfd {c}" for c in laws], per)
     return (f"Undisturbed base case, {res['duration_s']:g} s, true states, TVE 0.\n\n{head}\n\n"

@@ -106,7 +106,8 @@ def flop_count(law: str) -> dict:
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append", help="law(s); default LYP1, LYP2, LYPF1, LYPF2")
+    p.add_argument("--controller", action="append", metavar="LAW",
+                   help="law(s) to time, repeat the option for several (default LYP1 LYP2 LYPF1 LYPF2)")
     p.add_argument("--frames", type=int, default=300, help="recorded frames replayed per pass (default 300)")
     p.add_argument("--repeat", type=int, default=3, help="timing passes, best taken (default 3)")
     p.add_argument("--sim-seconds", type=float, default=5.0,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import RunSpec, available_laws, md_table, run_many
+from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "cost"
 TITLE = "Control effort and state deviation, 1 % Tm step (Table III, Fig. 8)"
@@ -19,13 +19,13 @@ LAWS = ("PSS", "LYPF2", "LYP1", "LYP2", "LYPF1")
 PAPER = {"PSS": (14.44, 54.54, 68.98), "LYPF2": (59.61, 57.74, 117.35), "LYP1": (188.4, 1114, 1302.4),
          "LYP2": (3e4, 1.358, 3e4), "LYPF1": (178.3, 992.2, 1170.5)}
 LABEL = {"PSS": "PSS+AVR", "LYPF2": "LYPF2+AVR"}
+UNITS_NOTE = ("Units: CE in pu^2, SD in rad^2 + pu^2 (delta in rad, speed and fluxes in pu; delta and speed from the "
+              "centre of inertia), total = CE + SD; each a sum over the 16 machines and the 1501 samples of 10-25 s at "
+              "100 Hz. The paper states no units for its columns.")
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
-    p.add_argument("--states", choices=["true", "estimated"], default="estimated")
-    p.add_argument("--tve", type=float, default=0.1)
-    p.add_argument("--seed", type=int, default=0)
+    add_law_arguments(p, LAWS, states="estimated", tve=0.1)
     p.add_argument("--no-ideal", action="store_true",
                    help="skip the reference runs with true states and noise-free PMUs")
 
@@ -94,14 +94,15 @@ def render(res) -> str:
             w = res["cost_ideal"][c]
             row += [w["CE"], w["SD"], w["total"]]
         rows.append(row)
-    head = ["controller", "CE", "SD (COI)", "total", "CE paper", "SD paper", "total paper", "SD literal"]
+    head = ["controller", "CE (pu^2)", "SD COI (rad^2+pu^2)", "total", "CE paper", "SD paper", "total paper",
+            "SD literal (rad^2+(rad/s)^2+pu^2)"]
     if "cost_ideal" in res:
-        head += ["CE ideal", "SD ideal", "total ideal"]
+        head += ["CE ideal (pu^2)", "SD ideal (rad^2+pu^2)", "total ideal"]
     t = md_table(head, rows)
     order = " < ".join(res["ordering_total"])
     txt = (f"states: {res['states']}, TVE {res['tve_pct']} %" +
            ("; 'ideal' columns: true states, noise-free PMUs" if "cost_ideal" in res else "") +
-           f"\n\n{t}\n\nour total-cost ordering: {order}\n")
+           f"\n\n{t}\n\n{UNITS_NOTE}\n\nour total-cost ordering: {order}\n")
     if "cost_ideal" in res:
         txt += f"ideal (true states, no noise): {' < '.join(res['ordering_total_ideal'])}\n"
     return txt + "paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2"
@@ -139,7 +140,7 @@ def figures(res, out):
     for c, tr in res["traj"].items():
         ax.plot(tr["t"], np.sum(tr["efd_dev"] ** 2, axis=1), label=LABEL.get(c, c))
     ax.set_yscale("symlog", linthresh=1e-4)
-    ax.set_xlabel("time (s)"); ax.set_ylabel("sum_i (Efd_i - Efd_i0)^2")
+    ax.set_xlabel("time (s)"); ax.set_ylabel("sum_i (Efd_i - Efd_i0)^2 (pu^2)")
     ax.set_title("Control effort after the 1 % Tm step at t = 10 s"); ax.legend(); ax.grid(alpha=0.3)
     fig.tight_layout()
     f = Path(out) / "cost_control_effort.png"

@@ -12,8 +12,8 @@ TITLE = "Decentralized UKF state estimation (Table VII, Fig. 4)"
 
 
 def add_arguments(p):
-    p.add_argument("--generator", type=int, default=13)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--generator", type=int, default=13, help="generator 1..16 whose estimates are scored (default 13)")
+    p.add_argument("--seed", type=int, default=0, help="PMU noise seed (default 0)")
 
 
 def run(opts, progress):
@@ -24,11 +24,13 @@ def run(opts, progress):
     r1 = runs[dse_study.PAPER_TVE[0]]
     ratio = dse_study.rmse(r1, "third")[gen]["omega"] / dse_study.rmse(r1, "sixth")[gen]["omega"]
     return {"generator": gen, "table": {str(k): v for k, v in tab.items()}, "third_over_sixth_omega_1pct": ratio,
-            "_run": r1, "_text": dse_study.format_table_vii(tab, gen)}
+            "_run": r1}
 
 
 def render(res) -> str:
-    return (f"```\n{res['_text']}\n```\n\nthird-order / sixth-order speed RMSE at 1 % TVE: "
+    from lyapgrid import dse_study
+    text = dse_study.format_table_vii({float(k): v for k, v in res["table"].items()}, res["generator"])
+    return (f"```\n{text}\n```\n\nthird-order / sixth-order speed RMSE at 1 % TVE: "
             f"{res['third_over_sixth_omega_1pct']:.1f}")
 
 

@@ -17,14 +17,16 @@ NAME = "modes"
 TITLE = "Inter-area modes and participation factors (Tables I-II, Figs. 6-7)"
 CONFIGS = ("AVR", "PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
 SETTLE = {"LYP1": 60.0, "LYP2": 60.0}
-from lyapgrid.commands.modes import PAPER_TABLE_I  # noqa: E402  (one copy of the paper's Table I)
+from lyapgrid.linearize import PAPER_TABLE_I  # noqa: E402  (one copy of the paper's Table I)
 LABEL = {"AVR": "Open loop (AVR)"}
 TRACKED = ("LYP1", "LYP2", "LYPF1", "LYPF2")   # PSS commands are not blendable (analog device in the plant)
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append", help="configuration(s); default AVR, PSS and the four laws")
-    p.add_argument("--band", type=float, nargs=2, default=(0.1, 1.0))
+    p.add_argument("--controller", action="append", metavar="LAW",
+                   help="configuration(s), repeat the option for several (default AVR, PSS and the four laws)")
+    p.add_argument("--band", type=float, nargs=2, default=(0.1, 1.0), metavar=("FMIN", "FMAX"),
+                   help="inter-area frequency band, Hz (default 0.1 1.0)")
     p.add_argument("--no-track", action="store_true",
                    help="skip tracking the open-loop inter-area modes while each Lyapunov law is blended in")
 
@@ -147,7 +149,7 @@ def render(res) -> str:
             rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)))
         out += ["Table I, the four open-loop inter-area modes followed by continuation while each controller is blended "
                 "in from the AVR (NOTES 6.1), damping % / frequency Hz, Tm constant; columns = open-loop modes "
-                "in ascending frequency",
+                "in ascending frequency", "",
                 md_table(["controller", "mode 1", "mode 2", "mode 3", "mode 4"], rows), ""]
     for key, title in (("tm_constant", "Tm constant (no governor dynamics; comparable with the paper's eigen-analysis)"),
                        ("with_governors", "with TGOV1 governors (the model of the time simulations)")):
@@ -159,14 +161,14 @@ def render(res) -> str:
                         [e.get("unstable", {}).get("unstable_eigenvalues", "")])
             pap = PAPER_TABLE_I.get(c, [])
             rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)) + [""])
-        out += [f"Table I, inter-area modes, damping % / frequency Hz, {title}",
+        out += [f"Table I, inter-area modes, damping % / frequency Hz, {title}", "",
                 md_table(["controller", "mode 1", "mode 2", "mode 3", "mode 4", "unstable eigenvalues"], rows), ""]
     rows = []
     for c in res["configs"]:
         e = res["tm_constant"][c]
         for r in e.get("table", []):
             rows.append([c, r["mode"], ", ".join(f"{n} {v:.2f}" for n, v in r["top"])])
-    out += ["Table II, top-5 normalized participation factors (Tm constant)",
+    out += ["Table II, top-5 normalized participation factors (Tm constant)", "",
             md_table(["controller", "mode", "state NPF"], rows)]
     return "\n".join(out)
 
@@ -175,7 +177,7 @@ def figures(res, out):
     """One eigenvalue plot per configuration (governors on), via the modes command's plotter."""
     from dataclasses import replace
     from grid_sim_node.plant import PlantConfig
-    from lyapgrid.commands.modes import eigen_plot
+    from lyapgrid.plots import eigen_plot
     from lyapgrid.linearize import closed_loop_modes
     files = []
     for c in res["configs"]:

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import available_laws, md_table, run_many
-from .cost import change_pct, cost_specs, score
+from .common import add_law_arguments, available_laws, md_table, run_many
+from .cost import UNITS_NOTE, change_pct, cost_specs, score
 
 NAME = "noise"
 TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
@@ -18,9 +18,9 @@ PAPER = {0.5: {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.35},
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append")
-    p.add_argument("--tve", type=float, action="append", help="TVE levels, percent (default 0.5 1 2)")
-    p.add_argument("--seed", type=int, default=0)
+    add_law_arguments(p, LAWS)
+    p.add_argument("--tve", type=float, action="append",
+                   help="TVE level, percent; repeat the option for several (default 0.5 1 2)")
 
 
 def run(opts, progress):
@@ -46,7 +46,8 @@ def render(res) -> str:
             v = res["cost"][str(tv)][c]
             rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c],
                          PAPER.get(tv, {}).get(c)])
-    return md_table(["TVE", "controller", "CE", "SD", "total", f"change vs {res['tves'][0]} % (%)", "total paper"], rows)
+    return (md_table(["TVE", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", f"change vs {res['tves'][0]} % (%)",
+                      "total paper"], rows) + "\n\n" + UNITS_NOTE)
 
 
 def COMMENT(res) -> str:
@@ -72,7 +73,7 @@ def figures(res, out):
     fig, ax = plt.subplots(figsize=(7, 4))
     for c in res["laws"]:
         ax.plot(res["tves"], [res["cost"][str(tv)][c]["total"] for tv in res["tves"]], "o-", label=c)
-    ax.set_yscale("log"); ax.set_xlabel("TVE (%)"); ax.set_ylabel("total cost"); ax.legend(); ax.grid(alpha=0.3)
+    ax.set_yscale("log"); ax.set_xlabel("TVE (%)"); ax.set_ylabel("total cost CE + SD (pu^2 + rad^2)"); ax.legend(); ax.grid(alpha=0.3)
     ax.set_title("Total cost vs PMU noise (DSE in the loop)")
     fig.tight_layout(); f = Path(out) / "noise_cost.png"; fig.savefig(f, dpi=110); plt.close(fig)
     return [f]

@@ -4,8 +4,8 @@ Case I base; II +50 MW at bus 61; III +70 MW at bus 47 (power flow re-solved, ev
 re-initialized, design constants kept; NOTES 6.7)."""
 from __future__ import annotations
 
-from .common import available_laws, md_table, run_many
-from .cost import change_pct, cost_specs, score
+from .common import add_law_arguments, available_laws, md_table, run_many
+from .cost import UNITS_NOTE, change_pct, cost_specs, score
 
 NAME = "oppoints"
 TITLE = "Control cost at three operating points (Table IX)"
@@ -17,9 +17,7 @@ PAPER = {"I base": {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append")
-    p.add_argument("--states", choices=["true", "estimated"], default="estimated")
-    p.add_argument("--seed", type=int, default=0)
+    add_law_arguments(p, LAWS, states="estimated")
 
 
 def run(opts, progress):
@@ -58,7 +56,8 @@ def render(res) -> str:
         for c in res["laws"]:
             v = res["cost"][lab][c]
             rows.append([lab, c, v["CE"], v["SD"], v["total"], res["change_pct"][lab][c], PAPER[lab].get(c)])
-    return md_table(["case", "controller", "CE", "SD", "total", "change vs base (%)", "total paper"], rows)
+    return (md_table(["case", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", "change vs base (%)", "total paper"],
+                     rows) + "\n\n" + UNITS_NOTE)
 
 
 def figures(res, out):

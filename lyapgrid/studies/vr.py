@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import RunSpec, available_laws, md_table, run_many
+from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "vr"
 TITLE = "Voltage regulation (Table VI, Fig. 12)"
@@ -22,9 +22,9 @@ PAPER = {"I fault 54": {"LYP1": (.0269, .0363), "LYP2": (2.58, 5.26), "LYPF1": (
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append")
-    p.add_argument("--states", choices=["true", "estimated"], default="true")
-    p.add_argument("--fault-duration", type=float, default=0.1)
+    add_law_arguments(p, LAWS, states="true", seed=False)
+    p.add_argument("--fault-duration", type=float, default=0.1,
+                   help="duration of the faults of events I and II, s (default 0.1)")
 
 
 def run(opts, progress):
