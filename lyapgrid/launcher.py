@@ -952,15 +952,18 @@ def add_launch_arguments(p):
                    help="one process per node (default, 33), per generator (17), grouped (3: sim, all DSEs, all "
                         "controllers) or compact (2: sim, all DSE and controller nodes)")
     p.add_argument("--separate", default="", help="comma list of nodes in their own process, e.g. ctrl:7")
-    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (default): each step waits for all 16 commands; realtime: steps paced by the wall "
+                        "clock, late commands counted")
+    p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3", help="rosbag2 storage (default sqlite3)")
     p.add_argument("--transport", choices=["udp", "default"], default="udp",
                    help="udp (default) sets FASTDDS_BUILTIN_TRANSPORTS=UDPv4, default leaves Fast DDS's own choice; "
                         "with the LOCALHOST discovery range rmw_fastrtps uses shared memory either way (measured), "
                         "so stale /dev/shm segments are cleaned at the end of every run")
     p.add_argument("--command-timeout", type=float, default=None,
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
-    p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("--connect-timeout", type=float, default=60.0,
+                   help="seconds to wait for every node to connect before giving up (default 60)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
     p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
     p.add_argument("--spawn", choices=["fork", "exec"], default="fork",
@@ -969,7 +972,7 @@ def add_launch_arguments(p):
     p.add_argument("--no-dse-batch", action="store_true",
                    help="step each DSE node's filter on its own even when several share a process (default: one "
                         "batched bank update per complete step; same estimates)")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --record folder")
 
 
 def options_from_args(args) -> LaunchOptions:

@@ -1,4 +1,4 @@
-"""Sixth-order IEEE Model 2.2 with the consistent signs of NOTES.md section 1.1 [fix].
+"""Sixth-order IEEE Model 2.2 with the consistent signs of NOTES 1.1 [fix] (docs/reconstruction_notes.md).
 
 Frame (A19)-(A20): q axis real, d axis imaginary (d leads q), ``Xq + jXd = X e^{-j delta}``.
 Positive K2 coefficients (Kd1 + Kd2 = 1); (A3*) uses ``(psi2q + E'd)``, (A6*) ``-E'd``;

@@ -6,9 +6,9 @@ HELP = "read a run recorded by 'lyapgrid launch' (bags/<run>), print the metrics
 
 
 def add_arguments(p):
-    p.add_argument("bag", help="run folder (bags/<run>) or its bag/ folder")
+    p.add_argument("bag", help="run folder (bags/<run>), its bag/ folder or a file in it (bag.db3)")
     p.add_argument("--plots", default=None, help="folder for the PNG plots (default <run>/analysis)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
 
 
 def run(args):
