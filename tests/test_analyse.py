@@ -81,7 +81,21 @@ def test_cli_json_and_table(recorded):
     assert set(SCALARS) <= set(d["metrics"]) and d["scenario"] == "fault54" and d["controllers"] == ["LYPF1"] * 16
     r = subprocess.run([PY, "-m", "lyapgrid", "analyse", str(recorded), "--no-plots"], cwd=REPO,
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "control effort CE" in r.stdout and "W_tk" in r.stdout
+    assert r.returncode == 0 and "control effort CE (pu^2)" in r.stdout and "W_tk (pu^2" in r.stdout
+    assert "state deviation SD (rad^2 + pu^2, COI)" in r.stdout
+    # the span launch reports (250 steps of 10 ms = 2.50 s), not the time of the last recorded state
+    assert "250 of 250 steps (2.50 s simulated)" in r.stdout
+    assert d["simulated_s"] == pytest.approx(2.5) and d["states_recorded_s"][1] == pytest.approx(2.49)
+    assert d["metric_units"]["CE"] == "pu^2" and d["fallbacks"] == [] and d["switches"] == []
+
+
+def test_analyse_takes_a_file_inside_the_bag(recorded):
+    """bags/run1/bag/bag.db3 (what tab completion gives) is read like its folder."""
+    db = next((recorded / "bag").glob("*.db3"))
+    r = subprocess.run([PY, "-m", "lyapgrid", "analyse", str(db), "--json", "--no-plots"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["steps"] == 250
 
 
 def _cut(recorded, tmp_path, keep_steps):

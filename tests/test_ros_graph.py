@@ -325,6 +325,14 @@ def test_controller_swap_by_parameter(live_run):
     # the switch changed the applied commands: G7 is no longer on its analog PSS after k
     ap = b.applied()
     assert np.all(ap["pss_on"][ap["step"] < k][:, 6] == 1) and np.all(ap["pss_on"][ap["step"] > k][:, 6] == 0)
+    # lyapgrid analyse names the swap, its time and the refused request; the plot titles show it
+    from lyapgrid.bag_analysis import analyse, format_table
+    res = analyse(summary["run_dir"], plots=False)
+    assert res["switches"] == [{"gen": 7, "controller": "LYPF1", "previous": "PSS", "effective_step": k,
+                                "t_s": pytest.approx(0.01 * k)}]
+    assert [(s["gen"], s["controller"], s["accepted"]) for s in res["rejected_switches"]] == [(7, "NOSUCHLAW", False)]
+    text = format_table(res)
+    assert f"PSS -> LYPF1 at t = {0.01 * k:.2f} s (step {k})" in text and "rejected swap G07" in text
 
 
 def test_malformed_messages_rejected_and_counted(live_run):
@@ -373,6 +381,14 @@ def test_killed_controller_falls_back_to_avr(tmp_path):
     ex = [e for e in b.events_of("child_exited") if e["process"] == "ctrl7"]
     assert ex and ex[0]["returncode"] == -signal.SIGKILL
     assert b.finished
+    # lyapgrid analyse says which generator fell back, from when, and why
+    from lyapgrid.bag_analysis import analyse, format_table
+    res = analyse(out["run_dir"], plots=False)
+    fbs = [f for f in res["fallbacks"] if f["kind"] == "simulator"]
+    assert len(fbs) == 1 and fbs[0]["gen"] == 7 and fbs[0]["to_s"] is None
+    assert fbs[0]["from_s"] == pytest.approx(0.01 * k_fb) and "timeout" in fbs[0]["reason"]
+    text = format_table(res)
+    assert "G07 on its AVR" in text and f"from {0.01 * k_fb:.2f} s to the end" in text
 
 
 # ---------------------------------------------------------------------------- Ctrl-C and a crashed child

@@ -117,12 +117,21 @@ def test_unknown_study_is_a_one_line_error():
 
 
 def test_report_writes_tables_beside_the_paper_and_figures(tmp_path):
+    from tests.test_report import tables
     out = tmp_path / "rep"
-    p = lyapgrid("report", "--out", str(out), "--studies", "dse", "--json")
+    p = lyapgrid("report", "--out", str(out), "--studies", "compat", "dse", "--json")
     d = json.loads(p.stdout)
     text = (out / "README.md").read_text()
     assert "Table VII" in text and "paper 1%" in text and "Modelling choices" in text
-    assert (out / "dse_speed_G13.png").stat().st_size > 1000
-    assert "dse" in d["timing_s"]
+    assert (out / "dse_speed_G13.png").stat().st_size > 1000 and (out / "compat_frequency.png").stat().st_size > 1000
+    assert set(d["timing_s"]) == {"compat", "dse"}
     saved = json.loads((out / "report.json").read_text())
-    assert saved["results"]["dse"]
+    assert saved["results"]["dse"] and saved["figures"]["compat"] == ["compat_frequency.png"]
+    # every table the report writes parses with one cell count per row; compat and its conclusion agree
+    ts = tables(text)
+    compat = next(rows for _, rows in ts if rows[0][0] == "law" and rows[0][1] == "final COI f (Hz)")
+    by = {r[0]: r for r in compat[2:]}
+    assert by["LYP1"][-1] == "yes" and by["LYPF1"][-1] == "no" and by["LYP1"][1].startswith("60.0000")
+    concl = next(rows for _, rows in ts if rows[0][0] == "conclusion")
+    assert len(concl) == 3 and concl[2][1] == "yes" and "LYP1 moved" in concl[2][2]
+    assert "docs/reconstruction_notes.md" in text and "../shared" not in text

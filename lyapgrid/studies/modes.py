@@ -136,14 +136,15 @@ def render(res) -> str:
         rows = []
         e = res["tm_constant"].get("AVR", {})
         if "table" in e:
-            rows.append(["Open loop (AVR) ours"] + [f"{r['damping_pct']:.2f} / {r['freq_hz']:.3f}" for r in e["table"]][:4])
+            cells = [f"{r['damping_pct']:.2f} / {r['freq_hz']:.3f}" for r in e["table"]][:4]
+            rows.append(["Open loop (AVR) ours"] + cells + [""] * (4 - len(cells)))
             rows.append(["Open loop (AVR) paper"] + [f"{z:.2f} / {f:.2f}" for z, f in PAPER_TABLE_I["AVR"]])
         for c in res["configs"]:
             if c not in tr:
                 continue
             t = tr[c]
             cells = (["error: " + t["error"]] + [""] * 3) if "error" in t else \
-                [f"{m['damping_pct']:.2f} / {m['freq_hz']:.3f}" for m in t["final"]]
+                [f"{m['damping_pct']:.2f} / {m['freq_hz']:.3f}" for m in t["final"]][:4]
             rows.append([LABEL.get(c, c) + " ours (tracked)"] + cells + [""] * (4 - len(cells)))
             pap = PAPER_TABLE_I.get(c, [])
             rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)))
@@ -154,15 +155,16 @@ def render(res) -> str:
     for key, title in (("tm_constant", "Tm constant (no governor dynamics; comparable with the paper's eigen-analysis)"),
                        ("with_governors", "with TGOV1 governors (the model of the time simulations)")):
         rows = []
+        n = max([4] + [len(_cells(res[key][c])) for c in res["configs"]])    # a law may show more than 4
         for c in res["configs"]:
             e = res[key][c]
             cells = _cells(e)
-            rows.append([LABEL.get(c, c) + " ours"] + cells + [""] * (4 - len(cells)) +
+            rows.append([LABEL.get(c, c) + " ours"] + cells + [""] * (n - len(cells)) +
                         [e.get("unstable", {}).get("unstable_eigenvalues", "")])
             pap = PAPER_TABLE_I.get(c, [])
-            rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (4 - len(pap)) + [""])
+            rows.append([LABEL.get(c, c) + " paper"] + [f"{z:.2f} / {f:.2f}" for z, f in pap] + ["-"] * (n - len(pap)) + [""])
         out += [f"Table I, inter-area modes, damping % / frequency Hz, {title}", "",
-                md_table(["controller", "mode 1", "mode 2", "mode 3", "mode 4", "unstable eigenvalues"], rows), ""]
+                md_table(["controller"] + [f"mode {j}" for j in range(1, n + 1)] + ["unstable eigenvalues"], rows), ""]
     rows = []
     for c in res["configs"]:
         e = res["tm_constant"][c]
