@@ -197,10 +197,50 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -
         results[name] = res
         progress(f"   {name} done in {timing[name]:.1f} s")
     version = code_version()
-    (out / "README.md").write_text(render_report(results, figs, timing, version))
+    when = time.strftime("%Y-%m-%d %H:%M:%S")
+    (out / "README.md").write_text(render_report(results, figs, timing, version, generated=when))
     v = verdicts(results)
     summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
                "timing_s": timing, "code_version": version, "figures": figs,
+               "generated": when,
                "results": {k: strip_arrays(r) for k, r in results.items()}}
     (out / "report.json").write_text(json.dumps(summary, indent=1, default=json_default))
     return summary
+
+
+def rerender_report(out) -> dict:
+    """Write ``out``/README.md again from ``out``/report.json, without running any study (after a change
+    to how the tables are written).  The numbers are those of the saved runs; the header names both the
+    code version that computed them and the one that wrote the tables.  Updates the verdicts in
+    report.json.  Figures: as listed in report.json, else the images the old README.md showed per section."""
+    import re
+    from lyapgrid.errors import UserError
+    out = Path(out)
+    try:
+        saved = json.loads((out / "report.json").read_text())
+        results, timing, computed_by = saved["results"], saved["timing_s"], saved.get("code_version", "unknown")
+    except (OSError, ValueError, KeyError) as e:
+        raise UserError(f"{out}/report.json: not a saved report ({type(e).__name__}: {e})") from None
+    old = (out / "README.md").read_text() if (out / "README.md").exists() else ""
+    when = saved.get("generated") or next(iter(re.findall(r"; generated ([^;]+);", old)), "unknown")
+    figs = saved.get("figures")
+    if figs is None:
+        figs, cur = {}, None
+        titles = {study(n).TITLE: n for n in results}
+        for line in old.splitlines():
+            if line.startswith("## "):
+                cur = titles.get(line[3:])
+            m = re.match(r"!\[(.*?)\]", line)
+            if m and cur:
+                figs.setdefault(cur, []).append(m.group(1))
+    version = code_version()
+    generated = time.strftime("%Y-%m-%d %H:%M:%S")
+    note = (f"Tables re-rendered from the saved results (report.json) by `{version}` on {generated} "
+            f"(lyapgrid report --rerender); the numbers are those of `{computed_by}`.") if computed_by != version else ""
+    (out / "README.md").write_text(render_report(results, figs, timing, computed_by, note=note,
+                                                 generated=when))
+    v = verdicts(results)
+    saved.update(verdicts=[{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v], figures=figs,
+                 generated=when, rendered_by=version)
+    (out / "report.json").write_text(json.dumps(saved, indent=1))
+    return saved

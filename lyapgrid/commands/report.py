@@ -12,10 +12,19 @@ def add_arguments(p):
     p.add_argument("--out", default="report", help="output folder (default report/)")
     p.add_argument("--studies", nargs="+", default=None, choices=ORDER, metavar="STUDY",
                    help=f"subset of studies (default all: {' '.join(ORDER)})")
+    p.add_argument("--rerender", action="store_true",
+                   help="run nothing: write OUT/README.md again from OUT/report.json (same numbers, current table format)")
 
 
 def run(args):
-    from lyapgrid.report import ORDER, write_report
+    from lyapgrid.report import ORDER, rerender_report, write_report
+    if args.rerender:
+        saved = rerender_report(args.out)
+        if not args.json:
+            print(f"wrote {args.out}/README.md from {args.out}/report.json (results of {saved['code_version']})")
+            for v in saved["verdicts"]:
+                print(f"  [{'yes' if v['reproduced'] else ('no' if v['reproduced'] is False else 'n/a'):>3s}] {v['claim']}")
+        return {"out": args.out, "verdicts": saved["verdicts"], "timing_s": saved["timing_s"]}
     from lyapgrid.studies import STUDY_MODULES
     studies = [s for s in (args.studies or ORDER) if s in STUDY_MODULES]
     log = (lambda m: print(m, file=sys.stderr, flush=True))
