@@ -233,6 +233,9 @@ def rerender_report(out) -> dict:
             m = re.match(r"!\[(.*?)\]", line)
             if m and cur:
                 figs.setdefault(cur, []).append(m.group(1))
+    if "compat" in results:              # a derived key whose criterion changed since (studies.compat.moved)
+        from lyapgrid.studies.compat import moved
+        results["compat"]["moved"] = {c: moved(v) for c, v in results["compat"]["laws"].items()}
     version = code_version()
     generated = time.strftime("%Y-%m-%d %H:%M:%S")
     note = (f"Tables re-rendered from the saved results (report.json) by `{version}` on {generated} "
