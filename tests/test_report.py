@@ -222,3 +222,21 @@ def test_every_study_table_stays_well_formed_with_errors_and_extra_modes(saved):
     assert "singular \\| matrix" in text
     for name, res in saved["results"].items():                      # and every saved study on its own
         tables("\n" + study(name).render(res))
+
+
+def test_rerender_writes_the_tables_again_without_running(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    for f in ("README.md", "report.json"):
+        shutil.copy(SNAPSHOT / f, tmp_path / f)
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "report", "--rerender", "--out", str(tmp_path), "--json"],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert len(d["verdicts"]) == 8
+    text = (tmp_path / "README.md").read_text()
+    assert len(tables(text)) >= 15 and "![compat_frequency.png](compat_frequency.png)" in text
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "report", "--rerender", "--out", str(tmp_path / "none")],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "report.json" in r.stderr
