@@ -232,10 +232,11 @@ def test_set_controller_failure_is_printed_once(tmp_path):
 
 
 # ---------------------------------------------------------------------------- structure
-LOWER = ("lyapgrid/studies", "lyapgrid/report.py", "lyapgrid/metrics.py", "lyapgrid/bag_analysis.py",
-         "lyapgrid/bag_reader.py", "lyapgrid/closed_loop.py", "lyapgrid/linearize.py", "lyapgrid/dse_study.py",
-         "lyapgrid/plots.py", "lyapgrid/progress.py", "lyapgrid/graph_client.py", "lyapgrid/errors.py",
-         "lyapgrid/__init__.py")
+# every module of lyapgrid below the command line; the launcher still takes its option parser from
+# commands/_common.py and is being split by the ROS runtime work, so it is not held to this yet
+UPPER = ("lyapgrid/cli.py", "lyapgrid/__main__.py", "lyapgrid/launcher.py")
+LOWER = [str(f.relative_to(REPO)) for f in sorted((REPO / "lyapgrid").rglob("*.py"))
+         if "commands" not in f.parts and str(f.relative_to(REPO)) not in UPPER]
 
 
 def _imports(path: Path, package: str):
