@@ -51,9 +51,13 @@ def operating_point(grid: GridData, scenario: Scenario):
 
 def steps_for(duration: float, T: float) -> int:
     """Exchange steps of a run of ``duration`` s; ScenarioError unless duration is finite and > 0."""
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+    try:
+        d = float(duration)
+    except (TypeError, ValueError):
+        d = math.nan
+    if not (math.isfinite(d) and d > 0):
         raise ScenarioError(f"run duration must be a finite number of seconds > 0, got {duration!r}")
-    return int(round(duration / T))
+    return int(round(d / T))
 
 
 @dataclass

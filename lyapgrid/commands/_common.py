@@ -56,6 +56,16 @@ def check_positive(value, option: str) -> float:
     return v
 
 
+def _check_laws(controller):
+    """Unknown law names are an error before anything runs (and before any warning is printed)."""
+    from lyap_controller_node.registry import UnknownControllerError, controller_names
+    from lyapgrid.closed_loop import controller_assignment
+    known = controller_names()
+    for name in controller_assignment(controller):
+        if name not in known:
+            raise UnknownControllerError(f"unknown controller {name!r}; known controllers: {', '.join(known)}")
+
+
 def plant_config(args):
     from grid_sim_node.plant import PlantConfig, exciter_params
     check_positive(args.dt, "--dt")
@@ -63,8 +73,9 @@ def plant_config(args):
 
 
 def resolve_run(args):
-    """Scenario and run settings: command line over scenario file over defaults.  Prints a warning on
-    stderr for each scenario event the run ends before (and returns them under ``warnings``)."""
+    """Scenario and run settings: command line over scenario file over defaults, every value checked.
+    Then (nothing left to refuse) prints a warning on stderr for each scenario event the run ends
+    before, and returns them under ``warnings``."""
     from grid_sim_node.data import load_grid
     from grid_sim_node.scenario import load_scenario
     grid = load_grid()
@@ -76,6 +87,7 @@ def resolve_run(args):
     controller = args.controller or run.get("controller") or (sc.controller if sc.controller else None) or "PSS"
     if isinstance(controller, str) and "," in controller:
         controller = [c.strip() for c in controller.split(",")]
+    _check_laws(controller)
     duration = check_positive(args.duration if args.duration is not None else run.get("duration", 20.0), "--duration")
     tve = args.tve if args.tve is not None else run.get("tve_pct", 0.1)
     if not (math.isfinite(tve) and tve >= 0):
@@ -87,8 +99,9 @@ def resolve_run(args):
         late = late[:1] + late[2:]               # a fault that never starts is never cleared either: one line
     warnings = [f"the {what} at t = {t:g} s is after the end of the run ({duration:g} s): it will not happen"
                 for what, t in late]
+    prog = " ".join(["lyapgrid"] + ([args.command] if getattr(args, "command", None) else []))
     for w in warnings:
-        print(f"lyapgrid {getattr(args, 'command', '')}: warning: {w}".replace("  ", " "), file=sys.stderr)
+        print(f"{prog}: warning: {w}", file=sys.stderr)
     return dict(scenario=sc, controller=controller, duration=duration,
                 states=args.states or run.get("states", "true"), tve_pct=float(tve),
                 seed=args.seed if args.seed is not None else run.get("seed", 0),
