@@ -1,4 +1,13 @@
-"""lyapgrid: the command line, the in-process closed loop, studies, metrics, bag analysis and launcher."""
+"""lyapgrid: everything above the model, estimator, controller and message packages.
+
+Layers, top down (nothing imports a layer above it; tests/test_cli.py::test_import_directions):
+
+* command line: ``cli.py`` and ``commands/`` (parse options, call the layers below, print);
+* studies and report: ``studies/``, ``report.py``;
+* analyses: ``metrics.py``, ``linearize.py``, ``dse_study.py``, ``bag_reader.py``, ``bag_analysis.py``, ``plots.py``;
+* running things: ``closed_loop.py`` (in-process loop), ``launcher.py`` (ROS 2 graph), ``graph_client.py``,
+  ``progress.py``, ``errors.py``.
+"""
 __version__ = "0.1.0"
 
 
