@@ -22,7 +22,9 @@ CHOICES = """\
 * Network: the S2 network and published power flow (reproduced to 7.6e-6 pu / 0.001 deg), constant-impedance
   loads, generator Norton admittances, sparse LU per topology; bus faults as 1e6 pu shunts at t = 1 s,
   cleared by opening the named circuit (one circuit of the double line 47-48).
-* Exciters: ST1A (KA = 200, Tr = 0.01 s) on all 16 machines, no Efd limits unless stated ("+/-5 pu" variant).
+* Exciters: ST1A (KA = 200, Tr = 0.01 s) on all 16 machines with the IEEE 421.5 ceilings
+  Vt*VRMIN <= Efd <= Vt*VRMAX - KC*Ifd on every path (`--exciter st1a`, the default); the paper's
+  unlimited exciter is `--exciter ideal` (the CCT variant table, the ceilings study).
 * Governors: TGOV1 with typical data (T_SV 0.2 s, T_CH 0.3 s, 5 % droop on rating) - no benchmark data exist.
 * PSS baseline: analog (continuous) speed-input PSS, TF data, G1-G12 only, two lead-lags.
 * PMUs: 100 frames/s at every generator terminal, complex TVE noise (sigma = TVE/3 per component), seeded.

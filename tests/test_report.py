@@ -67,9 +67,9 @@ def test_report_rendered_from_saved_results(saved):
     """Every study's tables, rendered again from the snapshot's saved results, are well formed; the
     compat table and the conclusion row say the same; the evidence is written out, not a list repr."""
     from lyapgrid.report import render_report, verdicts
-    from lyapgrid.studies import STUDY_MODULES
+    from lyapgrid.report import ORDER
     res = saved["results"]
-    assert set(res) == set(STUDY_MODULES)
+    assert set(res) == set(ORDER)
     md = render_report(res, {}, saved["timing_s"], saved["code_version"])
     ts = tables(md)
     concl = next(rows for _, rows in ts if rows[0] == ["conclusion", "reproduced", "our evidence"])

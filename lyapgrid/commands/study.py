@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 NAME = "study"
-HELP = ("run one of the paper's studies (modes, compat, cost, cct, vr, noise, oppoints, dse, computation) "
-        "with its table beside the paper's; NAME --help for its options")
+from lyapgrid.studies import STUDY_MODULES
+
+HELP = (f"run one of the paper's studies ({', '.join(STUDY_MODULES)}) with its table beside the paper's; "
+        "NAME --help for its options")
 
 
 def add_arguments(p):

@@ -152,6 +152,24 @@ _EXC_TITLE = {"st1a": "ST1A 421.5 (ceilings Vt*VRMIN..Vt*VRMAX on every path)",
               "st1a-path": "ST1A 421.5 ceilings on the regulator path only", "ideal": "ideal (no limits)"}
 
 
+def _exciter_of(res) -> str:
+    """The exciter a result was computed with; results saved before the 421.5 model (no "exciter" key)
+    had either no limits (the paper's ideal exciter) or fixed +/-5 pu limits."""
+    return res.get("exciter") or ("pm5" if res.get("efd_limits") else "ideal")
+
+
+def _variant_of(res) -> tuple:
+    """(caption, case label, note label) of the bus-54 variant table: the ideal exciter, or for results
+    saved before the 421.5 model, fixed +/-5 pu limits."""
+    if "exciter" in res:
+        return ("the paper's ideal exciter (no ceiling on any path)", "ideal exciter", "with the ideal exciter")
+    return ("Efd limited to +/-5 pu on every machine (the G9 ST1A ceiling, applied to direct Efd commands too)",
+            "Efd +/-5 pu", "with +/-5 pu limits")
+
+
+_EXC_TITLE_OLD = {"pm5": "Efd limits +/-5 pu"}
+
+
 def render(res) -> str:
     laws = res["laws"]
     rows = []
@@ -159,16 +177,17 @@ def render(res) -> str:
         line = FAULTS[int(fb)][1]
         rows.append([f"bus {fb}, line {line} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws])
         rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
-    txt = ["CCT (ms), exciter " + _EXC_TITLE.get(res.get("exciter", "st1a" if res["efd_limits"] else "ideal"), "?")
+    txt = ["CCT (ms), exciter " + {**_EXC_TITLE, **_EXC_TITLE_OLD}.get(_exciter_of(res), "?")
            + (", TGOV1" if res.get("governors", True) else ", Tm constant") + f", states {res['states']}"
            + "; '-' = no bracket (see notes below)", "", md_table(["case"] + laws, rows)]
     notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
     if "cct_limits_variant" in res:
         per = res["cct_limits_variant"]["54"]
-        txt += ["", "Variant: the paper's ideal exciter (no ceiling on any path)",
-                "", md_table(["case"] + laws, [["bus 54, line 53-54, ideal exciter (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
+        caption, case, note = _variant_of(res)
+        txt += ["", f"Variant: {caption}",
+                "", md_table(["case"] + laws, [[f"bus 54, line 53-54, {case} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
                                            ["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws]])]
-        notes += [f"{c} bus 54 with the ideal exciter: {v['note']}" for c, v in per.items() if v.get("note")]
+        notes += [f"{c} bus 54 {note}: {v['note']}" for c, v in per.items() if v.get("note")]
     if notes:
         txt += ["", "Notes: " + "; ".join(notes) + "."]
     if res["wtk"]:
@@ -196,7 +215,7 @@ def COMMENT(res) -> str:
         if lyap:
             out.append("Lyapunov laws vs paper: " + ", ".join(
                 f"{c} {fin[c]:.0f} ms ({100 * (fin[c] / PAPER_CCT[54][c] - 1):+.0f} %)" for c in lyap) + ".")
-    if "PSS" in fin and res.get("exciter") == "ideal":
+    if "PSS" in fin and _exciter_of(res) == "ideal":
         out.append(f"Without Efd limits the PSS+AVR (KA = 200) CCT is {fin['PSS']:.0f} ms against the paper's 190 ms: "
                    "unbounded field forcing of all 16 ST1A exciters holds the machines together; the paper's PSS "
                    "figure is only approached with an exciter ceiling (variant table).")
@@ -209,7 +228,7 @@ def COMMENT(res) -> str:
                    "the paper's nearly equal CCTs at the three buses are not reproduced.")
     if lv:
         fl = {c: v.get("cct_ms") for c, v in lv.items()}
-        out.append("With the paper's ideal exciter instead: " + ", ".join(
+        out.append(f"{_variant_of(res)[2].capitalize()} instead: " + ", ".join(
             f"{c} {'-' if v is None else f'{v:.0f} ms'}" for c, v in fl.items()) + ".")
     if res["wtk"]:
         r = {c: v.get("ratio_to_pss") for c, v in res["wtk"].items()}

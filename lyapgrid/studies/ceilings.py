@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import numpy as np
 
 from .cct import PAPER_CCT, bisect_cct
-from .common import LAWS_PAPER, available_laws, md_table, workers
+from .common import LAWS_PAPER, add_law_arguments, available_laws, md_table, workers
 
 NAME = "ceilings"
 TITLE = "Exciter ceilings and governors: which assumption reproduces the paper's CCT ordering (Table IV)"
@@ -29,11 +29,10 @@ PAPER_ORDER = ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2")
 
 
 def add_arguments(p):
-    p.add_argument("--controller", action="append", help="law(s); default the paper's five")
+    add_law_arguments(p, LAWS_PAPER, states="true", seed=False)
     p.add_argument("--exciters", default=",".join(EXCITERS), help=f"comma-separated subset of {', '.join(EXCITERS)}")
     p.add_argument("--governors", default="on,off", help="'on' (TGOV1), 'off' (Tm constant) or both")
     p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")
-    p.add_argument("--states", choices=["true", "estimated"], default="true")
 
 
 def _job(args):
@@ -129,7 +128,7 @@ def render(res) -> str:
     rows.append(["paper"] + [res["paper"].get(x) for x in laws] + [" > ".join(res["paper_order"]), 1.0])
     notes = [f"{c['exciter']}/{'TGOV1' if c['governors'] else 'Tm'} {x}: {v['note']}"
              for c in res["combos"] for x, v in c["cct"].items() if v.get("note")]
-    txt = [f"Bus-54 CCT (ms), states {res['states']}; tau = Kendall rank correlation with the paper's ordering",
+    txt = [f"Bus-54 CCT (ms), states {res['states']}; tau = Kendall rank correlation with the paper's ordering", "",
            md_table(["exciter, governors"] + laws + ["ordering", "tau"], rows)]
     if notes:
         txt += ["", "Unbracketed: " + "; ".join(notes) + " (ranked at their bound)."]
