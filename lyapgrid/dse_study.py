@@ -109,13 +109,14 @@ def rmse(res, model, t_min=None, t_max=None) -> dict:
     return out
 
 
-def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=None, tuning=None):
+def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=None, tuning=None,
+              config=None):
     """RMSE per state for generator ``gen`` at each TVE, both models.  {tve: {model: {state: rmse}}}."""
     out = {}
     runs = {}
     for tve in tves:
         r = run_tracking(scenario, tve_pct=tve, seed=seed, duration=duration, gens=[gen], progress=progress,
-                         tuning=tuning)
+                         tuning=tuning, config=config)
         out[tve] = {m: rmse(r, m)[gen] for m in r["est"]}
         runs[tve] = r
     return out, runs

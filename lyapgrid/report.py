@@ -13,8 +13,15 @@ from pathlib import Path
 from lyapgrid import code_version
 from lyapgrid.studies import study
 
-ORDER = ("modes", "compat", "cost", "cct", "vr", "noise", "oppoints", "dse", "computation")
-DEFAULT_OPTS = {"cct": {"limits_variant": True}}   # the report also shows the bus-54 CCT with Efd ceilings
+ORDER = ("modes", "compat", "cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "computation")
+DEFAULT_OPTS = {}
+# Every table is computed twice: with the default IEEE 421.5 ceilings and with the paper's ideal exciter.
+# Not repeated: modes and computation do not depend on the exciter (the linearization is taken at the
+# equilibrium, inside the limits; the per-step cost of a law is the same), and the ceilings study is
+# itself the comparison of exciter models.
+EXCITER_PASSES = ("st1a", "ideal")
+ONE_PASS = ("modes", "computation", "ceilings")
+PASS_TITLE = {"st1a": "with the IEEE 421.5 ceilings (default)", "ideal": "with the paper's ideal exciter"}
 
 CHOICES = """\
 * Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA
@@ -154,13 +161,31 @@ def study_text(mod, res) -> str:
     return text + ("\n\n" + note(res) if callable(note) else "")
 
 
+def _verdict_rows(results: dict, ideal: dict | None):
+    """Conclusions table rows: claim, holds with real ceilings, reproduced with the ideal exciter, evidence."""
+    def word(ok):
+        return "yes" if ok else ("no" if ok is False else "n/a")
+    v = verdicts(results)
+    if not ideal:
+        return ["conclusion", "reproduced", "our evidence"], [[c, word(ok), ev] for c, ok, ev in v]
+    vi = {c: (ok, ev) for c, ok, ev in verdicts({**results, **ideal})}
+    rows = []
+    for c, ok, ev in v:
+        oki, evi = vi.get(c, (None, "n/a"))
+        rows.append([c, word(ok), word(oki), f"ceilings: {ev}; ideal exciter: {evi}" if evi != ev else ev])
+    return ["conclusion", "holds with real ceilings", "reproduced with the ideal exciter", "our evidence"], rows
+
+
 def render_report(results: dict, figures: dict, timing: dict, version: str, generated: str | None = None,
-                  note: str = "") -> str:
+                  note: str = "", ideal: dict | None = None, figures_ideal: dict | None = None) -> str:
     """The report's Markdown from the studies' results (``results[name]`` as ``run`` returns it, or as
-    report.json stores it: tables re-rendered from saved results are the same)."""
+    report.json stores it: tables re-rendered from saved results are the same).  ``ideal``: the same
+    studies run with the paper's ideal exciter (each table is then shown both ways)."""
     from lyapgrid.studies.common import md_table
     names = [n for n in ORDER if n in results] + [n for n in results if n not in ORDER]
-    v = verdicts(results)
+    ideal = ideal or {}
+    figures_ideal = figures_ideal or {}
+    header, vrows = _verdict_rows(results, ideal)
     lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
              "", f"Code version `{version}`; generated {generated or time.strftime('%Y-%m-%d %H:%M:%S')}; "
              f"total {sum(timing.values()):.0f} s." + (f" {note}" if note else ""), "",
@@ -169,43 +194,66 @@ def render_report(results: dict, figures: dict, timing: dict, version: str, gene
              "limits, SD frame); orderings and ratios are the comparable part.", "",
              "## Modelling choices", "", CHOICES, "",
              "## The paper's conclusions: reproduced?", "",
-             md_table(["conclusion", "reproduced", "our evidence"],
-                      [[claim, "yes" if ok else ("no" if ok is False else "n/a"), ev] for claim, ok, ev in v])]
+             md_table(header, vrows)]
     for name in names:
         mod = study(name)
-        lines += ["", f"## {mod.TITLE}", "", study_text(mod, results[name]), ""]
+        lines += ["", f"## {mod.TITLE}", ""]
+        if name in ideal:
+            lines += [f"### {PASS_TITLE['st1a']}", ""]
+        lines += [study_text(mod, results[name]), ""]
         for f in figures.get(name, []):
             lines.append(f"![{f}]({f})")
+        if name in ideal:
+            lines += ["", f"### {PASS_TITLE['ideal']}", "", study_text(mod, ideal[name]), ""]
+            for f in figures_ideal.get(name, []):
+                lines.append(f"![{f}]({f})")
     lines += ["", "## Time per study (s)", "",
               md_table(["study", "wall s"], [[k, f"{t:.1f}"] for k, t in timing.items()]
                        + [["total", f"{sum(timing.values()):.1f}"]])]
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None) -> dict:
+def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None, exciters=EXCITER_PASSES) -> dict:
+    """Run ``studies`` once per exciter in ``exciters`` (the first is the main one; studies in ONE_PASS run
+    once) and write README.md, report.json and the figures (figures of the second pass get a suffix)."""
     from lyapgrid.studies.common import json_default, strip_arrays
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     opts_by_study = opts_by_study or {}
-    results, timing, figs = {}, {}, {}
+    passes = {e: ({}, {}) for e in exciters}         # exciter -> (results, figures)
+    timing = {}
     for name in studies:
         mod = study(name)
-        t0 = time.perf_counter()
-        progress(f"== {name}: {mod.TITLE}")
-        opts = {**DEFAULT_OPTS.get(name, {}), **opts_by_study.get(name, {})}
-        res = mod.run(opts, lambda m, n=name: progress(f"   {n}: {m}"))
-        figs[name] = [Path(f).name for f in mod.figures(res, out)]
-        timing[name] = time.perf_counter() - t0
-        results[name] = res
-        progress(f"   {name} done in {timing[name]:.1f} s")
+        for k, exc in enumerate(exciters):
+            if k > 0 and name in ONE_PASS:
+                continue
+            t0 = time.perf_counter()
+            tag = name if k == 0 else f"{name} ({exc})"
+            progress(f"== {tag}: {mod.TITLE}")
+            opts = {**DEFAULT_OPTS.get(name, {}), **opts_by_study.get(name, {}), "exciter": exc}
+            res = mod.run(opts, lambda m, n=tag: progress(f"   {n}: {m}"))
+            sub = out if k == 0 else out / exc
+            sub.mkdir(parents=True, exist_ok=True)
+            files = [Path(f).relative_to(out).as_posix() for f in mod.figures(res, sub)]
+            passes[exc][0][name], passes[exc][1][name] = res, files
+            timing[tag] = time.perf_counter() - t0
+            progress(f"   {tag} done in {timing[tag]:.1f} s")
+    main = exciters[0]
+    results, figs = passes[main]
+    ideal, figs_ideal = passes.get("ideal", ({}, {})) if main != "ideal" else ({}, {})
     version = code_version()
     when = time.strftime("%Y-%m-%d %H:%M:%S")
-    (out / "README.md").write_text(render_report(results, figs, timing, version, generated=when))
+    (out / "README.md").write_text(render_report(results, figs, timing, version, generated=when, ideal=ideal,
+                                                 figures_ideal=figs_ideal))
     v = verdicts(results)
     summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
-               "timing_s": timing, "code_version": version, "figures": figs,
+               "timing_s": timing, "code_version": version, "figures": figs, "exciter": main,
                "generated": when,
                "results": {k: strip_arrays(r) for k, r in results.items()}}
+    if ideal:
+        vi = verdicts({**results, **ideal})
+        summary.update(verdicts_ideal=[{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in vi],
+                       results_ideal={k: strip_arrays(r) for k, r in ideal.items()}, figures_ideal=figs_ideal)
     (out / "report.json").write_text(json.dumps(summary, indent=1, default=json_default))
     return summary
 
@@ -243,7 +291,8 @@ def rerender_report(out) -> dict:
     note = (f"Tables re-rendered from the saved results (report.json) by `{version}` on {generated} "
             f"(lyapgrid report --rerender); the numbers are those of `{computed_by}`.") if computed_by != version else ""
     (out / "README.md").write_text(render_report(results, figs, timing, computed_by, note=note,
-                                                 generated=when))
+                                                 generated=when, ideal=saved.get("results_ideal"),
+                                                 figures_ideal=saved.get("figures_ideal")))
     v = verdicts(results)
     saved.update(verdicts=[{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v], figures=figs,
                  generated=when, rendered_by=version)

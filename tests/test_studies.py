@@ -124,14 +124,19 @@ def test_report_writes_tables_beside_the_paper_and_figures(tmp_path):
     text = (out / "README.md").read_text()
     assert "Table VII" in text and "paper 1%" in text and "Modelling choices" in text
     assert (out / "dse_speed_G13.png").stat().st_size > 1000 and (out / "compat_frequency.png").stat().st_size > 1000
-    assert set(d["timing_s"]) == {"compat", "dse"}
+    # every table both ways: the IEEE 421.5 ceilings (default) and the paper's ideal exciter
+    assert set(d["timing_s"]) == {"compat", "dse", "compat (ideal)", "dse (ideal)"}
     saved = json.loads((out / "report.json").read_text())
     assert saved["results"]["dse"] and saved["figures"]["compat"] == ["compat_frequency.png"]
+    assert saved["results_ideal"]["dse"] and saved["figures_ideal"]["compat"] == ["ideal/compat_frequency.png"]
+    assert (out / "ideal" / "compat_frequency.png").stat().st_size > 1000
+    assert "### with the IEEE 421.5 ceilings (default)" in text and "### with the paper's ideal exciter" in text
     # every table the report writes parses with one cell count per row; compat and its conclusion agree
     ts = tables(text)
     compat = next(rows for _, rows in ts if rows[0][0] == "law" and rows[0][1] == "final COI f (Hz)")
     by = {r[0]: r for r in compat[2:]}
     assert by["LYP1"][-1] == "yes" and by["LYPF1"][-1] == "no" and by["LYP1"][1].startswith("60.0000")
     concl = next(rows for _, rows in ts if rows[0][0] == "conclusion")
-    assert len(concl) == 3 and concl[2][1] == "yes" and "LYP1 moved" in concl[2][2]
+    assert concl[0] == ["conclusion", "holds with real ceilings", "reproduced with the ideal exciter", "our evidence"]
+    assert len(concl) == 3 and concl[2][1] == "yes" and concl[2][2] == "yes" and "LYP1 moved" in concl[2][3]
     assert "docs/reconstruction_notes.md" in text and "../shared" not in text

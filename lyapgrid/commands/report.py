@@ -12,6 +12,9 @@ def add_arguments(p):
     p.add_argument("--out", default="report", help="output folder (default report/)")
     p.add_argument("--studies", nargs="+", default=None, choices=ORDER, metavar="STUDY",
                    help=f"subset of studies (default all: {' '.join(ORDER)})")
+    p.add_argument("--exciters", default="st1a,ideal", metavar="LIST",
+                   help="exciter passes, comma-separated, the first is the main one (default st1a,ideal: every "
+                        "table with the IEEE 421.5 ceilings and with the paper's ideal exciter); st1a alone halves the time")
     p.add_argument("--rerender", action="store_true",
                    help="run nothing: write OUT/README.md again from OUT/report.json (same numbers, current table format)")
 
@@ -28,7 +31,13 @@ def run(args):
     from lyapgrid.studies import STUDY_MODULES
     studies = [s for s in (args.studies or ORDER) if s in STUDY_MODULES]
     log = (lambda m: print(m, file=sys.stderr, flush=True))
-    summary = write_report(args.out, studies, progress=log)
+    from grid_sim_node.plant import EXCITERS
+    from lyapgrid.errors import UserError
+    exciters = tuple(e.strip() for e in args.exciters.split(",") if e.strip())
+    bad = [e for e in exciters if e not in EXCITERS]
+    if bad or not exciters:
+        raise UserError(f"--exciters: unknown {', '.join(bad) or '(empty)'}; choose from {', '.join(EXCITERS)}")
+    summary = write_report(args.out, studies, progress=log, exciters=exciters)
     if not args.json:
         print(f"wrote {args.out}/README.md ({len(studies)} studies, {sum(summary['timing_s'].values()):.0f} s)")
         for v in summary["verdicts"]:

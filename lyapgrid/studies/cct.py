@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lyapgrid.options import add_exciter_argument, exciter_choice
+from lyapgrid.options import exciter_choice
 
 from .common import LAWS_PAPER, RunSpec, add_law_arguments, available_laws, execute, md_table, workers
 
@@ -33,7 +33,6 @@ def add_arguments(p):
                    help="fault bus (54, 47, 60); repeatable; default all three")
     add_law_arguments(p, LAWS_PAPER, states="true")
     p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance on the fault duration, ms (default 1)")
-    add_exciter_argument(p)
     p.add_argument("--no-governor", action="store_true", help="hold Tm constant (no TGOV1)")
     p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
     p.add_argument("--limits-variant", action="store_true",
@@ -44,13 +43,17 @@ def _exciter_opt(opts) -> str:
     return exciter_choice(opts)
 
 
-def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True):
+def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True,
+              info=None):
+    """Stable by the CCT criterion; ``info`` (a dict) receives the run's max angle from the COI (deg)."""
     from lyapgrid.metrics import synchronism
     name = FAULTS[fault_bus][0]
     spec = RunSpec(scenario=name, controller=controller, duration=1.0 + duration + post, states=states,
                    fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors, seed=seed,
                    keep=("t", "X", "state_names", "H"))
     r = execute(spec)
+    if info is not None:
+        info["max_angle_from_coi_deg"] = float(r["max_angle_sep_deg"])
     if not r["in_synchronism"]:
         return False
     return synchronism(r)["stable"]
@@ -60,9 +63,10 @@ def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=
                hi_max=1.2, governors=True):
     """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations."""
     n = 0
+    info = {}
 
     def stable(d):
-        return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors)
+        return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors, info=info)
     stable_lo = stable(lo); n += 1
     if not stable_lo:
         return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],
@@ -73,8 +77,10 @@ def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=
             break
         lo, hi = hi, hi * 2
         if hi > hi_max:
-            return {"cct_ms": None, "note": f"stable up to {1000 * lo:.0f} ms", "bracket_ms": [1000 * lo, math.inf],
-                    "simulations": n}
+            ang = info.get("max_angle_from_coi_deg", float("nan"))
+            return {"cct_ms": None, "note": f"stable up to {1000 * lo:.0f} ms (max angle from the COI "
+                                            f"{ang:.0f} deg at {1000 * lo:.0f} ms)",
+                    "bracket_ms": [1000 * lo, math.inf], "simulations": n, "max_angle_from_coi_deg": ang}
     while (hi - lo) * 1000 > tol_ms:
         mid = 0.5 * (lo + hi)
         if stable(mid):
@@ -170,16 +176,27 @@ def _variant_of(res) -> tuple:
 _EXC_TITLE_OLD = {"pm5": "Efd limits +/-5 pu"}
 
 
+def _cell(v: dict):
+    """A CCT table cell: the value, '> T ms' for a fault survived up to the search bound, or None ('-')."""
+    if v.get("cct_ms") is not None:
+        return v["cct_ms"]
+    lo, hi = v.get("bracket_ms", [None, None])
+    if hi is not None and not math.isfinite(hi):
+        return f"> {lo:.0f}"
+    return None
+
+
 def render(res) -> str:
     laws = res["laws"]
     rows = []
     for fb, per in res["cct"].items():
         line = FAULTS[int(fb)][1]
-        rows.append([f"bus {fb}, line {line} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws])
+        rows.append([f"bus {fb}, line {line} (ours)"] + [_cell(per.get(c, {})) for c in laws])
         rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
     txt = ["CCT (ms), exciter " + {**_EXC_TITLE, **_EXC_TITLE_OLD}.get(_exciter_of(res), "?")
            + (", TGOV1" if res.get("governors", True) else ", Tm constant") + f", states {res['states']}"
-           + "; '-' = no bracket (see notes below)", "", md_table(["case"] + laws, rows)]
+           + "; '> T' = stable for every fault up to T ms (angles in the notes), '-' = no bracket", "",
+           md_table(["case"] + laws, rows)]
     notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
     if "cct_limits_variant" in res:
         per = res["cct_limits_variant"]["54"]
@@ -220,12 +237,18 @@ def COMMENT(res) -> str:
                    "unbounded field forcing of all 16 ST1A exciters holds the machines together; the paper's PSS "
                    "figure is only approached with an exciter ceiling (variant table).")
     lv = res.get("cct_limits_variant", {}).get("54", {})
-    never = sorted({c for fb, per in res["cct"].items() for c, v in per.items() if v.get("cct_ms") is None
-                    and "stable up to" in v.get("note", "")})
-    if never:
-        out.append(f"Faults at buses 47 and 60 barely depress the generator terminal voltages in our model (the ST1A "
-                   f"exciters hold them near 1 pu), so {', '.join(never)} survive faults of more than 1.2 s there; "
-                   "the paper's nearly equal CCTs at the three buses are not reproduced.")
+    never = {}
+    for fb, per in res["cct"].items():
+        for c, v in per.items():
+            if v.get("cct_ms") is None and "stable up to" in v.get("note", ""):
+                never.setdefault(fb, []).append((c, v.get("max_angle_from_coi_deg")))
+    for fb, lst in sorted(never.items()):
+        angs = [a for _, a in lst if a is not None and a == a]
+        out.append(f"A fault at bus {fb} (line {FAULTS[int(fb)][1]} opened) is survived by {', '.join(c for c, _ in lst)} "
+                   f"for every duration up to 1.2 s" + (f": even then no machine goes further than "
+                                                        f"{max(angs):.0f} deg from the centre of inertia" if angs else "")
+                   + " (in this data set the fault is electrically far from every machine), so the paper's nearly "
+                   "equal CCTs at the three buses are not reproduced there.")
     if lv:
         fl = {c: v.get("cct_ms") for c, v in lv.items()}
         out.append(f"{_variant_of(res)[2].capitalize()} instead: " + ", ".join(

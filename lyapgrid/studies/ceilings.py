@@ -29,7 +29,7 @@ PAPER_ORDER = ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2")
 
 
 def add_arguments(p):
-    add_law_arguments(p, LAWS_PAPER, states="true", seed=False)
+    add_law_arguments(p, LAWS_PAPER, states="true", seed=False, exciter=False)
     p.add_argument("--exciters", default=",".join(EXCITERS), help=f"comma-separated subset of {', '.join(EXCITERS)}")
     p.add_argument("--governors", default="on,off", help="'on' (TGOV1), 'off' (Tm constant) or both")
     p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")

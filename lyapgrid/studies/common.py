@@ -58,9 +58,12 @@ def workers() -> int:
     return max(1, min(os.cpu_count() or 1, int(os.environ.get("LYAPGRID_WORKERS", os.cpu_count() or 1))))
 
 
-def run_many(specs, progress=None, n_workers=None):
-    """Run specs in parallel (processes), results in the order of ``specs``."""
+def run_many(specs, progress=None, n_workers=None, exciter=None):
+    """Run specs in parallel (processes), results in the order of ``specs``.  ``exciter``: run every spec
+    with this exciter variant (grid_sim_node.plant.EXCITERS) instead of its own."""
     specs = list(specs)
+    if exciter is not None:
+        specs = [replace(s, exciter=exciter) for s in specs]
     n = n_workers or workers()
     if n <= 1 or len(specs) == 1:
         out = []
@@ -94,7 +97,7 @@ def progress_printer(enabled=True, prefix=""):
 
 
 # ---------------------------------------------------------------------------- options and JSON
-def add_law_arguments(p, default_laws, states=None, seed=True, tve=None):
+def add_law_arguments(p, default_laws, states=None, seed=True, tve=None, exciter=True):
     """The options most studies share (one edit here changes every study's).  ``states``/``tve``: their
     default, or None for a study without that option."""
     p.add_argument("--controller", action="append", metavar="LAW",
@@ -106,6 +109,9 @@ def add_law_arguments(p, default_laws, states=None, seed=True, tve=None):
         p.add_argument("--tve", type=float, default=tve, help=f"PMU total vector error, percent (default {tve:g})")
     if seed:
         p.add_argument("--seed", type=int, default=0, help="PMU noise seed (default 0)")
+    if exciter:
+        from lyapgrid.options import add_exciter_argument
+        add_exciter_argument(p)
 
 
 def strip_arrays(d):

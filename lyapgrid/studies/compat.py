@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.options import exciter_choice
+
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "compat"
@@ -74,7 +76,7 @@ def moved(v: dict) -> bool:
 def run(opts, progress):
     laws = opts.get("controller") or available_laws(LAWS)
     duration = float(opts.get("duration", 20.0) or 20.0)
-    runs = run_many([compat_spec(c, duration) for c in laws], progress)
+    runs = run_many([compat_spec(c, duration) for c in laws], progress, exciter=exciter_choice(opts))
     res = {"laws": {}, "order": list(laws), "duration_s": duration, "states": "true", "tve_pct": 0.0,
            "traj": {}}
     for c, r in zip(laws, runs):

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.options import exciter_choice
+
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "cost"
@@ -59,7 +61,7 @@ def run(opts, progress):
     ideal = not opts.get("no_ideal") and not (states == "true" and float(opts.get("tve", 0.1)) == 0.0)
     if ideal:   # the law's own cost, without estimator or PMU noise: separates dynamics from noise amplification
         specs += cost_specs(laws, states="true", tve=0.0)
-    runs = run_many(specs, progress)
+    runs = run_many(specs, progress, exciter=exciter_choice(opts))
     res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {}}
     if ideal:
         res["cost_ideal"] = {c: score(r) for c, r in zip(laws, runs[len(laws):])}

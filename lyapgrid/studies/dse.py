@@ -14,13 +14,18 @@ TITLE = "Decentralized UKF state estimation (Table VII, Fig. 4)"
 def add_arguments(p):
     p.add_argument("--generator", type=int, default=13, help="generator 1..16 whose estimates are scored (default 13)")
     p.add_argument("--seed", type=int, default=0, help="PMU noise seed (default 0)")
+    from lyapgrid.options import add_exciter_argument
+    add_exciter_argument(p)
 
 
 def run(opts, progress):
+    from grid_sim_node.plant import PlantConfig, exciter_params
     from lyapgrid import dse_study
+    from lyapgrid.options import exciter_choice
     gen = int(opts.get("generator", 13))
     progress(f"tracking G{gen} at TVE {dse_study.PAPER_TVE}")
-    tab, runs = dse_study.table_vii(gen=gen, seed=int(opts.get("seed", 0)))
+    tab, runs = dse_study.table_vii(gen=gen, seed=int(opts.get("seed", 0)),
+                                    config=PlantConfig(exciter=exciter_params(exciter_choice(opts))))
     r1 = runs[dse_study.PAPER_TVE[0]]
     ratio = dse_study.rmse(r1, "third")[gen]["omega"] / dse_study.rmse(r1, "sixth")[gen]["omega"]
     return {"generator": gen, "table": {str(k): v for k, v in tab.items()}, "third_over_sixth_omega_1pct": ratio,

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.options import exciter_choice
+
 from .common import add_law_arguments, available_laws, md_table, run_many
 from .cost import UNITS_NOTE, change_pct, cost_specs, score
 
@@ -29,7 +31,7 @@ def run(opts, progress):
     specs = []
     for tve in tves:
         specs += cost_specs(laws, states="estimated", tve=tve, seed=int(opts.get("seed", 0)))
-    runs = run_many(specs, progress)
+    runs = run_many(specs, progress, exciter=exciter_choice(opts))
     res = {"laws": laws, "tves": tves, "cost": {}}
     for s, r in zip(specs, runs):
         res["cost"].setdefault(str(s.tve_pct), {})[s.controller] = score(r)

@@ -4,6 +4,8 @@ Case I base; II +50 MW at bus 61; III +70 MW at bus 47 (power flow re-solved, ev
 re-initialized, design constants kept; NOTES 6.7)."""
 from __future__ import annotations
 
+from lyapgrid.options import exciter_choice
+
 from .common import add_law_arguments, available_laws, md_table, run_many
 from .cost import UNITS_NOTE, change_pct, cost_specs, score
 
@@ -25,7 +27,7 @@ def run(opts, progress):
     specs = []
     for label, sc in CASES:
         specs += cost_specs(laws, scenario=sc, states=opts.get("states", "estimated"), seed=int(opts.get("seed", 0)))
-    runs = run_many(specs, progress)
+    runs = run_many(specs, progress, exciter=exciter_choice(opts))
     res = {"laws": laws, "cases": [c for c, _ in CASES], "cost": {}}
     k = 0
     for label, _ in CASES:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.options import exciter_choice
+
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
 
 NAME = "vr"
@@ -37,7 +39,7 @@ def run(opts, progress):
             specs.append(RunSpec(scenario=sc, controller=c, duration=t_ev + 0.1 + 20.0, states=opts.get("states", "true"),
                                  fault_duration=fd if sc.startswith("fault") else None,
                                  tag=f"{label} {c}", keep=("t", "X", "state_names", "Vt", "H")))
-    runs = run_many(specs, progress)
+    runs = run_many(specs, progress, exciter=exciter_choice(opts))
     res = {"laws": laws, "events": [e[0] for e in EVENTS], "vr": {}, "traj": {}}
     k = 0
     for label, sc, t_ev in EVENTS:
