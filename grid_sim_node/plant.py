@@ -17,6 +17,7 @@ for accuracy (step-halving results in docs/simulator.md and tests/test_simulator
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -74,6 +75,7 @@ def exciter_name(ex: ST1AParams) -> str:
 
 class Plant:
     """Sixteen generators on the 68-bus network; see module docstring."""
+    SECANT_ITERATIONS = 3     # refinements of a limit crossing's instant after the first secant estimate
 
     def __init__(self, grid: GridData, pf: PowerFlowResult, config: PlantConfig = PlantConfig()):
         self.grid = grid
@@ -121,6 +123,13 @@ class Plant:
             ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
         self._has_ra = bool(np.any(self._c["ra"] != 0))
         self._zeros, self._ones = np.zeros(self.n), np.ones(self.n)
+        self._nocmd = np.zeros((3, self.n))
+        # per-machine coefficients of the compiled RHS: Kd1, Kd2, Kq1, Kq2, ra, Re/Im y_gen, and the field
+        # current's xd - x'd, x'd - xl (the ceiling's KC Ifd term), row of E'dc (-1: none)
+        yg = np.asarray(self.y_gen, complex)
+        self._mc = np.ascontiguousarray(np.vstack((
+            self._c["Kd1"], self._c["Kd2"], self._c["Kq1"], self._c["Kq2"], self._c["ra"], yg.real, yg.imag,
+            p.xd - p.xd1, p.xd1 - p.xl, np.full(self.n, float(self.row.get("Edc", -1))))), dtype=float)
         self._natural = np.full(self.n, NATURAL, dtype=np.int64)
         self._mode = self._natural                 # clamp branches frozen during a step (integrate)
         self._kout = np.zeros((3, self.n))         # kernel side outputs: natural branch, VA - upper, VA - lower
@@ -358,18 +367,15 @@ class Plant:
     def rhs(self, X, held=None):
         """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs).
 
-        ``held``: ``_held()`` computed once for the RK4 step (the inputs are constant over it)."""
-        V, I, Id, Iq, Te, _ = self.algebraic(X)
+        ``held``: ``_held()`` computed once for the RK4 step (the inputs are constant over it).
+        One compiled pass (``_plant_rhs``): the network solution, the folded linear part and the exciter
+        kernel; ``rhs_reference`` is the term-by-term numpy form it is tested against."""
         if held is None:
             held = self._held()
         b, cmd = held
-        Vt = np.abs(V)
-        Z = np.concatenate((X, (Id, Iq, Te, Vt)), axis=0)
-        dX = np.matmul(self._Af, Z.T[:, :, None])[:, :, 0].T
-        dX += b
-        if self._exciter_kernel:     # in place: dE'q/dt += cEq (Efd - Efd_affine), dVA/dt
-            Ifd = field_current(self.p, X[3], X[4], Id) if self._has_kc else self._zeros
-            _excitation_kernel(X, Vt, Ifd, self._exc_par, cmd, self._exc_idx, dX, self._mode, self._kout)
+        dX = np.empty_like(X)
+        _plant_rhs(X, self._sol.Zgg, self._mc, self._Af, b, self._exc_par, cmd if cmd is not None else self._nocmd,
+                   self._exc_idx, self._mode, self._kout, self._exciter_kernel, dX)
         return dX
 
     def rhs_reference(self, X):
@@ -413,8 +419,8 @@ class Plant:
             dX[r["ps3"]] = np.where(on, p3 / self.pss.T22, 0.0)
         return dX
 
-    def _rk4(self, X, h, held):
-        k1 = self.rhs(X, held)
+    def _rk4(self, X, h, held, k1=None):
+        k1 = self.rhs(X, held) if k1 is None else k1
         k2 = self.rhs(X + 0.5 * h * k1, held)
         k3 = self.rhs(X + 0.5 * h * k2, held)
         k4 = self.rhs(X + h * k3, held)
@@ -433,21 +439,24 @@ class Plant:
         With the exciter's limits (421.5 model) Efd is continuous but its slope jumps where a ceiling
         starts or stops acting, which costs RK4 its order (docs/simulator.md, "Limit crossings").  So the
         clamp branches are frozen for the step; if the step ends with a machine on another branch, the
-        crossing instant is located on that machine's switching function (secant, to 1e-9 pu), the step
-        is taken to it, the branch switched, and the rest of the step integrated: every RK4 stage then
-        sees a smooth right-hand side, and the result converges at fourth order through the crossings."""
+        crossing instant is located on that machine's switching function (secant), the step is taken to
+        it, the branch switched, and the rest of the step integrated: every RK4 stage then sees a smooth
+        right-hand side, and the result converges at fourth order through the crossings."""
         X = self.X
         held = self._held()
         if not self._exciter_kernel or self.ex.model == "ideal":
             self.X = self._rk4(X, h, held)
             self.t += h
             return
-        mode, g_hi, g_lo = self._clamp_state(X, held)
-        left = h
         try:
+            self._mode = self._natural
+            k1 = self.rhs(X, held)                 # at the start the frozen branches are the natural ones
+            k = self._kout
+            mode, g_hi, g_lo = k[0].astype(np.int64), k[1].copy(), k[2].copy()
+            left = h
             for _ in range(4 * self.n + 4):          # at most a few crossings per step
                 self._mode = mode
-                Xn = self._rk4(X, left, held)
+                Xn = self._rk4(X, left, held, k1)
                 nat, n_hi, n_lo = self._clamp_state(Xn, held)
                 changed = np.nonzero(nat != mode)[0]
                 if len(changed) == 0:
@@ -455,11 +464,12 @@ class Plant:
                     break
                 theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
                 self._mode = mode
-                X = self._rk4(X, theta * left, held)
+                X = self._rk4(X, theta * left, held, k1)
                 left -= theta * left
                 mode = mode.copy()
                 mode[i] = new
                 _, g_hi, g_lo = self._clamp_state(X, held)
+                k1 = None                             # the next piece starts on the switched branch
                 if left <= 1e-12:
                     break
         finally:
@@ -467,7 +477,7 @@ class Plant:
         self.X = X
         self.t += h
 
-    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
+    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, k1=None):
         """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
         best = (1.0, int(changed[0]), int(nat[changed[0]]))
         for i in changed:
@@ -480,12 +490,13 @@ class Plant:
                 continue
             a, b, ga, gb = 0.0, 1.0, g0, g1
             th = min(max(ga / (ga - gb), 0.0), 1.0)
-            for _ in range(8):                         # Illinois-style secant on the frozen-branch flow
+            tol = 1e-7 * max(1.0, abs(g0), abs(g1))
+            for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the frozen-branch flow
                 self._mode = mode
                 Xt = self._rk4(X, th * left, held)
                 _, t_hi, t_lo = self._clamp_state(Xt, held)
                 gt = t_hi[i] if use_hi else t_lo[i]
-                if abs(gt) < 1e-9:
+                if abs(gt) < tol:
                     break
                 if (gt > 0) == (ga > 0):
                     a, ga = th, gt
@@ -551,6 +562,48 @@ class Plant:
             self.efd_direct = efd_direct
         if efd_cmd is not None:
             self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()
+
+
+@njit
+def _plant_rhs(X, Zgg, mc, Af, b, par, cmd, idx, mode, kout, exciter, dX):
+    """dX/dt of the 16 plants on the network, into ``dX``: the subtransient EMFs and Norton currents, the
+    network solution V = Zgg I_N, the stator currents in each rotor frame, Te, then the folded linear
+    part (``Plant._build_folded``: (A2)-(A6*), ST1A transducer, TGOV1, PSS) and, with ``exciter``, the
+    exciter kernel's correction.  The same equations as ``Plant.algebraic`` + ``Plant.rhs_reference``."""
+    R, n = X.shape
+    iEdc = int(mc[9, 0])
+    IN = np.empty(n, dtype=np.complex128)
+    ejd = np.empty(n, dtype=np.complex128)
+    for g in range(n):
+        c, s_ = math.cos(X[0, g]), math.sin(X[0, g])
+        ejd[g] = complex(c, s_)
+        Eqpp = mc[0, g] * X[3, g] + mc[1, g] * X[4, g]
+        Edpp = mc[2, g] * X[2, g] - mc[3, g] * X[5, g]
+        if iEdc >= 0:
+            Edpp += X[iEdc, g]
+        IN[g] = complex(mc[5, g], mc[6, g]) * complex(Eqpp, Edpp) * ejd[g]
+    Vt = np.empty(n)
+    Id = np.empty(n)
+    Ifd = np.zeros(n)
+    for g in range(n):
+        V = 0j
+        for k in range(n):
+            V += Zgg[g, k] * IN[k]
+        I = IN[g] - V * complex(mc[5, g], mc[6, g])
+        Ir = I * ejd[g].conjugate()
+        id_, iq = Ir.imag, Ir.real
+        Te = (V * I.conjugate()).real + mc[4, g] * (I.real * I.real + I.imag * I.imag)
+        vt = abs(V)
+        Vt[g], Id[g] = vt, id_
+        for r in range(R):
+            acc = b[r, g] + Af[g, r, R] * id_ + Af[g, r, R + 1] * iq + Af[g, r, R + 2] * Te + Af[g, r, R + 3] * vt
+            for k in range(R):
+                acc += Af[g, r, k] * X[k, g]
+            dX[r, g] = acc
+        # X_ad I_fd (machine_models.sixth_order.field_current), for the KC term of the ceiling
+        Ifd[g] = X[3, g] - mc[7, g] * (mc[0, g] * id_ + mc[1, g] * (X[4, g] - X[3, g]) / mc[8, g])
+    if exciter:
+        _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX, mode, kout)
 
 
 NATURAL = 2   # mode value: decide the clamp from the state (no freezing)
