@@ -1,12 +1,15 @@
-"""A bank of per-generator UKFs stepped together: the in-process fast path of the decentralized DSE.
+"""The UKF cycle of the decentralized DSE, written once: a bank of per-generator filters.
 
 ``UKFBank`` holds the states (n_gen, nx) and covariances (n_gen, nx, nx) of a set of per-generator
-filters (each one exactly a :class:`dse_node.ukf.LocalUKF`: same model, tuning, sigma points, gate,
-non-finite handling, covariance repair, counters and events) and runs predict + update for all of
-them in one vectorized numpy pass: batched Cholesky (``np.linalg.cholesky`` on the stack), the
-sigma points of filterpy's ``JulierSigmaPoints`` / ``MerweScaledSigmaPoints`` (their weights ``Wm``,
-``Wc`` come from filterpy), the process model vectorized over generators x sigma points
-(``dse_node.process_models.SixthOrderBatch`` / ``ThirdOrderBatch``) and batched unscented transforms.
+filters and runs the whole cycle for all of them in one vectorized numpy pass: the hold of V and Efd,
+sigma points (filterpy's scheme and weights: ``JulierSigmaPoints`` / ``MerweScaledSigmaPoints``, batched
+Cholesky), the prediction (the process model vectorized over generators x sigma points,
+``dse_node.process_models.SixthOrderBatch`` / ``ThirdOrderBatch``), the update, the chi-square gate and
+its release after ``max_consecutive_rejects``, non-finite inputs and states, covariance repair, the
+counters and the event log.  This is the only implementation of the cycle: the per-generator filter
+:class:`dse_node.ukf.LocalUKF` (one ROS DSE node's filter) is a bank of one member.
+tests/test_ukf_cycle.py holds the cycle against filterpy's ``UnscentedKalmanFilter`` and against
+estimates stored before LocalUKF and the bank were merged (they were two codes until then).
 
 Still decentralized in substance.  Generator i's filter uses only generator i's machine data and
 tuning, its own PMU phasors V_i, I_i and its own field voltage Efd_i.  Every array operation is either
@@ -14,12 +17,8 @@ elementwise along the generator axis or a product of generator i's matrices with
 vectors (``np.matmul`` / ``np.linalg.cholesky`` on stacks treat each item separately); every decision
 (gate, release, non-finite input, covariance repair) is a per-generator mask.  Nothing sums, sorts or
 normalizes across generators, so generator i's estimate is bit-for-bit the same whatever the other
-generators' inputs are (tested: tests/test_dse.py).  The bank is a computational device for the
-in-process closed loop; the ROS dse node keeps its single ``LocalUKF``.
-
-Equivalence with ``LocalUKF``: the same operations in the same order per generator, except that
-the numpy batched kernels (lower Cholesky, stacked matmul) replace scipy's upper Cholesky and
-2-D BLAS products, so results agree to rounding (~1e-15 relative; tested < 1e-9 on a fault run).
+generators' inputs are (tested: tests/test_dse.py).  Between a bank of 16 and 16 banks of one the
+stacked numpy kernels may round differently (measured 2e-13 over the stored bad-data run).
 """
 from __future__ import annotations
 
@@ -31,16 +30,58 @@ from collections import deque
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
+from machine_models import wrap_angle
 from machine_models.signals import LocalEstimate
 
 from .process_models import make_batch
-from .ukf import FilterIntrospection, LocalUKF, wrap_angle
 
 log = logging.getLogger("dse_node")
 
+
+class FilterIntrospection:
+    """Counters and standard deviations of one filter, from its ``n_*`` counters and ``P``
+    (shared by :class:`dse_node.ukf.LocalUKF` and the bank's per-generator view)."""
+    __slots__ = ()
+
+    @property
+    def counters(self) -> dict:
+        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
+                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.P))
+
+
+class MemberSeed:
+    """A configured filter before its first frame: what :class:`dse_node.ukf.LocalUKF` builds its bank of
+    one from (model, tuning, sigma-point weights, x0, Q, P0, R scale, gate; P = P0, no input memory,
+    counters at zero)."""
+
+    def __init__(self, model, tuning, gen, Ts, points, x, Q, P0, z_var, gate):
+        self.model, self.tuning, self.gen, self.Ts, self.points = model, tuning, gen, float(Ts), points
+        self.x = np.asarray(x, dtype=float).copy()
+        self._x_good = self.x.copy()
+        self.Q, self.P0 = np.asarray(Q, dtype=float), np.asarray(P0, dtype=float)
+        self.P = self.P0.copy()
+        self.z_var, self.gate = float(z_var), float(gate)
+        self.t_last = self.V_last = self.efd_last = None
+        self.n_steps = self.n_rejected = self.n_nonfinite = self.n_gate_released = self.n_cov_repairs = 0
+        self.consecutive_rejects = 0
+        self.last_nis = float("nan")
+        self.events = deque(maxlen=tuning.max_events)
+
+
+def _members(filters, what):
+    from .ukf import LocalUKF
+    filters = list(filters)
+    if not all(isinstance(f, (LocalUKF, MemberSeed)) for f in filters):
+        raise TypeError(f"{what} LocalUKF objects (dse_node.factory.make_estimator)")
+    return filters
+
 # tuning fields that fix the structure of the filter: they must be the same for every member
 _STRUCTURAL = ("sigma", "kappa", "alpha", "beta", "substeps", "hold_v", "hold_efd", "max_consecutive_rejects",
-               "update_first", "max_events")
+               "update_first", "max_events", "redraw")
 
 
 class BankMember(FilterIntrospection):
@@ -85,11 +126,9 @@ class UKFBank:
     """
 
     def __init__(self, filters):
-        filters = list(filters)
+        filters = _members(filters, "UKFBank is built from")
         if not filters:
             raise ValueError("UKFBank needs at least one filter")
-        if not all(isinstance(f, LocalUKF) for f in filters):
-            raise TypeError("UKFBank is built from LocalUKF objects (dse_node.factory.make_estimator)")
         f0 = filters[0]
         t0 = f0.tuning
         for f in filters[1:]:
@@ -156,6 +195,9 @@ class UKFBank:
         self._true = np.ones(G, dtype=bool)
         self._adj = np.array([3, 1, 2, 0])
         self._true.setflags(write=False)
+        # the cycle's prediction step: ``_predict`` unless a one-member owner routes it through its own
+        # ``predict`` (LocalUKF); same signature and result
+        self.predict_hook = None
 
     def __len__(self):
         return self.G
@@ -164,8 +206,8 @@ class UKFBank:
         """The inverse of ``UKFBank(filters)``: each member's state, covariance, input memory, counters
         and events written into the LocalUKF it was built from, so that filter can go on alone (the
         DSE nodes of one process fall back to their own filters on an incomplete step, dse_node/group.py)."""
-        filters = list(filters)
-        if len(filters) != self.G or not all(isinstance(f, LocalUKF) for f in filters):
+        filters = _members(filters, f"write_back needs the {self.G}")
+        if len(filters) != self.G:
             raise TypeError(f"write_back needs the {self.G} LocalUKF objects the bank was built from")
         for i, f in enumerate(filters):
             if f.gen != self.gens[i]:
@@ -186,6 +228,25 @@ class UKFBank:
     def t_last_of(self, i):
         return float(self.t_last[i]) if self.t_known[i] else None
 
+    _UNSET = object()
+
+    def set_memory(self, i, t_last=_UNSET, V_last=_UNSET, efd_last=_UNSET):
+        """Set member ``i``'s input memory (None = not known), keeping the bank's shortcuts consistent."""
+        if t_last is not self._UNSET:
+            self.t_known[i] = t_last is not None
+            self.t_last[i] = np.nan if t_last is None else float(t_last)
+        if V_last is not self._UNSET:
+            self.V_known[i] = V_last is not None
+            self.V_last[i] = 0j if V_last is None else complex(V_last)
+        if efd_last is not self._UNSET:
+            self.efd_known[i] = efd_last is not None
+            self.efd_last[i] = np.nan if efd_last is None else float(efd_last)
+        self._V_all_known = bool(self.V_known.all())
+        self._efd_all_known = bool(self.efd_known.all())
+        self._t_all_known = bool(self.t_known.all())
+        t_set = set(self.t_last.tolist()) if self._t_all_known else {None}
+        self._t_common = t_set.pop() if len(t_set) == 1 and None not in t_set else None
+
     # ---------------------------------------------------------------- helpers
     def _log(self, i, step, t, text, level=logging.INFO):
         self.events[i].append((step, t, text))
@@ -199,7 +260,7 @@ class UKFBank:
     def _sigma(self):
         """Sigma points, state-major (n, G, m), of (x, P) for every member (filterpy's scheme: centre,
         then x + U[k], then x - U[k], U the upper Cholesky factor of c P); a member whose c P has no
-        Cholesky factor gets its covariance reset to P0 (counted and logged, as ``LocalUKF._sqrt``)."""
+        Cholesky factor gets its covariance reset to P0 (counted and logged)."""
         A = self.c * self.P
         try:
             L = np.linalg.cholesky(A)
@@ -213,15 +274,42 @@ class UKFBank:
                     t = self.t_last[i] if self.t_known[i] else 0.0
                     self._repair(i, int(self.n_steps[i]), t or 0.0, "Cholesky failed in sigma-point generation")
             L = np.linalg.cholesky(self.c * self.P)
+        return self._points(self.x, L)
+
+    def _points(self, x, L):
+        """Sigma points (n, G, m) around means x (G, n) from the lower Cholesky factors L of c P."""
         n = self.n
         Ut = L.transpose(1, 0, 2)                 # [j, g, k] = U[g, k, j] (U = L^T, filterpy's U[k] rows)
-        S = np.empty((n, self.G, self.m))
-        xt = self.x.T
+        S = np.empty((n, x.shape[0], self.m))
+        xt = x.T
         S[:, :, 0] = xt
         xt = xt[:, :, None]
         np.add(xt, Ut, out=S[:, :, 1:n + 1])
         np.subtract(xt, Ut, out=S[:, :, n + 1:])
         return S
+
+    def _redraw(self, S, x_pred, dx, P_pred):
+        """``tuning.redraw``: fresh sigma points of the predicted (x, P) (Q included) for the update, as the
+        additive-noise UKF (and filterpy's ``UnscentedKalmanFilter`` 2.0) does, instead of the propagated
+        ones.  A member whose predicted c P has no Cholesky factor keeps its propagated points."""
+        A = self.c * P_pred
+        try:
+            L = np.linalg.cholesky(A)
+            ok = None
+        except np.linalg.LinAlgError:
+            ok = np.zeros(self.G, dtype=bool)
+            L = np.zeros_like(A)
+            for i in range(self.G):
+                try:
+                    L[i] = np.linalg.cholesky(A[i])
+                    ok[i] = True
+                except np.linalg.LinAlgError:
+                    pass
+        Sn = self._points(x_pred, L)
+        dn = Sn - x_pred.T[:, :, None]
+        if ok is None:
+            return Sn, dn
+        return np.where(ok[None, :, None], Sn, S), np.where(ok[None, :, None], dn, dx)
 
     def _ut_state(self, S, noise=None):
         """Batched filterpy ``unscented_transform`` of state-major sigma points S (n, g, m):
@@ -309,11 +397,12 @@ class UKFBank:
         else:
             dt = np.where(self.t_known, t - self.t_last, 0.0)
         # predict (members grouped by interval length; in a closed loop they all share one)
+        predict = self.predict_hook or self._predict
         S0 = self._sigma()
         if np.ndim(dt) == 0 or (dt == dt[0]).all():
             d0 = float(dt if np.ndim(dt) == 0 else dt[0])
             dt = np.full(G, d0)
-            S, x_pred, dx, P_pred = self._predict(S0, d0, Vh, eh)
+            S, x_pred, dx, P_pred = predict(S0, d0, Vh, eh)
         else:
             S = np.empty_like(S0)
             dx = np.empty_like(S0)
@@ -323,11 +412,13 @@ class UKFBank:
                 # always the full stack (rows taken afterwards): a member's numbers never depend on
                 # which other members share its interval (SIMD/tail splits depend on array length)
                 idx = np.flatnonzero(dt == d)
-                Sd, xd, dxd, Pd = self._predict(S0, float(d), Vh, eh)
+                Sd, xd, dxd, Pd = predict(S0, float(d), Vh, eh)
                 S[:, idx], x_pred[idx], dx[:, idx], P_pred[idx] = Sd[:, idx], xd[idx], dxd[:, idx], Pd[idx]
-        # update through the propagated sigma points
+        # update through the propagated sigma points (or, tuning.redraw, fresh ones of the prediction)
         upd = finite if (tun.update_first or vk_all) else finite & self.V_known
         if upd is self._true or upd.any():
+            if tun.redraw:
+                S, dx = self._redraw(S, x_pred, dx, P_pred)
             if all_finite:
                 Vm, Im = V, I
             else:
@@ -378,7 +469,7 @@ class UKFBank:
                         for dd in np.unique(dt[redo]):
                             # full stack again, rows taken afterwards (see above)
                             idx = np.flatnonzero(redo & (dt == dd))
-                            _, xr_, _, Pr_ = self._predict(S0, float(dd), Vr_, eh)
+                            _, xr_, _, Pr_ = predict(S0, float(dd), Vr_, eh)
                             x_pred[idx], P_pred[idx] = xr_[idx], Pr_[idx]
                     for i in np.flatnonzero(reject):
                         self._log(i, step, t, f"frame rejected by the innovation gate (NIS {nis[i]:.1f} > "

@@ -3,7 +3,7 @@
 Each DSE node still subscribes only to its own generator's frames and publishes only its own
 estimate; what the nodes of one process share is the arithmetic.  :class:`DSEBatch` collects the
 members' frames of one exchange step and, once every member's frame is in, steps all filters in
-one :class:`dse_node.bank.UKFBank` pass (each member exactly its own LocalUKF, to rounding: 0.35 ms
+one :class:`dse_node.bank.UKFBank` pass (the same cycle as each member's LocalUKF, a bank of one; 0.35 ms
 instead of 4.2 ms for 16 generators).  No ROS here: the node layer feeds frames in, publishes what
 comes out and calls :meth:`DSEBatch.flush` when its short timer expires.
 

@@ -21,6 +21,9 @@ class DSETuning:
     probability: threshold = -2 ln(alpha)); 0 or None disables it.
     ``hold_v``, ``hold_efd``: which V and Efd are held over the interval t_{k-1}..t_k: "end" (frame
     k), "start" (frame k-1) or "mean" (their average).
+    ``redraw``: the update uses fresh sigma points of the predicted (x, P), Q included (the additive-noise
+    UKF, as filterpy's ``UnscentedKalmanFilter`` 2.0), instead of the propagated points (default, the
+    filter as tuned and measured in docs/dse.md).
     """
     q_sixth: tuple = (1e-5, 3e-6, 1e-4, 1e-4, 1e-4, 1e-4, 1e-3)
     q_third: tuple = (1e-5, 3e-6, 1e-4, 1e-3)
@@ -40,6 +43,7 @@ class DSETuning:
     hold_efd: str = "mean"
     max_events: int = 1000
     update_first: bool = True
+    redraw: bool = False
     efd_default: float = float("nan")
 
     def __post_init__(self):

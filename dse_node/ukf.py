@@ -1,17 +1,24 @@
-"""Per-generator unscented Kalman filter (decentralized DSE, paper Sec. VI-B, NOTES 5).
+"""Per-generator unscented Kalman filter (decentralized DSE, paper Sec. VI-B, NOTES 5): a bank of one.
 
 One ``LocalUKF`` per generator.  It knows its own machine parameters and its own PMU frames
-(terminal V and I phasors) and nothing of the network.  Sigma points and weights come from filterpy
-(``JulierSigmaPoints`` or ``MerweScaledSigmaPoints``), the means and covariances from filterpy's
-``unscented_transform``; the process model is propagated for all sigma points at once
-(``dse_node.process_models``).
+(terminal V and I phasors) and nothing of the network.  The filter cycle itself (hold of V and Efd,
+predict, update, chi-square gate and its release, non-finite input, covariance repair, counters and
+events) is written once, in :class:`dse_node.bank.UKFBank`; a ``LocalUKF`` is a ``UKFBank`` of one
+member with the one-generator interface (``update(meas, efd, efd_start) -> LocalEstimate``, the
+state, covariance and counters as attributes).  So a ROS DSE node's filter and the in-process
+bank's member for the same generator are the same code, not two codes kept equal by a test.
 
-Cycle on receipt of frame k (time t_k, measured V_k, I_k, and the locally measured Efd):
+Sigma points and weights come from filterpy (``JulierSigmaPoints`` or ``MerweScaledSigmaPoints``,
+their ``Wm``, ``Wc``); the cycle draws the points with filterpy's scheme from the Cholesky factor of
+(lambda + n) P (tests/test_ukf_cycle.py holds it against filterpy's ``UnscentedKalmanFilter``).
+
+Cycle on receipt of frame k (time t_k, measured V_k, I_k, and the locally measured Efd), see
+:meth:`dse_node.bank.UKFBank.update`:
 
 1. predict from t_{k-1} to t_k: sigma points of (x, P), RK4 over the interval with ``substeps`` steps,
-   V and Efd held at the value chosen by ``tuning.hold`` ([choice] default ``"end"``: the values of
-   frame k, which the filter has in hand when it predicts; an event at a frame instant then changes
-   V for the whole interval that follows it, exactly as in the plant), plus Q;
+   V and Efd held at the value chosen by ``tuning.hold_v`` / ``tuning.hold_efd`` ([choice] defaults
+   ``"end"`` for V: the value of frame k, which the filter has in hand when it predicts; ``"mean"`` for
+   Efd), plus Q;
 2. update with z = [Re I_k, Im I_k] through the same (propagated) sigma points, R from the TVE
    (NOTES 5: ``sigma_I^2 + (sigma_V/x'')^2`` per component);
 3. chi-square gate on the normalized innovation squared; a rejected frame keeps the prediction.
@@ -23,40 +30,38 @@ rejections in a row, so that a real, large transient cannot lock the filter out)
 """
 from __future__ import annotations
 
-import logging
 import math
 from collections import deque
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints, unscented_transform
-from scipy.linalg import cholesky
+from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from machine_models import wrap_angle
 from machine_models.signals import LocalEstimate, LocalMeasurement
 
+from .bank import FilterIntrospection, MemberSeed, UKFBank
 from .tuning import DSETuning
 
-log = logging.getLogger("dse_node")
+__all__ = ["LocalUKF", "FilterIntrospection", "wrap_angle"]
 
 
+def _member_property(name, doc, cast=None):
+    """A LocalUKF attribute that lives in member 0 of its bank (``bank.<name>[0]``)."""
+    def get(self):
+        v = getattr(self._b, name)[0]
+        return cast(v) if cast else v
 
-class FilterIntrospection:
-    """Counters and standard deviations of one filter, from its ``n_*`` counters and ``P``
-    (shared by :class:`LocalUKF` and the bank's per-generator view)."""
-    __slots__ = ()
+    def set_(self, value):
+        getattr(self._b, name)[0] = value
 
-    @property
-    def counters(self) -> dict:
-        return dict(steps=self.n_steps, rejected=self.n_rejected, nonfinite=self.n_nonfinite,
-                    gate_released=self.n_gate_released, cov_repairs=self.n_cov_repairs)
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.diag(self.P))
+    return property(get, set_, doc=doc)
 
 
 class LocalUKF(FilterIntrospection):
-    """UKF for one generator; build it with :func:`dse_node.factory.make_estimator`."""
+    """UKF for one generator; build it with :func:`dse_node.factory.make_estimator`.
+
+    A :class:`dse_node.bank.UKFBank` of one member (``self.bank``); every attribute below reads and
+    writes that member."""
 
     def __init__(self, model, tuning: DSETuning, x0, Ts: float, gen: int | None = None):
         self.model = model
@@ -66,88 +71,96 @@ class LocalUKF(FilterIntrospection):
         n = model.n
         self.n = n
         if tuning.sigma == "julier":
-            self.points = JulierSigmaPoints(n, kappa=tuning.kappa, sqrt_method=self._sqrt)
+            self.points = JulierSigmaPoints(n, kappa=tuning.kappa)
         elif tuning.sigma == "merwe":
-            self.points = MerweScaledSigmaPoints(n, alpha=tuning.alpha, beta=tuning.beta, kappa=tuning.kappa,
-                                                 sqrt_method=self._sqrt)
+            self.points = MerweScaledSigmaPoints(n, alpha=tuning.alpha, beta=tuning.beta, kappa=tuning.kappa)
         else:
             raise ValueError(f"unknown sigma-point set {tuning.sigma!r} (julier, merwe)")
         self.Wm, self.Wc = self.points.Wm, self.points.Wc
-        self.Q = tuning.Q(model, self.Ts)
-        self.P0 = tuning.P0(model)
-        self.x = np.asarray(x0, dtype=float).copy()
-        if self.x.shape != (n,):
+        x = np.asarray(x0, dtype=float).copy()
+        if x.shape != (n,):
             raise ValueError(f"initial state must have {n} entries ({', '.join(model.state_names)})")
-        self.x[model.i_delta] = wrap_angle(self.x[model.i_delta])
-        self.P = self.P0.copy()
-        self._x_good = self.x.copy()
-        self.t_last: float | None = None
-        self.V_last: complex | None = None
-        self.efd_last: float | None = None
-        self.z_var = (tuning.tve_pct / 100.0 / 3.0) ** 2 * tuning.r_scale
-        self.gate = float(tuning.gate) if tuning.gate else math.inf
-        # counters and log
-        self.n_steps = 0
-        self.n_rejected = 0
-        self.n_nonfinite = 0
-        self.n_gate_released = 0
-        self.n_cov_repairs = 0
-        self.consecutive_rejects = 0
-        self.events = deque(maxlen=tuning.max_events)
-        self.last_nis = float("nan")
-        self._sqrt_failed = False
+        x[model.i_delta] = wrap_angle(x[model.i_delta])
+        seed = MemberSeed(model=model, tuning=tuning, gen=gen, Ts=self.Ts, points=self.points, x=x,
+                          Q=tuning.Q(model, self.Ts), P0=tuning.P0(model),
+                          z_var=(tuning.tve_pct / 100.0 / 3.0) ** 2 * tuning.r_scale,
+                          gate=float(tuning.gate) if tuning.gate else math.inf)
+        self._b = UKFBank([seed])
+        self._b.predict_hook = self._cycle_predict
+        self._S0 = None
 
-    # ---------------------------------------------------------------- helpers
-    def _sqrt(self, A):
-        """Upper Cholesky factor for filterpy; on failure repair P (reset) and retry once."""
-        try:
-            return cholesky(A, lower=False, check_finite=False)
-        except np.linalg.LinAlgError:
-            self._sqrt_failed = True
-            scale = A[0, 0] / self.P[0, 0] if self.P[0, 0] > 0 else 1.0
-            return cholesky(scale * self.P0, lower=False, check_finite=False)
+    @property
+    def bank(self) -> UKFBank:
+        """The bank of one that runs this filter's cycle."""
+        return self._b
 
-    def _log(self, step, t, text, level=logging.INFO):
-        self.events.append((step, t, text))    # bounded: deque(maxlen=tuning.max_events)
-        log.log(level, "G%s step %s t=%.3f: %s", self.gen, step, t, text)
+    # ---------------------------------------------------------------- state of member 0
+    x = _member_property("x", "state estimate (n,), in the model's state order")
+    P = _member_property("P", "covariance (n, n)")
+    _x_good = _member_property("_x_good", "last finite estimate (restored after a non-finite one)")
+    n_steps = _member_property("n_steps", "frames processed", int)
+    n_rejected = _member_property("n_rejected", "frames rejected by the innovation gate", int)
+    n_nonfinite = _member_property("n_nonfinite", "non-finite PMU frames", int)
+    n_gate_released = _member_property("n_gate_released", "frames accepted over the gate (release)", int)
+    n_cov_repairs = _member_property("n_cov_repairs", "covariance resets to P0", int)
+    consecutive_rejects = _member_property("consecutive_rejects", "gate rejections in a row", int)
+    last_nis = _member_property("last_nis", "normalized innovation squared of the last update", float)
+    Q = property(lambda s: s._b.Q[0], doc="process noise per frame interval (n, n)")
+    P0 = property(lambda s: s._b.P0[0], doc="initial (and reset) covariance (n, n)")
+    z_var = property(lambda s: float(s._b.z_var[0]), doc="(TVE/3)^2 r_scale: relative measurement variance")
+    gate = property(lambda s: float(s._b.gate[0]), doc="chi-square threshold of the innovation gate")
 
-    def _repair(self, step, t, why):
-        self.n_cov_repairs += 1
-        self.P = self.P0.copy()
-        self._log(step, t, f"covariance reset to P0 ({why})", logging.WARNING)
+    @property
+    def events(self):
+        return self._b.events[0]
 
-    def _check_cov(self, P, step, t):
-        """Symmetrize; a non-finite P is reset here, a non-positive-definite one when the next
-        sigma points are drawn (the Cholesky factorization there is the test, see ``_sqrt``)."""
-        P = 0.5 * (P + P.T)
-        if not math.isfinite(P.sum()) or P[0, 0] <= 0.0 or P[1, 1] <= 0.0:
-            self._repair(step, t, "non-finite or non-positive variance")
-            return self.P0.copy()
-        return P
+    @events.setter
+    def events(self, ev):
+        self._b.events[0] = deque(ev, maxlen=self.tuning.max_events)
 
-    def _r_diag(self, V, I):
-        """R per component: sigma_I^2 + (sigma_V/|Ra + j x''|)^2 with sigma_X = TVE/3 |X| (NOTES 5)."""
-        v = self.z_var * (abs(I) ** 2 + (abs(V) / self.model.x_meas) ** 2)
-        return max(v, self.tuning.r_floor ** 2)
+    @property
+    def t_last(self):
+        return self._b.t_last_of(0)
+
+    @t_last.setter
+    def t_last(self, t):
+        self._b.set_memory(0, t_last=t)
+
+    @property
+    def V_last(self):
+        return complex(self._b.V_last[0]) if self._b.V_known[0] else None
+
+    @V_last.setter
+    def V_last(self, V):
+        self._b.set_memory(0, V_last=V)
+
+    @property
+    def efd_last(self):
+        return float(self._b.efd_last[0]) if self._b.efd_known[0] else None
+
+    @efd_last.setter
+    def efd_last(self, e):
+        self._b.set_memory(0, efd_last=e)
 
     # ---------------------------------------------------------------- filter
     def predict(self, dt, V, efd):
-        """Propagate (x, P) over dt with V and Efd held; returns the propagated sigma points (m, n)."""
-        m = self.model
-        S = self.points.sigma_points(self.x, self.P)
-        if self._sqrt_failed:
-            self._sqrt_failed = False
-            self._repair(self.n_steps, self.t_last or 0.0, "Cholesky failed in sigma-point generation")
-            S = self.points.sigma_points(self.x, self.P)
-        if dt > 0:
-            nsub = max(self.tuning.substeps, int(math.ceil(self.tuning.substeps * dt / self.Ts - 1e-9)))
-            Xp = m.propagate(np.ascontiguousarray(S.T), V.real, V.imag, efd, dt, nsub)
-            S = Xp.T
-            Q = self.Q * (dt / self.Ts)
-        else:
-            Q = None
-        x, P = unscented_transform(S, self.Wm, self.Wc, Q)
-        return S, x, P
+        """Propagate (x, P) over dt with V and Efd held: propagated sigma points (m, n), mean, covariance.
+
+        The cycle's prediction step (``UKFBank`` calls it through ``predict_hook``): inside a cycle it
+        propagates the sigma points the cycle drew, outside one it draws them from (x, P)."""
+        S0 = self._S0 if self._S0 is not None else self._b._sigma()
+        S, x, _, P = self._b._predict(S0, dt, np.array([complex(V)]), np.array([float(efd)]))
+        return S[:, 0, :].T, x[0], P[0]
+
+    def _cycle_predict(self, S0, dt, Vh, eh):
+        self._S0 = S0
+        try:
+            S, x, P = self.predict(dt, complex(Vh[0]), float(eh[0]))
+        finally:
+            self._S0 = None
+        S = np.ascontiguousarray(S.T)[:, None, :]        # (n, 1, m), the bank's layout
+        x = x[None, :]
+        return S, x, S - x.T[:, :, None], P[None]
 
     def update(self, meas: LocalMeasurement, efd: float = float("nan"), efd_start: float | None = None) -> LocalEstimate:
         """One filter cycle on the PMU frame ``meas`` with the locally measured field voltage ``efd``.
@@ -159,86 +172,7 @@ class LocalUKF(FilterIntrospection):
         applied field voltage at both ends of the interval.  Without it (or if it is not finite) the
         previous frame's Efd is the start value, as before.
         """
-        m = self.model
-        step, t = meas.step, float(meas.t)
-        V, I = complex(meas.V), complex(meas.I)
-        finite = math.isfinite(V.real) and math.isfinite(V.imag) and math.isfinite(I.real) and math.isfinite(I.imag)
-        efd = float(efd)
-        if not math.isfinite(efd):
-            efd = self.efd_last if self.efd_last is not None else self.tuning.efd_default
-        if not finite:
-            self.n_nonfinite += 1
-            self._log(step, t, "non-finite PMU frame rejected (prediction held)", logging.DEBUG)
-        # inputs held over the interval that ends now (tuning.hold_v, tuning.hold_efd)
-        Vh = V if finite else self.V_last
-        if Vh is None:
-            Vh = complex(0.0)
-        if self.V_last is not None:
-            if self.tuning.hold_v == "start":
-                Vh = self.V_last
-            elif self.tuning.hold_v == "mean":
-                Vh = 0.5 * (Vh + self.V_last)
-        eh = efd
-        e0 = self.efd_last
-        if efd_start is not None and math.isfinite(efd_start):
-            e0 = float(efd_start)
-        if e0 is not None:
-            if self.tuning.hold_efd == "start":
-                eh = e0
-            elif self.tuning.hold_efd == "mean":
-                eh = 0.5 * (efd + e0)
-        dt = 0.0 if self.t_last is None else t - self.t_last
-        S, x_pred, P_pred = self.predict(dt, Vh, eh)
-        accepted = False
-        if finite and (self.V_last is not None or self.tuning.update_first):
-            Z = m.h(np.ascontiguousarray(S.T), V.real, V.imag).T       # (n_sigma, 2)
-            r = self._r_diag(V, I)
-            z_pred, Pz = unscented_transform(Z, self.Wm, self.Wc, np.diag([r, r]))
-            y = np.array([I.real, I.imag]) - z_pred
-            a, b, d = Pz[0, 0], 0.5 * (Pz[0, 1] + Pz[1, 0]), Pz[1, 1]
-            det = a * d - b * b
-            if det > 0 and a > 0:
-                Pz_inv = np.array([[d, -b], [-b, a]]) / det
-                nis = float(y @ Pz_inv @ y)
-            else:
-                Pz_inv, nis = None, math.inf
-            self.last_nis = nis
-            if Pz_inv is not None and nis > self.gate and self.consecutive_rejects < self.tuning.max_consecutive_rejects:
-                self.n_rejected += 1
-                self.consecutive_rejects += 1
-                finite = False          # the frame's V is not trusted either: not held, not kept
-                if self.V_last is not None and Vh != self.V_last:
-                    # the rejected V must not drive the prediction: redo it with the last good V
-                    S, x_pred, P_pred = self.predict(dt, self.V_last, eh)
-                self._log(step, t, f"frame rejected by the innovation gate (NIS {nis:.1f} > {self.gate:.1f})", logging.DEBUG)
-            elif Pz_inv is not None:
-                if nis > self.gate:
-                    self.n_gate_released += 1
-                    self._log(step, t, f"gate released after {self.consecutive_rejects} rejections "
-                                       f"(NIS {nis:.1f})", logging.DEBUG)
-                self.consecutive_rejects = 0
-                dx = S - x_pred
-                dz = Z - z_pred
-                Pxz = (dx * self.Wc[:, None]).T @ dz
-                K = Pxz @ Pz_inv
-                x_pred = x_pred + K @ y
-                P_pred = P_pred - K @ Pz @ K.T
-                accepted = True
-        self.x = x_pred
-        self.x[m.i_delta] = wrap_angle(self.x[m.i_delta])
-        if not math.isfinite(self.x.sum()):
-            self._log(step, t, "non-finite state: reset to the last good estimate", logging.WARNING)
-            self.x = self._x_good.copy()
-            P_pred = self.P0.copy()
-            self.n_cov_repairs += 1
-        self._x_good = self.x.copy()
-        self.P = self._check_cov(P_pred, step, t)
-        if finite:
-            self.V_last = V
-        self.efd_last = efd
-        self.t_last = t
-        self.n_steps += 1
-        valid = self.consecutive_rejects < self.tuning.max_consecutive_rejects and self.n_steps > 0
-        return LocalEstimate(step=step, t=t, x=m.to_sixth(self.x, self.V_last), valid=bool(valid),
-                             Tm=float(self.x[m.i_tm]))
-
+        es = None if efd_start is None else np.array([float(efd_start)])
+        x6, valid, tm = self._b.update(meas.step, meas.t, np.array([complex(meas.V)]), np.array([complex(meas.I)]),
+                                       np.array([float(efd)]), es)
+        return LocalEstimate(step=meas.step, t=float(meas.t), x=x6[0], valid=bool(valid[0]), Tm=float(tm[0]))

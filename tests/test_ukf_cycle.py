@@ -167,6 +167,107 @@ def test_estimates_equal_stored_reference(stored, ctx, name):
         assert rejected >= 2 and nonfinite >= 3 and repairs >= 1
 
 
+# ---------------------------------------------------------------------------------------------------
+# filterpy: the same cycle as filterpy's UnscentedKalmanFilter on a small nonlinear problem
+from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
+
+
+class _NoRedraw(UnscentedKalmanFilter):
+    """filterpy's UKF whose update uses the propagated sigma points (filterpy 1.4.5 does; 2.0 draws fresh
+    points of the prior after ``predict``): the prior from filterpy's own ``compute_process_sigmas`` and
+    ``unscented_transform``, nothing redrawn."""
+
+    def predict(self, dt=None, **fx_args):
+        self.compute_process_sigmas(self._dt if dt is None else dt, **fx_args)
+        self.x, self.P = unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q)
+
+
+class _Redraw(_NoRedraw):
+    """filterpy's UKF drawing fresh sigma points of the prior for the update (filterpy 2.0's ``predict``)."""
+
+    def predict(self, dt=None, **fx_args):
+        super().predict(dt, **fx_args)
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+
+
+def _stock_redraws() -> bool:
+    """Whether the installed filterpy's own UnscentedKalmanFilter redraws sigma points after predict."""
+    pts = MerweScaledSigmaPoints(2, alpha=0.5, beta=2.0, kappa=0.0)
+    kf = UnscentedKalmanFilter(2, 1, 1.0, hx=lambda x: x[:1], fx=lambda x, dt: 2.0 * x, points=pts)
+    kf.x, kf.P, kf.Q = np.array([1.0, 0.5]), np.eye(2), np.eye(2)
+    kf.predict()
+    return not np.allclose(kf.sigmas_f, 2.0 * pts.sigma_points(np.array([1.0, 0.5]), np.eye(2)))
+
+
+@pytest.mark.parametrize("sigma", ["merwe", "julier"])
+@pytest.mark.parametrize("redraw", [False, True])
+def test_cycle_equals_filterpy_ukf(ctx, sigma, redraw):
+    """The problem: one generator's sixth-order model with a Tm random walk (7 states; sin/cos of the rotor
+    angle in the measurement, products of states and currents in the dynamics), V and Efd held per
+    interval, the stator current measured; 400 cycles with a swinging terminal voltage, noisy
+    measurements and an offset start, gate open.  filterpy gets the same sigma-point object (weights),
+    Q, R, the same fx/hx (the bank's batched process and measurement functions, one point at a time),
+    and the same held inputs; posterior mean and covariance after every cycle agree to 1e-10 (relative
+    to the filter's own standard deviations), both with the propagated sigma points (our default) and
+    with fresh ones of the prior (``redraw``: filterpy 2.0's UnscentedKalmanFilter)."""
+    c = ctx[12]
+    tun = DSETuning(tve_pct=0.1, sigma=sigma, alpha=0.5, beta=2.0, kappa=0.0 if sigma == "merwe" else 1.0,
+                    gate_alpha=None, redraw=redraw)
+    x0 = make_estimator(c, tuning=tun).x + np.array([0.02, 1e-4, 0.01, -0.01, 0.01, 0.0, 0.01])
+    ours = make_estimator(c, tuning=tun, x0=x0)
+    b = ours.bank
+    n = ours.n
+    pts = (MerweScaledSigmaPoints(n, alpha=0.5, beta=2.0, kappa=0.0) if sigma == "merwe"
+           else JulierSigmaPoints(n, kappa=1.0))
+    assert np.array_equal(pts.Wm, ours.Wm) and np.array_equal(pts.Wc, ours.Wc)
+
+    def fx(x, dt, V, efd):
+        return b.batch.propagate(x.reshape(n, 1, 1), np.array([[V.real]]), np.array([[V.imag]]),
+                                 np.array([[efd]]), dt, 1)[:, 0, 0]
+
+    def hx(x, V):
+        return b.batch.h(x.reshape(n, 1, 1), np.array([[V.real]]), np.array([[V.imag]]))[0, 0]
+
+    cls = _Redraw if redraw else _NoRedraw
+    kf = cls(dim_x=n, dim_z=2, dt=c.Ts, hx=hx, fx=fx, points=pts)
+    kf.x, kf.P = x0.copy(), ours.P0.copy()
+    stock = UnscentedKalmanFilter(dim_x=n, dim_z=2, dt=c.Ts, hx=hx, fx=fx, points=pts)
+    use_stock = _stock_redraws() == redraw      # the installed filterpy's own class, where it is this variant
+    stock.x, stock.P = x0.copy(), ours.P0.copy()
+    rng = np.random.default_rng(3)
+    x_true = np.array([c.eq[k] for k in ("delta", "omega", "Ed", "Eq", "psi1d", "psi2q")] + [c.eq["Te"]])
+    e_prev = None
+    worst = 0.0
+    for k in range(400):
+        t = 0.01 * k
+        V = c.V0 * (1.0 + 0.05 * math.sin(2 * math.pi * 1.3 * t)) * complex(math.cos(0.02 * math.sin(t)),
+                                                                            math.sin(0.02 * math.sin(t)))
+        efd = c.Efd0 * (1.0 + 0.1 * math.sin(2 * math.pi * 0.7 * t))
+        if k:
+            x_true = fx(x_true, 0.01, V, 0.5 * (efd + e_prev))
+        I_true = complex(*hx(x_true, V))
+        I = I_true + 1e-3 * abs(I_true) * complex(*rng.normal(size=2))
+        est = ours.update(LocalMeasurement(k, t, V, I), efd=efd)
+        r = ours.z_var * (abs(I) ** 2 + (abs(V) / ours.model.x_meas) ** 2)
+        for f in (kf, stock) if use_stock else (kf,):
+            if k:
+                dt = t - 0.01 * (k - 1)
+                f.Q = ours.Q * (dt / c.Ts)
+                f.predict(dt=dt, V=V, efd=0.5 * (efd + e_prev))
+            else:                                      # our first frame: no prediction, the update only
+                f.sigmas_f = pts.sigma_points(f.x, f.P)
+            f.update(np.array([I.real, I.imag]), R=np.diag([r, r]), V=V)
+            sd = np.sqrt(np.diag(f.P))
+            dxk = np.abs(ours.x - f.x) / sd
+            dPk = np.abs(ours.P - f.P) / np.outer(sd, sd)
+            worst = max(worst, float(dxk.max()), float(dPk.max()))
+            assert np.abs(ours.x - f.x).max() < 1e-10
+        e_prev = efd
+    assert worst < 1e-10, worst
+    # a real estimation problem: the estimate converged from its offset start
+    assert abs(est.delta - x_true[0]) < 5e-3 and ours.n_rejected == 0
+
+
 if __name__ == "__main__":
     if "--make-reference" in sys.argv:
         make_reference()
