@@ -201,3 +201,9 @@ def test_damper_time_constant_swap_is_caught(grid):
         assert rel > 10 * SPECTRUM_TOL
     ang5, ang10, spd, _ = fault_errors(*our_fault(bad))
     assert ang5 > 10 * ANGLE_TOL_5S and ang10 > 10 * ANGLE_TOL_10S and spd > 10 * SPEED_TOL
+
+
+def test_andes_is_not_imported():
+    """The comparison reads stored files only: CI has no ANDES."""
+    import sys
+    assert not any(m == "andes" or m.startswith("andes.") for m in sys.modules)
