@@ -119,6 +119,15 @@ class DSEBatch:
             self.n_incomplete += 1
         return [self._single(i, frames[i]) for i in sorted(frames)]
 
+    def retune(self, i: int, tuning):
+        """Member ``i``'s filter measures with ``tuning`` from its next frame on
+        (:meth:`dse_node.ukf.LocalUKF.retune`); the bank is rebuilt from the filters at the next
+        complete step, so the member stays what its own LocalUKF would give."""
+        if self.bank is not None:
+            self.bank.write_back(self.filters)
+            self.bank = None
+        self.filters[i].retune(tuning)
+
     # ------------------------------------------------------------------ the two paths
     def _batched(self, frs) -> list:
         if self.bank is None:

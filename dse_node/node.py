@@ -6,12 +6,15 @@ publishes ``/gNN/state_estimate``.  It never imports the simulator: its one piec
 configuration is its generator's context file (own machine data and pre-disturbance terminal
 phasors, written by the launcher; see docs/ros_graph.md).
 
-Parameters: ``generator`` (1..16), ``context_file`` (JSON, ``msgs_schema.context_record``),
-``tve_pct`` (the PMU's TVE class, sets the filter's R; default 0.1),
-``model`` ('' = the factory's default, 'sixth'; or 'third'), passed to the factory; or
+Parameters (each declared with a descriptor; read-only ones are refused by the parameter service):
+``generator`` (1..16, read-only), ``context_file`` (JSON, ``msgs_schema.context_record``, read-only),
+``model`` (read-only: '' = the factory's default, 'sixth'; or 'third'), passed to the factory; or
 ``model:=true``: no filter, the node subscribes to its own ``/gNN/true_state`` instead of
-``/gNN/pmu`` and relays those plant states as its estimate (the ``states="true"`` runs that must
-equal the in-process loop, where controllers get the true states).
+``/gNN/pmu`` and relays those plant states as its estimate (the true-state runs that must equal the
+in-process loop, where controllers get the true states); ``tve_pct`` (0..100, the PMU's TVE class,
+sets the filter's R; default 0.1; may be changed on a live node: the on-set callback validates it
+and retunes the filter from the next frame, ``parameter_changed`` event); ``batch_group`` and
+``batch_timeout_s`` (read-only, below); ``run_id`` (read-only).
 
 Messages are taken and sent as serialized bytes (raw subscriptions, ``msgs_schema.decode_raw`` /
 ``encode_values_raw``): the same checks, without building Python message objects.
@@ -30,7 +33,7 @@ Standalone: ``python -m dse_node.node --ros-args -p generator:=7 -p context_file
 """
 from __future__ import annotations
 
-import json
+import math
 import sys
 import time
 
@@ -43,20 +46,30 @@ def _make_estimator(ctx, model: str, tve_pct: float = 0.1):
     """(estimator, reason): the estimator core, or None and why there is none.
 
     ``tve_pct`` is the PMU's TVE class, which sets the filter's R (as the in-process closed loop does:
-    the floor 1e-3 % keeps R positive for noise-free runs)."""
+    the floor ``TVE_FLOOR_PCT`` keeps R positive for noise-free runs)."""
     try:
         from dse_node.factory import make_estimator_for_context
-        from dse_node.tuning import DSETuning
+        from dse_node.tuning import TVE_FLOOR_PCT, DSETuning
     except ImportError as e:
         return None, f"no estimator core: dse_node.factory.make_estimator_for_context unavailable ({e})"
-    tuning = DSETuning(tve_pct=max(float(tve_pct), 1e-3))
+    tuning = DSETuning(tve_pct=max(float(tve_pct), TVE_FLOOR_PCT))
     return make_estimator_for_context(ctx, model=model or "sixth", tuning=tuning), ""
 
 
-def load_context(path: str):
-    from lyap_controller_node.base import LocalContext
-    with open(path) as f:
-        return LocalContext(**ms.context_kwargs(json.load(f)))
+load_context = ms.load_context
+
+
+def _process_batch(ctx, group: str, timeout_s: float) -> "BatchHost":
+    """The BatchHost of ``group`` in this node's process (made by the first member; its summary is
+    printed to the process log at shutdown)."""
+    def make():
+        b = BatchHost(timeout_s)
+        if ctx.process is not None:
+            ctx.process.on_shutdown(lambda: print(b.summary(), flush=True))
+        return b
+    if ctx.process is None:
+        return make()
+    return ctx.process.shared(("dse_batch", group), make)
 
 
 class BatchHost:
@@ -122,39 +135,50 @@ class BatchHost:
 class DSENode:
     """Wraps an rclpy Node (built lazily so the module imports without a ROS context).
 
-    ``batch``: a :class:`BatchHost` shared with the other DSE nodes of this process (estimating
-    nodes only; a true-state relay has nothing to batch)."""
+    Built by the process host from a :class:`ros_runtime.NodeContext` (name, namespace, parameter
+    values, the process); ``DSENode(generator=7, context_file=...)`` builds one outside a host.
+    A non-empty ``batch_group`` parameter makes the estimating DSE nodes of one process that name
+    the same group share one :class:`BatchHost` (a true-state relay has nothing to batch)."""
 
-    def __init__(self, generator: int | None = None, context_file: str | None = None, model: str | None = None,
-                 context=None, tve_pct: float | None = None, batch: BatchHost | None = None):
+    def __init__(self, ctx=None, **parameters):
+        from rcl_interfaces.msg import SetParametersResult
         from rclpy.node import Node
-        from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
-        gen = int(generator) if generator is not None else 0
-        ns, name = ms.dse_node_name(gen) if gen else ("/", "dse")
-        self.node = node = Node(name, namespace=ns, context=context, parameter_overrides=[
-            p for p in [Parameter("generator", value=gen) if gen else None,
-                        Parameter("context_file", value=context_file) if context_file else None,
-                        Parameter("model", value=str(model)) if model else None,
-                        Parameter("tve_pct", value=float(tve_pct)) if tve_pct is not None else None] if p])
-        node.declare_parameter("generator", 0)
-        node.declare_parameter("context_file", "")
-        node.declare_parameter("model", "")
-        node.declare_parameter("tve_pct", 0.1)
-        self.gen = int(node.get_parameter("generator").value)
+
+        from ros_runtime import declare
+        from ros_runtime.host import NodeContext
+        self._SetParametersResult = SetParametersResult
+        ctx = ctx or NodeContext("dse_node", "dse", parameters=parameters)
+        gen = int(ctx.parameters.get("generator") or 0)
+        dns, dname = ms.dse_node_name(gen) if 1 <= gen <= ms.N_GEN else ("/", "dse")
+        self.node = node = Node(ctx.name or dname, namespace=ctx.namespace or dns, context=ctx.context,
+                                parameter_overrides=ctx.overrides())
+        self.gen = declare(node, "generator", 0, f"the generator this node estimates (1..{ms.N_GEN})",
+                           read_only=True, int_range=(0, ms.N_GEN))
+        path = declare(node, "context_file", "", "this generator's context file (msgs_schema.context_record)",
+                       read_only=True)
+        self.model = declare(node, "model", "", "process model of the filter: sixth (default), third, or true "
+                             "(no filter: relay /gNN/true_state)", read_only=True, constraints="'', sixth, third or true")
+        tve = declare(node, "tve_pct", 0.1, "TVE class of the PMU (percent): sets the filter's measurement noise R; "
+                      "a change applies from the next frame", float_range=(0.0, 100.0))
+        group = declare(node, "batch_group", "", "DSE nodes of one process naming the same group share one "
+                        "batched filter bank ('' = no batch)", read_only=True)
+        timeout = declare(node, "batch_timeout_s", 0.05, "a batched step that is not complete is flushed when no "
+                          "frame of it came for this long (s)", read_only=True, float_range=(1e-4, 10.0))
+        self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
-        self.ctx = load_context(node.get_parameter("context_file").value)
+        if self.model not in ("", "sixth", "third", "true"):
+            raise SystemExit(f"dse node G{self.gen}: model must be sixth, third or true, got {self.model!r}")
+        self.ctx = ms.load_context(path)
         if self.ctx.gen != self.gen:
             raise SystemExit(f"dse node G{self.gen}: context file is for G{self.ctx.gen}")
-        self.model = node.get_parameter("model").value
         self.relay = self.model == "true"
         if self.relay:
             self.estimator, self.no_estimator_reason = None, ""
             self.in_topic, self.in_schema = ms.true_state_topic(self.gen), ms.TRUE_STATE
         else:
-            self.estimator, self.no_estimator_reason = _make_estimator(
-                self.ctx, self.model, float(node.get_parameter("tve_pct").value))
+            self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model, float(tve))
             self.in_topic, self.in_schema = ms.pmu_topic(self.gen), ms.PMU
         self.pub = node.create_publisher(Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
@@ -166,8 +190,10 @@ class DSENode:
         self.n_processed = 0
         self.t = 0.0
         self.batch, self.member = None, None
-        if batch is not None and self.estimator is not None:
+        if group and self.estimator is not None:
+            batch = _process_batch(ctx, group, timeout)
             self.batch, self.member = batch, batch.join(self)
+        node.add_on_set_parameters_callback(self._on_set_parameters)
         if self.estimator is None and not self.relay:
             node.get_logger().error(f"G{self.gen}: {self.no_estimator_reason}; publishing valid=0 estimates")
         self._event("node_started", role="dse", gen=self.gen, estimator="true-state relay" if self.relay else type(self.estimator).__name__,
@@ -175,39 +201,71 @@ class DSENode:
                     batched=self.batch is not None,
                     imports_simulator="grid_sim_node" in sys.modules)
 
+    # ------------------------------------------------------------------ parameter service
+    def _on_set_parameters(self, params):
+        """Live changes: ``tve_pct`` retunes the filter's R from the next frame (validated, logged, an
+        event); the other parameters are read-only (rclpy refuses them before this is called)."""
+        R = self._SetParametersResult
+        for p in params:
+            if p.name != "tve_pct":
+                continue
+            v = p.value
+            if self.relay:
+                return R(successful=False, reason=f"G{self.gen} relays true states (model true): there is no filter "
+                                                  "whose R tve_pct could set")
+            if self.estimator is None:
+                return R(successful=False, reason=f"G{self.gen} has no estimator ({self.no_estimator_reason})")
+            if not (isinstance(v, float) and math.isfinite(v) and v >= 0):
+                return R(successful=False, reason=f"tve_pct must be a finite number >= 0, got {v!r}")
+            from dataclasses import replace
+            from dse_node.tuning import TVE_FLOOR_PCT
+            old = self.estimator.tuning.tve_pct
+            tuning = replace(self.estimator.tuning, tve_pct=max(v, TVE_FLOOR_PCT))
+            try:
+                if self.batch is not None:
+                    self.batch.batch.retune(self.member, tuning)
+                else:
+                    self.estimator.retune(tuning)
+            except ValueError as e:
+                return R(successful=False, reason=str(e))
+            self.node.get_logger().info(f"G{self.gen}: tve_pct {old:g} -> {v:g} % from step {self.last_step + 1}")
+            self._event("parameter_changed", gen=self.gen, name="tve_pct", value=v, previous=old,
+                        effective_step=self.last_step + 1)
+        return R(successful=True)
+
     def _event(self, kind, **kw):
         self.events.publish(ms.encode_json(kind, max(self.last_step, 0), self.t,
                                            node=self.node.get_fully_qualified_name(), **kw))
 
     def _on_pmu(self, msg):
         try:
-            d = ms.decode(self.in_schema, msg)
+            if self.relay:       # the true states and the frame's phasors, relayed as the estimate
+                est, meas = ms.decode_estimate(msg, ms.TRUE_STATE)
+            else:
+                meas = ms.decode_pmu(msg)
         except ms.SchemaError as e:
             self.n_rejected += 1
             self.node.get_logger().warning(f"rejected frame on {self.in_topic}: {e}")
             self._event("rejected", topic=self.in_topic, reason=str(e), count=self.n_rejected)
             return
-        k = d["step"]
+        k = meas.step
         if k <= self.last_step:
             if k == self.last_step and self.last_msg is not None:
                 self.pub.publish(self.last_msg)   # answer a retransmission
             else:
                 self.n_stale += 1
             return
-        if self.batch is not None:
-            self.batch.offer(self.member, Frame(k, d["t"], complex(d["V_re"], d["V_im"]), complex(d["I_re"], d["I_im"]),
-                                                d["efd"], d["efd_start"]))
-            return
         if self.relay:
-            vals = {f: d[f] for f in ms.ESTIMATE.field_names()}
-        elif self.estimator is not None:
-            meas = ms.measurement(d)
-            est = self.estimator.update(meas, efd=d["efd"], efd_start=d["efd_start"] if k == self.last_step + 1 else None)
             return self.publish_estimate(est, meas.V, meas.I)
-        else:
-            vals = {"step": k, "t": d["t"], "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0, "Tm": 0.0,
-                    **{f: d[f] for f in ("V_re", "V_im", "I_re", "I_im")}}
-        self._publish_values(vals)
+        if self.batch is not None:
+            self.batch.offer(self.member, Frame(k, meas.t, meas.V, meas.I, meas.efd, meas.efd_start))
+            return
+        if self.estimator is not None:
+            est = self.estimator.update(meas, efd=meas.efd, efd_start=meas.efd_start if k == self.last_step + 1 else None)
+            return self.publish_estimate(est, meas.V, meas.I)
+        self._publish_values({"step": k, "t": meas.t, "x": [0.0] * len(ms.SIXTH_STATES), "valid": 0.0, "has_Tm": 0.0,
+                              "Tm": 0.0, "V_re": meas.V.real, "V_im": meas.V.imag, "I_re": meas.I.real,
+                              "I_im": meas.I.imag})
 
     def publish_estimate(self, est, V: complex, I: complex):
         """Publish the estimator's answer to this node's frame ``est.step`` (phasors V, I) and cache it."""
@@ -227,9 +285,12 @@ class DSENode:
         self.pub.publish(out)
 
 
+EXECUTABLES = {"dse": DSENode}
+
+
 def main(argv=None):
-    from lyapgrid.launcher import host_main
-    return host_main(["dse"], argv)
+    from ros_runtime import run_standalone
+    return run_standalone("dse_node", "dse", argv)
 
 
 if __name__ == "__main__":

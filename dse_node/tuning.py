@@ -7,6 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
+TVE_FLOOR_PCT = 1e-3      # the filter's R stays positive in noise-free runs (tve 0): it assumes at least this TVE
+
+
 @dataclass(frozen=True)
 class DSETuning:
     """Every number the filter uses besides the machine data.  [choice] values, see docs/dse.md.
@@ -52,6 +55,11 @@ class DSETuning:
             raise ValueError("tve_pct must be >= 0 and r_scale > 0")
         if self.sigma not in ("julier", "merwe"):
             raise ValueError(f"sigma must be 'julier' or 'merwe', got {self.sigma!r}")
+
+    @property
+    def z_var(self) -> float:
+        """Variance per unit |X|^2 of each measured component: (TVE/3)^2 r_scale (R, see ``LocalUKF._r_diag``)."""
+        return (self.tve_pct / 100.0 / 3.0) ** 2 * self.r_scale
 
     @property
     def gate(self) -> float:

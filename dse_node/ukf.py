@@ -84,7 +84,7 @@ class LocalUKF(FilterIntrospection):
         self.t_last: float | None = None
         self.V_last: complex | None = None
         self.efd_last: float | None = None
-        self.z_var = (tuning.tve_pct / 100.0 / 3.0) ** 2 * tuning.r_scale
+        self.z_var = tuning.z_var
         self.gate = float(tuning.gate) if tuning.gate else math.inf
         # counters and log
         self.n_steps = 0
@@ -96,6 +96,19 @@ class LocalUKF(FilterIntrospection):
         self.events = deque(maxlen=tuning.max_events)
         self.last_nis = float("nan")
         self._sqrt_failed = False
+
+    def retune(self, tuning: DSETuning):
+        """Measure with ``tuning``'s noise terms (TVE class, R scale, gate) from the next frame on; the
+        state, covariance and input memory stay.  The fields that shape the filter (process model,
+        sigma points, Q, P0, hold rules) cannot change on a running filter."""
+        fixed = [k for k in ("sigma", "kappa", "alpha", "beta", "substeps", "hold_v", "hold_efd", "q_sixth", "q_third",
+                             "p0_sixth", "p0_third", "update_first", "max_consecutive_rejects", "max_events")
+                 if getattr(tuning, k) != getattr(self.tuning, k)]
+        if fixed:
+            raise ValueError(f"G{self.gen}: {', '.join(fixed)} cannot change on a running filter")
+        self.tuning = tuning
+        self.z_var = tuning.z_var
+        self.gate = float(tuning.gate) if tuning.gate else math.inf
 
     # ---------------------------------------------------------------- helpers
     def _sqrt(self, A):

@@ -5,8 +5,10 @@ of the frame it was computed from (``state_estimate/v2``), so on estimate k the 
 ``law.step(meas, est)`` (the law from ``registry.make_law``, the same core the in-process loop
 uses) and publishes ``/gNN/excitation`` for step k.  Never imports the simulator.
 
-Parameters: ``generator``, ``context_file`` (own machine data and V0/I0, see docs/ros_graph.md),
-``controller_type`` (AVR, PSS, LYP1, ... whatever ``registry.controller_names()`` lists).
+Parameters (declared with descriptors): ``generator`` (1..16, read-only), ``context_file`` (own machine
+data and V0/I0, see docs/ros_graph.md; read-only), ``run_id`` (read-only: ``lyapgrid set-controller``
+checks it, so a swap reaches only the run it names) and ``controller_type`` (AVR, PSS, LYP1, ...
+whatever ``registry.controller_names()`` lists).
 ``controller_type`` can be changed on the running node through its parameter service
 (``lyapgrid set-controller``): an unknown name, or a law that fails to build, is rejected with a
 reason and the node keeps its law; an accepted switch builds a fresh law that computes from the
@@ -23,40 +25,40 @@ import sys
 import msgs_schema as ms
 
 
-def load_context(path: str):
-    """This generator's LocalContext from its context file (msgs_schema.context_record)."""
-    import json
-    from .base import LocalContext
-    with open(path) as f:
-        return LocalContext(**ms.context_kwargs(json.load(f)))
+load_context = ms.load_context
 
 
 class ControllerNode:
-    def __init__(self, generator: int | None = None, context_file: str | None = None,
-                 controller_type: str | None = None, context=None):
-        from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+    """Built by the process host from a :class:`ros_runtime.NodeContext`, or
+    ``ControllerNode(generator=7, context_file=..., controller_type="PSS")`` outside a host."""
+
+    def __init__(self, ctx=None, **parameters):
+        from rcl_interfaces.msg import SetParametersResult
         from rclpy.node import Node
-        from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
+
+        from ros_runtime import declare
+        from ros_runtime.host import NodeContext
 
         from .registry import controller_names, make_law
         self._SetParametersResult = SetParametersResult
         self._make_law = make_law
-        gen = int(generator) if generator is not None else 0
-        ns, name = ms.controller_node_name(gen) if gen else ("/", "controller")
-        over = [p for p in [Parameter("generator", value=gen) if gen else None,
-                            Parameter("context_file", value=context_file) if context_file else None,
-                            Parameter("controller_type", value=controller_type) if controller_type else None] if p]
-        self.node = node = Node(name, namespace=ns, context=context, parameter_overrides=over)
-        node.declare_parameter("generator", 0)
-        node.declare_parameter("context_file", "")
-        node.declare_parameter("controller_type", "AVR", ParameterDescriptor(
-            description="excitation law: " + ", ".join(controller_names())))
-        self.gen = int(node.get_parameter("generator").value)
+        ctx = ctx or NodeContext("lyap_controller_node", "controller", parameters=parameters)
+        gen = int(ctx.parameters.get("generator") or 0)
+        dns, dname = ms.controller_node_name(gen) if 1 <= gen <= ms.N_GEN else ("/", "controller")
+        self.node = node = Node(ctx.name or dname, namespace=ctx.namespace or dns, context=ctx.context,
+                                parameter_overrides=ctx.overrides())
+        self.gen = declare(node, "generator", 0, f"the generator this node controls (1..{ms.N_GEN})",
+                           read_only=True, int_range=(0, ms.N_GEN))
+        path = declare(node, "context_file", "", "this generator's context file (msgs_schema.context_record)",
+                       read_only=True)
+        self.law_name = declare(node, "controller_type", "AVR", "excitation law; may be changed on a live node "
+                                "(the new law computes from the next step)",
+                                constraints="one of " + ", ".join(controller_names()))
+        self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"controller node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
-        self.ctx = load_context(node.get_parameter("context_file").value)
-        self.law_name = node.get_parameter("controller_type").value
+        self.ctx = load_context(path)
         self.law = make_law(self.law_name, self.ctx)      # a bad start-up value is an error
         self.pub = node.create_publisher(Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
         self.type_pub = node.create_publisher(String, ms.controller_type_topic(self.gen), ms.qos_latched())
@@ -88,9 +90,7 @@ class ControllerNode:
     def _on_set_parameters(self, params):
         R = self._SetParametersResult
         for p in params:
-            if p.name in ("generator", "context_file"):
-                return R(successful=False, reason=f"{p.name} is fixed at start-up")
-            if p.name != "controller_type":
+            if p.name != "controller_type":     # the others are read-only (refused by rclpy before this)
                 continue
             name = p.value
             if not isinstance(name, str):
@@ -120,15 +120,14 @@ class ControllerNode:
 
     def _on_est(self, msg):
         try:
-            d = ms.decode(ms.ESTIMATE, msg)
+            est, meas = ms.decode_estimate(msg)
         except ms.SchemaError as e:
             return self._reject("state_estimate", ms.estimate_topic(self.gen), e)
-        k = d["step"]
+        k = est.step
         if k <= self.last_step:
             if k == self.last_step and self.last_msg is not None:
                 self.pub.publish(self.last_msg)   # a re-sent estimate: answer the retransmission
             return
-        meas, est = ms.measurement(d), ms.estimate(d)
         self.t = meas.t
         cmd = self.law.step(meas, est)
         try:
@@ -142,9 +141,12 @@ class ControllerNode:
         self.pub.publish(out)
 
 
+EXECUTABLES = {"controller": ControllerNode}
+
+
 def main(argv=None):
-    from lyapgrid.launcher import host_main
-    return host_main(["ctrl"], argv)
+    from ros_runtime import run_standalone
+    return run_standalone("lyap_controller_node", "controller", argv)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ killed, run interrupted) is scored over what it holds and flagged ``complete: fa
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -38,18 +39,34 @@ REQUIRED_TOPICS = (ms.PLANT_STATE_TOPIC, ms.APPLIED_TOPIC, ms.BUS_PHASORS_TOPIC)
 
 
 # ---------------------------------------------------------------------------- bag -> run dict
-def load(path):
-    """RunBag of ``path``; UserError with a one-line reason if it cannot be interpreted."""
+def load(path, repair: bool = True):
+    """RunBag of ``path``; UserError with a one-line reason if it cannot be interpreted.  A bag its
+    recorder never closed (a killed launcher) is first finished by ``lyapgrid.bag_repair.repair``
+    (``repair=False``: read it as it is); ``b.repair_report`` says what was done."""
     from lyapgrid.bag_reader import BagError, read_bag
     p = Path(path)
     if not p.exists():
         raise UserError(f"{p}: no such run folder or bag")
+    report = None
+    if repair:
+        from lyapgrid.bag_repair import RepairError, inspect
+        from lyapgrid.bag_repair import repair as repair_bag
+        try:
+            if inspect(p).needs_repair:
+                report = repair_bag(p)
+                print(f"note: {report['bag']}: {report['was']}; repaired ({report['messages']} messages kept, "
+                      f"{report['dropped_bytes']} bytes of cut-off tail dropped)", file=sys.stderr)
+        except RepairError:
+            pass                                 # not a bag: read_bag below says so in one line
+        except Exception as e:
+            raise UserError(f"{p}: the bag needs a repair that failed ({type(e).__name__}: {e})") from None
     try:
         b = read_bag(p)
     except BagError as e:
         raise UserError(str(e)) from None
     except Exception as e:                       # a corrupt file: say what, in one line
         raise UserError(f"{p}: not a readable bag ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    b.repair_report = report
     if not b.metadata:
         raise UserError(f"{b.bag}: no {ms.RUN_METADATA_TOPIC} message: not a lyapgrid run (or recorded without metadata)")
     for topic in REQUIRED_TOPICS:
@@ -185,10 +202,18 @@ def scenario_metrics(run: dict, scenario: dict) -> dict:
     return out
 
 
-def dse_rmse(run: dict) -> dict:
+def _estimated_generators(meta: dict):
+    """Generators whose DSE node ran a filter (None: all); a mixed run relays the others' true states."""
+    models = meta.get("dse_models")
+    return None if not models else [g for g, m in enumerate(models, 1) if m != "true"]
+
+
+def dse_rmse(run: dict, gens=None) -> dict:
     """RMSE of the recorded estimates against the recorded plant states, per state (mean over the
-    generators) and per generator; steps where both are recorded."""
+    generators) and per generator; steps where both are recorded (``gens``: only these generators)."""
     est = run.get("estimates") or {}
+    if gens is not None:
+        est = {g: e for g, e in est.items() if g in gens}
     if not est:
         return {}
     names = list(run["state_names"])
@@ -334,8 +359,9 @@ def analyse(path, plots_dir=None, plots: bool = True) -> dict:
            "steps": K, "steps_expected": n_expected, "simulated_s": K * dt,
            "states_recorded_s": [float(run["t"][0]), float(run["t"][-1])] if K else [],
            "complete": complete, "finished_event": b.finished, "metadata_yaml": b.complete_metadata,
+           "run_id": meta.get("run_id"), "repaired": b.repair_report,
            "metrics": scenario_metrics(run, sc), "metric_units": dict(M.INDEX_UNITS, dse_rmse=M.STATE_UNITS)}
-    r = dse_rmse(run) if meta.get("states", "estimated") == "estimated" else {}
+    r = dse_rmse(run, _estimated_generators(meta)) if meta.get("states", "estimated") != "true" else {}
     if r:
         res["metrics"]["dse_rmse"] = r["per_state"]
         res["dse_rmse_per_generator"] = r["per_generator"]

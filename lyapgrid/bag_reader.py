@@ -9,16 +9,17 @@
     b.events                               # JSON events (fallbacks, switches, rejections, plant events)
     b.rejected                             # messages in the bag that fail the schema: (topic, reason)
 
-Robustness: a bag whose recorder died (no metadata.yaml) is read straight from its sqlite3 file
-(the recorder commits every second); a run cut short gives shorter arrays; repeated steps
-(retransmissions) keep the first copy; messages that fail the schema are skipped and listed in
-``rejected``.  A bag recorded with a layout version this code does not know is refused with a
-one-line :class:`BagError`.
+Robustness: a bag whose recorder died is read as far as it goes: one the plain rosbags reader
+opens (the recorder checkpoints every second, :mod:`lyapgrid.bag_writer`) through it, one it cannot
+open (no ``metadata.yaml``, an MCAP file cut off inside a record) through the tolerant scan of
+:mod:`lyapgrid.bag_repair` (``lyapgrid bag repair`` finishes such a bag for good); a run cut short
+gives shorter arrays; repeated steps (retransmissions) keep the first copy; messages that fail the
+schema are skipped and listed in ``rejected``.  A bag recorded with a layout version this code does
+not know is refused with a one-line :class:`BagError`.
 """
 from __future__ import annotations
 
 import json
-import sqlite3
 from pathlib import Path
 
 import numpy as np
@@ -45,28 +46,37 @@ def _bag_dir(path: Path) -> Path:
     return path
 
 
+def _plain_reader(bag: Path):
+    """An open rosbags Reader of ``bag``, or None if the plain reader cannot open it."""
+    if not (bag / "metadata.yaml").exists():
+        return None
+    from rosbags.rosbag2 import Reader
+    try:
+        r = Reader(bag)
+        r.open()
+        return r
+    except Exception:
+        return None
+
+
 def iter_raw(bag: Path):
-    """(topic, msgtype, timestamp, raw CDR bytes) in timestamp order; tolerant of a missing metadata.yaml."""
-    if (bag / "metadata.yaml").exists():
-        from rosbags.rosbag2 import Reader
-        with Reader(bag) as r:
+    """(topic, msgtype, timestamp, raw CDR bytes) in timestamp order: through the plain rosbags reader,
+    or, for a bag it cannot open (see the module docstring), through the tolerant scan."""
+    from lyapgrid.bag_repair import RepairError, iter_raw_tolerant
+    r = _plain_reader(bag)
+    if r is not None:
+        try:
             for conn, ts, raw in r.messages():
                 yield conn.topic, conn.msgtype, ts, raw
-        return
-    dbs = sorted(bag.glob("*.db3"))
-    if not dbs:
-        raise BagError(f"{bag}: no metadata.yaml and no .db3 file: not a readable bag")
-    for db in dbs:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-        try:
-            topics = {i: (n, t) for i, n, t in con.execute("SELECT id, name, type FROM topics")}
-            for tid, ts, data in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp"):
-                n, t = topics[tid]
-                yield n, t, ts, bytes(data)
-        except sqlite3.DatabaseError as e:
-            raise BagError(f"{db}: unreadable sqlite3 bag ({e})") from None
         finally:
-            con.close()
+            r.close()
+        return
+    if not any(bag.glob("*.db3")) and not any(bag.glob("*.mcap")):
+        raise BagError(f"{bag}: no .mcap or .db3 file: not a readable bag")
+    try:
+        yield from iter_raw_tolerant(bag)
+    except RepairError as e:
+        raise BagError(str(e)) from None
 
 
 class RunBag:
@@ -76,6 +86,12 @@ class RunBag:
         if not self.bag.exists():
             raise BagError(f"{self.path}: no such bag")
         self.complete_metadata = (self.bag / "metadata.yaml").exists()
+        from lyapgrid.bag_repair import RepairError, inspect
+        try:
+            self.state = inspect(self.bag)
+        except RepairError as e:
+            raise BagError(str(e)) from None
+        self.closed = self.state.closed            # the writer (or bag repair) finished it
         ts = _typestore()
         self.metadata: dict = {}
         self.events: list = []
@@ -189,7 +205,8 @@ class RunBag:
 
     def summary(self) -> dict:
         st = self._rows.get(ms.PLANT_STATE_TOPIC, {})
-        return {"bag": str(self.bag), "metadata_yaml": self.complete_metadata, "finished": self.finished,
+        return {"bag": str(self.bag), "metadata_yaml": self.complete_metadata, "closed": self.closed,
+                "finished": self.finished,
                 "steps": len(st), "messages": sum(self.counts.values()), "rejected": len(self.rejected),
                 "events": len(self.events)}
 

@@ -73,7 +73,8 @@ class ClosedLoop:
                 # 0.1 % on 1 % frames rejects ~70 % of them and its estimate is often invalid (docs/dse.md).
                 from dse_node import DSETuning
                 from dse_node.factory import make_bank_for_contexts
-                tve = max(float(getattr(getattr(sim, "pmu", None), "tve_pct", 0.1)), 1e-3)
+                from dse_node.tuning import TVE_FLOOR_PCT
+                tve = max(float(getattr(getattr(sim, "pmu", None), "tve_pct", 0.1)), TVE_FLOOR_PCT)
                 self.bank = make_bank_for_contexts(self.ctx, tuning=DSETuning(tve_pct=tve))
                 self.estimators = self.bank.filters        # per-generator read-only views (counters, x, P)
             else:

@@ -18,11 +18,18 @@ from .sixth_order import SIXTH_STATES
 
 @dataclass(slots=True)
 class LocalMeasurement:
-    """One PMU frame at this generator's terminal bus."""
+    """One PMU frame at this generator's terminal bus.
+
+    ``efd`` is the machine's own field voltage at the frame instant and ``efd_start`` the one at the
+    start of the interval that ends here (just after the previous command took effect): local
+    measurements the estimator uses; None where they are not measured (a law does not need them).
+    """
     step: int
     t: float
     V: complex
     I: complex
+    efd: float | None = None
+    efd_start: float | None = None
 
 
 @dataclass(frozen=True)

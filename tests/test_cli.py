@@ -216,25 +216,35 @@ def test_modes_summary_counts_what_it_lists(tmp_path):
 
 # ---------------------------------------------------------------------------- defect 7d: set-controller
 def test_set_controller_failure_is_printed_once(tmp_path):
-    """No graph in this domain: the generator's line gives the reason, the error line sums up (the
-    law name is invalid, so even a graph of someone else in this domain would be left unchanged)."""
-    r = cli("set-controller", "--gen", "7", "--type", "NOSUCHLAW", "--domain-id", "231", "--timeout", "0.5",
-            env={"ROS_LOG_DIR": str(tmp_path / "roslog")})
-    err = one_line_error(r, "not set on 1 of 1 generator(s) (G07)")
-    lines = r.stdout.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("G07") and ("FAILED" in lines[0] or "REJECTED" in lines[0])
-    reason = lines[0].split(": ", 2)[-1]
-    assert reason not in err
-    r = cli("set-controller", "--gen", "7", "--type", "NOSUCHLAW", "--domain-id", "231", "--timeout", "0.5", "--json",
-            env={"ROS_LOG_DIR": str(tmp_path / "roslog")})
-    one_line_error(r, "G07")
-    assert r.stdout == ""
+    """A domain something uses but no controller node answers in: the generator's line gives the reason,
+    the error line sums up (the law name is invalid, so even a graph of someone else in this domain would
+    be left unchanged).  (A domain nothing uses at all is refused before any ROS call: lyapgrid.launch.runs.)"""
+    import socket
+    from lyapgrid.launch import domain as D
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)       # "a DDS participant" in domain 231
+    sock.bind(("127.0.0.1", D.PORT_BASE + D.DOMAIN_GAIN * 231 + 11))
+    try:
+        r = cli("set-controller", "--gen", "7", "--type", "NOSUCHLAW", "--domain-id", "231", "--timeout", "0.5",
+                env={"ROS_LOG_DIR": str(tmp_path / "roslog")})
+        err = one_line_error(r, "not set on 1 of 1 generator(s) (G07)")
+        lines = r.stdout.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("G07") and ("FAILED" in lines[0] or "REJECTED" in lines[0])
+        reason = lines[0].split(": ", 2)[-1]
+        assert reason not in err
+        r = cli("set-controller", "--gen", "7", "--type", "NOSUCHLAW", "--domain-id", "231", "--timeout", "0.5",
+                "--json", env={"ROS_LOG_DIR": str(tmp_path / "roslog")})
+        one_line_error(r, "G07")
+        assert r.stdout == ""
+    finally:
+        sock.close()
+    r = cli("set-controller", "--gen", "7", "--type", "PSS", "--domain-id", "231", "--timeout", "30")
+    one_line_error(r, "nothing runs in ROS domain 231")
 
 
 # ---------------------------------------------------------------------------- structure
-# every module of lyapgrid below the command line; the launcher still takes its option parser from
-# commands/_common.py and is being split by the ROS runtime work, so it is not held to this yet
-UPPER = ("lyapgrid/cli.py", "lyapgrid/__main__.py", "lyapgrid/launcher.py")
+# every module of lyapgrid below the command line (the launcher included: its options come from
+# lyapgrid/run_options.py, below the commands)
+UPPER = ("lyapgrid/cli.py", "lyapgrid/__main__.py")
 LOWER = [str(f.relative_to(REPO)) for f in sorted((REPO / "lyapgrid").rglob("*.py"))
          if "commands" not in f.parts and str(f.relative_to(REPO)) not in UPPER]
 
@@ -297,4 +307,4 @@ def test_one_json_converter():
                 src = ast.unparse(n)
                 if "np.ndarray" in src and "tolist()" in src and "np.floating" in src:
                     defs.append(f"{f.relative_to(REPO)}:{n.name}")
-    assert defs == ["msgs_schema/__init__.py:jsonable"], defs
+    assert defs == ["msgs_schema/strings.py:jsonable"], defs

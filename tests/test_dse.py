@@ -185,8 +185,7 @@ def test_estimator_never_imports_grid_sim_node():
     for f in (ROOT / "dse_node").glob("*.py"):
         src = f.read_text()
         assert not sim_pat.search(src), f"{f} imports the simulator"
-        if f.name != "node.py":      # the ROS node may use the launcher's host helpers; the core may not
-            assert not cli_pat.search(src), f"{f} imports lyapgrid"
+        assert not cli_pat.search(src), f"{f} imports lyapgrid"     # the node runs on ros_runtime
 
 
 def test_closed_loop_runs_on_estimates():

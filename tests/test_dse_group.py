@@ -127,3 +127,40 @@ def test_refuses_a_step_already_done_and_a_bad_member(frames):
     with pytest.raises(RuntimeError):
         b.add(_filters(ctx)[2])
     assert b.flush() == []
+
+
+def test_retune_of_a_member_equals_a_retuned_standalone_filter(frames):
+    """A live tve_pct change (the DSE node's on-set callback): member G3 measures with 0.5 % from step 40
+    on; the batch stays equal to standalone filters retuned at the same step, the others untouched."""
+    from dataclasses import replace
+    ctx, F = frames
+    b = DSEBatch(_filters(ctx))
+    ref = _filters(ctx)
+    plain = _filters(ctx)[2]                   # G3 never retuned: the change must show
+    worst, effect = 0.0, 0.0
+    for row in F[:80]:
+        k = row[0].step
+        if k == 40:
+            t = replace(ref[2].tuning, tve_pct=0.5)
+            b.retune(2, t)
+            ref[2].retune(t)
+        got = {}
+        for i, fr in enumerate(row):
+            for j, est, _ in b.offer(i, fr):
+                got[j] = est
+        for i, fr in enumerate(row):
+            r = ref[i].update(LocalMeasurement(fr.step, fr.t, fr.V, fr.I), efd=fr.efd,
+                              efd_start=fr.efd_start if k > 0 else None)
+            d = np.abs(np.asarray(r.x) - np.asarray(got[i].x))
+            d[0] = abs(wrap_angle(r.x[0] - got[i].x[0]))
+            worst = max(worst, float(d.max()))
+            if i == 2:
+                p = plain.update(LocalMeasurement(fr.step, fr.t, fr.V, fr.I), efd=fr.efd,
+                                 efd_start=fr.efd_start if k > 0 else None)
+                effect = max(effect, float(np.max(np.abs(np.asarray(p.x[1:]) - np.asarray(r.x[1:])))))
+    assert worst < 1e-11, worst
+    assert effect > 1e-9, "the retune changed nothing"
+    assert b.n_rebuilds == 2 and b.filters[2].tuning.tve_pct == 0.5 and b.filters[3].tuning.tve_pct == 1.0
+    assert ref[2].z_var == pytest.approx((0.5 / 100 / 3) ** 2)
+    with pytest.raises(ValueError, match="cannot change"):
+        ref[2].retune(replace(ref[2].tuning, substeps=2))

@@ -10,13 +10,13 @@ an unknown law is rejected with the node's reason (printed, exit status 2) and t
 its law; an accepted switch takes effect from the node's next step and is recorded in the bag
 (``/gNN/controller_type``, ``/grid/events``, the law code of every ``/gNN/excitation``).
 
-Which graph: ``--domain-id`` if given, else the ``graph.json`` of ``--run DIR``, else the run that
-``lyapgrid launch`` marked as current (``~/.lyapgrid/current_run``).
+Which graph: the run of ``--run DIR`` (its ``graph.json``), else the lyapgrid run holding
+``--domain-id``, else the run that ``lyapgrid launch`` marked as current (``~/.lyapgrid/current_run``).
+A run that has finished is reported at once (no ROS involved); every node is asked its ``run_id``
+first, so a swap never reaches another run that now uses the same domain.
 """
 from __future__ import annotations
 
-import json
-from pathlib import Path
 
 NAME = "set-controller"
 HELP = "swap the controller_type of one or all generators' controller nodes on a running graph"
@@ -52,27 +52,15 @@ def _generators(spec) -> list:
 
 
 def _graph(args) -> dict:
-    """domain id and transport of the target graph."""
+    """The live run to reach: run id, domain id, transport, controller node names (lyapgrid.launch.runs);
+    a finished or unknown run is a one-line error at once, before any ROS call."""
     from ..errors import UserError
-    from ..launcher import state_dir
-    if args.domain_id is not None:
-        if not 0 <= args.domain_id <= 232:
-            raise UserError(f"--domain-id {args.domain_id}: ROS domain ids are 0..232")
-        return {"domain_id": args.domain_id, "transport": "udp"}
-    if args.run:
-        gj = Path(args.run) / "graph.json"
-    else:
-        cur = state_dir() / "current_run"
-        if not cur.exists():
-            raise UserError("no running graph known: give --domain-id N or --run DIR")
-        gj = Path(cur.read_text().strip())
-    if not gj.exists():
-        raise UserError(f"{gj}: no graph.json (is the run started?)")
+    from ..launch.domain import DomainError
+    from ..launch.runs import RunNotLive, live_run
     try:
-        g = json.loads(gj.read_text())
-        return {"domain_id": int(g["domain_id"]), "transport": g.get("transport", "udp")}
-    except (ValueError, KeyError) as e:
-        raise UserError(f"{gj}: unreadable graph.json ({e})") from None
+        return live_run(run_dir=args.run, domain_id=args.domain_id)
+    except (RunNotLive, DomainError) as e:
+        raise UserError(str(e)) from None
 
 
 def run(args):
@@ -85,8 +73,9 @@ def run(args):
     gens = _generators(args.gen)
     g = _graph(args)
     from ..graph_client import set_controller
-    results = set_controller(gens, law, g["domain_id"], g.get("transport", "udp"), args.timeout)
-    out = {"domain_id": g["domain_id"], "law": law, "results": results,
+    results = set_controller(gens, law, g["domain_id"], g.get("transport", "udp"), args.timeout,
+                             run_id=g.get("run_id"), node_names=g.get("controller_nodes"))
+    out = {"domain_id": g["domain_id"], "run_id": g.get("run_id"), "law": law, "results": results,
            "ok": all(r["successful"] for r in results)}
     if not args.json:
         for r in results:

@@ -1,0 +1,263 @@
+"""Command-line side of the launcher: ``lyapgrid launch`` options, launch files, ``python -m lyapgrid.launcher``.
+
+A launch file is a Python file with ``generate_launch_description(**launch_arguments)`` returning a
+:class:`LaunchDescription`; its keyword arguments (with their defaults) are its launch arguments,
+given on the command line ROS-style as ``name:=value``::
+
+    lyapgrid launch --file launch/mixed_laws.py duration:=2 record:=bags/mixed
+    python launch/mixed_laws.py duration:=2 record:=bags/mixed        (the file ends with
+                                                                       ``sys.exit(main(generate_launch_description))``)
+
+``--record``, ``--domain-id``, ``--overwrite``, ``--transport``, ``--spawn``, ``--connect-timeout``
+and ``--storage`` override the file's settings.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import inspect
+import json
+import math
+import sys
+from pathlib import Path
+
+from .description import LAYOUTS, DescriptionError, LaunchDescription
+from .options import LaunchOptions
+from .run import Launch, LaunchError
+
+
+def add_launch_arguments(p):
+    """``lyapgrid launch``'s options (and ``python -m lyapgrid.launcher``'s)."""
+    from lyapgrid.run_options import add_run_arguments
+    add_run_arguments(p, default_scenario="fault54", default_duration=None)
+    # None: not given (a launch file refuses these options); the defaults are applied in options_from_args
+    p.set_defaults(scenario=None, dt=None, exciter=None)
+    p.add_argument("--file", default=None, help="a Python launch file (generate_launch_description); "
+                                                "the run options above are then the file's business")
+    p.add_argument("--layout", choices=LAYOUTS, default="per-node",
+                   help="one process per node (default, 33), per generator (17), grouped (3: sim, all DSEs, all "
+                        "controllers) or compact (2: sim, all DSE and controller nodes)")
+    p.add_argument("--separate", default="", help="comma list of nodes in their own process, e.g. ctrl:7")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: each step waits for all 16 commands (reproducible); realtime: paced by the wall clock")
+    p.add_argument("--command-timeout", type=float, default=None,
+                   help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
+    p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
+    p.add_argument("--no-dse-batch", action="store_true",
+                   help="step each DSE node's filter on its own even when several share a process (default: one "
+                        "batched bank update per complete step; same estimates)")
+    add_override_arguments(p)
+
+
+def add_override_arguments(p):
+    """What a launch file's settings take from the command line (and ``lyapgrid launch`` has too)."""
+    p.add_argument("launch_args", nargs="*", metavar="NAME:=VALUE",
+                   help="launch arguments of a launch file (e.g. duration:=2)")
+    p.add_argument("--record", default=None, help="run folder (bag in RECORD/bag); required unless a launch file names one")
+    p.add_argument("--storage", choices=["mcap", "sqlite3"], default=None,
+                   help="bag storage: mcap (default, as rosbag2 on Jazzy) or sqlite3")
+    p.add_argument("--transport", choices=["udp", "default"], default=None,
+                   help="udp (default) sets FASTDDS_BUILTIN_TRANSPORTS=UDPv4, default leaves Fast DDS's own choice; "
+                        "with the LOCALHOST discovery range rmw_fastrtps uses shared memory either way (measured), "
+                        "so stale /dev/shm segments are cleaned at the end of every run")
+    p.add_argument("--connect-timeout", type=float, default=None, help="s to wait for the graph to connect (60)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID 0..232 (default: a free one in 1..232)")
+    p.add_argument("--spawn", choices=["fork", "exec"], default=None,
+                   help="fork (default): node processes forked from one process that imported everything; "
+                        "exec: each a fresh python (slower start-up)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--overwrite", action="store_true", help="reuse a non-empty run folder (its content is deleted)")
+
+
+# ---------------------------------------------------------------------------- launch files
+def parse_launch_args(items) -> dict:
+    out = {}
+    for it in items or ():
+        name, sep, value = it.partition(":=")
+        if not sep or not name.isidentifier():
+            raise LaunchError(f"{it!r}: a launch argument is NAME:=VALUE")
+        out[name] = value
+    return out
+
+
+def _convert(value: str, default, name: str):
+    if isinstance(default, bool):
+        if value.lower() in ("true", "1", "yes"):
+            return True
+        if value.lower() in ("false", "0", "no"):
+            return False
+        raise LaunchError(f"launch argument {name}:={value}: not true or false")
+    if isinstance(default, (int, float)) and not isinstance(default, bool):
+        try:
+            v = type(default)(float(value)) if isinstance(default, float) else int(value)
+        except ValueError:
+            raise LaunchError(f"launch argument {name}:={value}: not a number") from None
+        if isinstance(v, float) and not math.isfinite(v):
+            raise LaunchError(f"launch argument {name}:={value}: not a finite number")
+        return v
+    return value
+
+
+def call_generate(generate, launch_args: dict, where: str) -> LaunchDescription:
+    """``generate(**launch_args)`` with each value converted to the type of the parameter's default."""
+    sig = inspect.signature(generate)
+    params = sig.parameters
+    if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        unknown = [k for k in launch_args if k not in params]
+        if unknown:
+            known = ", ".join(f"{k}:={p.default!r}" for k, p in params.items() if p.default is not p.empty) or "none"
+            raise LaunchError(f"{where}: unknown launch argument {unknown[0]!r}; its arguments: {known}")
+    kw = {k: _convert(v, params[k].default if k in params and params[k].default is not params[k].empty else v, k)
+          for k, v in launch_args.items()}
+    try:
+        desc = generate(**kw)
+    except (DescriptionError, LaunchError, ValueError) as e:
+        raise LaunchError(f"{where}: {e}") from None
+    if not isinstance(desc, LaunchDescription):
+        raise LaunchError(f"{where}: generate_launch_description returned a {type(desc).__name__}, "
+                          "not a lyapgrid.launch.LaunchDescription")
+    desc.source = desc.source or where
+    return desc
+
+
+def load_launch_file(path, launch_args: dict) -> LaunchDescription:
+    p = Path(path)
+    if not p.is_file():
+        raise LaunchError(f"--file {path}: no such launch file")
+    spec = importlib.util.spec_from_file_location(f"lyapgrid_launch_file_{p.stem}", p)
+    mod = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(mod)
+    except SyntaxError as e:
+        raise LaunchError(f"{p}:{e.lineno}: syntax error: {e.msg}") from None
+    gen = getattr(mod, "generate_launch_description", None)
+    if not callable(gen):
+        raise LaunchError(f"{p}: no generate_launch_description() function")
+    return call_generate(gen, launch_args, str(p))
+
+
+# ---------------------------------------------------------------------------- options -> description
+def options_from_args(args) -> LaunchOptions:
+    from grid_sim_node.plant import exciter_name
+    from lyapgrid.closed_loop import controller_assignment
+    from lyapgrid.run_options import resolve_run
+    for k, default in (("scenario", "fault54"), ("dt", 0.005), ("exciter", "st1a")):
+        if getattr(args, k, None) is None:
+            setattr(args, k, default)
+    r = resolve_run(args)
+    pc = r["config"]
+    if not math.isfinite(r["duration"]):
+        raise LaunchError(f"--duration {r['duration']}: must be a finite number of seconds")
+    return LaunchOptions(
+        scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
+        record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
+        plant={"dt": pc.dt, "exciter": exciter_name(pc.exciter), "governors": bool(pc.governors)},
+        mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
+        storage=args.storage or "mcap", transport=args.transport or "udp", command_timeout_s=args.command_timeout,
+        connect_timeout_s=args.connect_timeout or 60.0, domain_id=args.domain_id, model=args.dse_model or "",
+        overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=args.spawn or "fork",
+        dse_batch=not args.no_dse_batch, progress=not getattr(args, "no_progress", False))
+
+
+_RUN_OPTIONS = ("scenario", "duration", "controller", "states", "tve", "seed", "exchange_dt", "dt", "exciter",
+                "fault_start", "fault_duration", "command_timeout", "dse_model")
+_RUN_FLAGS = ("efd_limits", "no_governor", "no_dse_batch")
+
+
+def description_from_args(args) -> LaunchDescription:
+    if not args.file:
+        if args.launch_args:
+            raise LaunchError(f"{args.launch_args[0]!r}: launch arguments go with --file")
+        if not args.record:
+            raise LaunchError("--record DIR is required (the run folder)")
+        from .options import description_from_options
+        try:
+            return description_from_options(options_from_args(args))
+        except DescriptionError as e:
+            raise LaunchError(str(e)) from None
+    given = [o for o in _RUN_OPTIONS if getattr(args, o, None) is not None] + [o for o in _RUN_FLAGS if getattr(args, o, False)]
+    if args.layout != "per-node" or args.separate or args.mode != "lockstep":
+        given.append("layout" if args.layout != "per-node" else "separate" if args.separate else "mode")
+    if given:
+        raise LaunchError(f"--{given[0].replace('_', '-')}: not used with --file (the launch file sets the simulator's "
+                          "parameters; give its launch arguments as NAME:=VALUE)")
+    desc = load_launch_file(args.file, parse_launch_args(args.launch_args))
+    return override(desc, args)
+
+
+def override(desc: LaunchDescription, args) -> LaunchDescription:
+    """The command line's --record, --domain-id, ... over a launch file's settings."""
+    d = desc.with_overrides(record=args.record, domain_id=args.domain_id, transport=args.transport, spawn=args.spawn,
+                            connect_timeout_s=args.connect_timeout, overwrite=args.overwrite or None,
+                            quiet=getattr(args, "json", False) or None,
+                            progress=not getattr(args, "no_progress", False))
+    if args.storage and d.record is not None:
+        from dataclasses import replace
+        d = replace(d, record=replace(d.record, storage=args.storage))
+    return d
+
+
+def launch_from_args(args) -> dict:
+    return Launch(description_from_args(args)).run()
+
+
+# ---------------------------------------------------------------------------- entry points
+def _run_and_print(desc_or_args, json_out: bool) -> int:
+    from ros_runtime.shutdown import Interrupted
+    try:
+        out = Launch(desc_or_args).run() if isinstance(desc_or_args, LaunchDescription) else launch_from_args(desc_or_args)
+    except (LaunchError, ValueError, FileNotFoundError) as e:
+        print(f"lyapgrid launch: error: {e}", file=sys.stderr)
+        return 2
+    except Interrupted as e:
+        return 128 + int(e.signum)
+    except KeyboardInterrupt:
+        return 130
+    print(json.dumps(out, indent=None if json_out else 1, default=str))
+    return 0 if out["status"] == "ok" else 1
+
+
+def main(argv=None) -> int:
+    """``python -m lyapgrid.launcher`` (same options as ``lyapgrid launch``; prints the summary as JSON)."""
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(prog="python -m lyapgrid.launcher", description="launch the ROS 2 node graph")
+    ap.add_argument("--json", action="store_true")
+    add_launch_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        _check_args(args)
+    except LaunchError as e:
+        print(f"lyapgrid launch: error: {e}", file=sys.stderr)
+        return 2
+    return _run_and_print(args, args.json)
+
+
+def _check_args(args):
+    from .domain import DomainError, check_domain_id
+    if args.domain_id is not None:
+        try:
+            check_domain_id(args.domain_id)
+        except DomainError as e:
+            raise LaunchError(str(e)) from None
+
+
+def file_main(generate, argv=None) -> int:
+    """The ``__main__`` of a launch file: ``sys.exit(main(generate_launch_description))``.
+    Takes ``NAME:=VALUE`` launch arguments and the override options (``--record``, ``--domain-id``, ...)."""
+    argv = sys.argv[1:] if argv is None else argv
+    where = getattr(sys.modules.get(getattr(generate, "__module__", ""), None), "__file__", None) or "launch file"
+    params = inspect.signature(generate).parameters
+    known = ", ".join(f"{k}:={p.default!r}" for k, p in params.items() if p.default is not p.empty) or "none"
+    ap = argparse.ArgumentParser(prog=Path(where).name, description=(generate.__doc__ or inspect.getmodule(generate).__doc__
+                                                                     or "a lyapgrid launch file").strip().split("\n")[0],
+                                 epilog=f"launch arguments: {known}")
+    ap.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    add_override_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        _check_args(args)
+        desc = override(call_generate(generate, parse_launch_args(args.launch_args), where), args)
+    except LaunchError as e:
+        print(f"{ap.prog}: error: {e}", file=sys.stderr)
+        return 2
+    return _run_and_print(desc, args.json)

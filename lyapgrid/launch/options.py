@@ -1,0 +1,69 @@
+"""``lyapgrid launch``'s options as one dataclass, and the launch description they stand for."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import msgs_schema as ms
+
+from .description import CTRL, DSE, SIM, LaunchDescription, Node, Record, Settings, layout_processes
+
+
+@dataclass
+class LaunchOptions:
+    scenario: object                 # Scenario (or a shipped name / TOML path)
+    duration: float
+    controllers: list                # 16 names
+    record: str
+    seed: int = 0
+    tve_pct: float = 0.1
+    exchange_dt: float = 0.01
+    plant: dict = field(default_factory=lambda: {"dt": 0.005, "exciter": "st1a", "governors": True})
+    mode: str = "lockstep"
+    states: str = "estimated"        # estimated (UKF in each DSE node) or true (DSE nodes relay true states)
+    layout: str = "per-node"
+    separate: tuple = ()             # node ids ('ctrl:7') to run in a process of their own
+    storage: str = "mcap"
+    transport: str = "udp"           # udp (FASTDDS_BUILTIN_TRANSPORTS=UDPv4) or default (SHM + UDP)
+    command_timeout_s: float | None = None
+    retransmit_s: float = 0.25
+    connect_timeout_s: float = 60.0
+    grace_s: float = 3.0
+    wall_timeout_s: float | None = None
+    domain_id: int | None = None
+    model: str = ""
+    overwrite: bool = False
+    quiet: bool = False
+    stop_on_loss_of_sync: bool = True
+    spawn: str = "fork"              # fork: children forked by a zygote that imported everything once; exec
+    dse_batch: bool = True           # batch the UKF updates of the DSE nodes sharing a process (dse_node.group)
+    progress: bool = False           # a progress bar on stderr
+
+
+def description_from_options(o: LaunchOptions) -> LaunchDescription:
+    """The launch description of the CLI's options: 1 simulator, 16 DSE and 16 controller nodes with
+    their default names, grouped by ``layout``."""
+    from .description import DescriptionError
+    if o.states not in ("true", "estimated"):
+        raise DescriptionError(f"unknown states {o.states!r}; choose true or estimated")
+    if len(o.controllers) != ms.N_GEN:
+        raise DescriptionError(f"{len(o.controllers)} controllers given; {ms.N_GEN} are needed")
+    plant = {"dt": 0.005, "exciter": "st1a", "governors": True, **(o.plant or {})}
+    sim = Node(*SIM, parameters=dict(
+        scenario=o.scenario, duration=float(o.duration), seed=int(o.seed), tve_pct=float(o.tve_pct),
+        exchange_dt=float(o.exchange_dt), dt=float(plant["dt"]), exciter=str(plant["exciter"]),
+        governors=bool(plant["governors"]), mode=o.mode, command_timeout_s=o.command_timeout_s,
+        retransmit_s=float(o.retransmit_s), stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync)))
+    model = "true" if o.states == "true" else (o.model or "sixth")
+    nodes = [sim]
+    for g in range(1, ms.N_GEN + 1):
+        nodes.append(Node(*DSE, parameters={"generator": g, "model": model, "tve_pct": float(o.tve_pct)}))
+    for g in range(1, ms.N_GEN + 1):
+        nodes.append(Node(*CTRL, parameters={"generator": g, "controller_type": o.controllers[g - 1]}))
+    procs = layout_processes(nodes, o.layout, o.separate)
+    for p in procs:
+        p.batch_estimators = bool(o.dse_batch)
+    return LaunchDescription(
+        nodes, processes=procs, record=Record(o.record, o.storage), layout=o.layout, separate=tuple(o.separate),
+        settings=Settings(transport=o.transport, domain_id=o.domain_id, spawn=o.spawn,
+                          connect_timeout_s=o.connect_timeout_s, grace_s=o.grace_s, wall_timeout_s=o.wall_timeout_s,
+                          overwrite=o.overwrite, quiet=o.quiet, progress=o.progress))

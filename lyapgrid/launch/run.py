@@ -1,0 +1,547 @@
+"""One run of a launch description: check it, write the run folder, start the processes, record,
+shut down, summarize.
+
+Phases of :meth:`Launch.run` (each a method):
+
+1. ``resolve``  every check that can fail before anything is written (the description, the scenario,
+   the laws against each generator's context, the run folder, the ROS domain): a :class:`LaunchError`
+   here leaves no folder behind;
+2. ``prepare``  the run folder: ``config/run_config.json``, ``config/gNN.json``, one process
+   manifest per process (``config/processes/NAME.json``, what ``ros_runtime.host`` runs) and
+   ``config/launch.json`` (the resolved description);
+3. ``start``    the janitor (:mod:`.janitor`), the launcher's own ROS node with the recorder, the
+   child processes, ``graph.json``;
+4. ``wait_connected`` until every node and link of the graph is matched;
+5. ``run_loop`` start, watch (hooks, children, progress, timeouts) until the simulator finishes;
+6. ``finish``   stop the children, close the bag with the status, shut ROS down, clean /dev/shm,
+   write ``launch_summary.json``.
+
+Status: ``ok``; ``degraded`` (the run completed but a node process died during it; the reasons in
+``degraded``); ``interrupted`` (SIGINT) / ``terminated`` (SIGTERM); ``wall timeout``;
+``simulator exited (RC) before finishing``; ``error: ...``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgs_schema as ms
+from lyapgrid import code_version
+
+from . import domain as D
+from . import procs as P
+from .description import DescriptionError, LaunchDescription, Settings
+from .options import LaunchOptions, description_from_options
+from .runs import current_pointer, new_run_id, proc_start_time
+
+# a DSE process's batch flushes a step that has not completed when none of its frames came for
+# this long (dse_node.node.BatchHost).  Lock-step: only a guard (a newer step's frame flushes too,
+# and the simulator retransmits); real time: a lost or late frame does not hold the others back.
+DSE_BATCH_TIMEOUT_S = {"lockstep": 0.05, "realtime": 0.003}
+COMMAND_TIMEOUT_S = {"lockstep": 1.0, "realtime": 0.2}
+STATUS_BY_SIGNAL = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
+
+
+class LaunchError(RuntimeError):
+    """A launch that cannot start or went wrong; one-line reason."""
+
+
+class Launch:
+    """``Launch(description_or_options, hooks=[(step, fn(launch)), ...]).run() -> summary dict``."""
+
+    def __init__(self, what, hooks=()):
+        self.o = what if isinstance(what, LaunchOptions) else None
+        self._what = what
+        self.desc: LaunchDescription | None = what if isinstance(what, LaunchDescription) else None
+        self.hooks = sorted(hooks, key=lambda h: h[0])
+        self.procs: dict = {}
+        self.zygote = self.janitor = self.node = self.recorder = self.domain = None
+        self.exit_codes: dict = {}
+        self.degraded: list = []
+        self.timings: dict = {}
+        self.run_id = new_run_id()
+        self.run_dir = None
+
+    @property
+    def settings(self) -> Settings:
+        return self.desc.settings
+
+    def log(self, msg):
+        if not self.settings.quiet:
+            print(f"[launch] {msg}", file=sys.stderr, flush=True)
+
+    # ================================================================ 1. resolve (nothing on disk)
+    def resolve(self):
+        from grid_sim_node.data import load_grid
+        from grid_sim_node.node import build_simulation
+        from grid_sim_node.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+        from lyap_controller_node.registry import UnknownControllerError, make_law
+        from lyapgrid.closed_loop import local_contexts
+        try:
+            if self.desc is None:
+                self.desc = description_from_options(self._what)
+            d = self.desc
+            d.validate()
+            self.run_dir = Path(d.record.path).resolve()
+            if self.run_dir.exists() and not self.run_dir.is_dir():
+                raise LaunchError(f"--record {self.run_dir}: exists and is not a folder")
+            if self.run_dir.exists() and any(self.run_dir.iterdir()) and not self.settings.overwrite:
+                raise LaunchError(f"{self.run_dir} exists and is not empty (choose another --record or --overwrite)")
+            sp = dict(d.sim.parameters)
+            grid = load_grid()
+            sc = sp.get("scenario", "fault54")
+            if isinstance(sc, str):
+                sc = load_scenario(sc, grid)
+            elif isinstance(sc, dict):
+                sc = parse_scenario(sc, name=sc.get("name", "scenario"), grid=grid)
+            elif not isinstance(sc, Scenario):
+                raise LaunchError(f"{d.sim.fqn}: scenario must be a name, a TOML file or a dict")
+            sc = sc.with_fault_timing(sp.get("fault_start"), sp.get("fault_duration"))
+            self.scenario = sc
+            mode = sp.get("mode", "lockstep")
+            timeout = sp.get("command_timeout_s") or COMMAND_TIMEOUT_S[mode]
+            relay = d.relay_generators()
+            est = [g for g in range(1, ms.N_GEN + 1) if g not in relay]
+            self.cfg = dict(
+                scenario=sc.to_dict(), duration=float(sp.get("duration", 1.0)),
+                exchange_dt=float(sp.get("exchange_dt", 0.01)), tve_pct=float(sp.get("tve_pct", 0.1)),
+                seed=int(sp.get("seed", 0)),
+                plant={"dt": float(sp.get("dt", 0.005)), "exciter": str(sp.get("exciter", "st1a")),
+                       "governors": bool(sp.get("governors", True))},
+                mode=mode, command_timeout_s=float(timeout), retransmit_s=float(sp.get("retransmit_s", 0.25)),
+                deadline_frac=float(sp.get("deadline_frac", 0.9)), states=d.states(), true_state_gens=relay,
+                expected_subscribers={"pmu": [1 if g in relay else 2 for g in range(1, ms.N_GEN + 1)],
+                                      "true_state": [2] * ms.N_GEN},
+                expected_pmu_subscribers=1 if not est else 2, output_dir=str(self.run_dir),
+                controllers=[d.node_of("controller", g).parameters.get("controller_type", "AVR")
+                             for g in range(1, ms.N_GEN + 1)],
+                dse_models=[d.node_of("dse", g).parameters.get("model", "sixth") for g in range(1, ms.N_GEN + 1)],
+                model=self._common_model(), dse_batch=any(p.batch_estimators for p in d.process_list()),
+                dse_batch_timeout_s=DSE_BATCH_TIMEOUT_S[mode],
+                stop_on_loss_of_sync=bool(sp.get("stop_on_loss_of_sync", True)), run_id=self.run_id)
+            sim = build_simulation(dict(self.cfg))
+            self.bus_numbers = [int(b) for b in sim.grid.bus_numbers]
+            self.gen_bus = [int(b) for b in sim.grid.gen_bus]
+            self.H = [float(h) for h in sim.plant.p.H]
+            self.contexts = local_contexts(sim)
+            for ctx in self.contexts:
+                make_law(self.cfg["controllers"][ctx.gen - 1], ctx)   # a law that cannot build fails here
+            self.domain = D.DomainLock(self.settings.domain_id, {"run_id": self.run_id, "run_dir": str(self.run_dir),
+                                                                  "transport": self.settings.transport})
+        except (DescriptionError, D.DomainError, ScenarioError, UnknownControllerError, FileNotFoundError) as e:
+            raise LaunchError(e.args[0] if e.args else str(e)) from None
+
+    def _common_model(self) -> str:
+        models = {n.parameters.get("model", "sixth") for n in self.desc.by_role("dse")}
+        if models == {"true"}:
+            return "true"
+        models.discard("true")
+        return models.pop() if len(models) == 1 else "mixed"
+
+    # ================================================================ 2. prepare (the run folder)
+    def prepare(self):
+        import shutil
+        rd = self.run_dir
+        if rd.exists() and any(rd.iterdir()):
+            shutil.rmtree(rd)                                      # --overwrite (checked in resolve)
+        (rd / "config" / "processes").mkdir(parents=True, exist_ok=True)
+        (rd / "logs").mkdir(exist_ok=True)
+        (rd / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
+        for ctx in self.contexts:
+            (rd / "config" / f"g{ctx.gen:02d}.json").write_text(json.dumps(ms.context_record(ctx)))
+        self.manifests = {}
+        by_fqn = {n.fqn: n for n in self.desc.nodes}
+        for proc in self.desc.process_list():
+            nodes = [by_fqn[f] for f in proc.nodes]
+            n_est = sum(1 for n in nodes if n.role == "dse" and n.parameters.get("model", "sixth") != "true")
+            group = proc.name if proc.batch_estimators and n_est >= 2 else ""
+            entries = [{"package": n.package, "executable": n.executable, "name": n.fqn.rsplit("/", 1)[1],
+                        "namespace": n.fqn.rsplit("/", 1)[0] or "/", "parameters": self.node_parameters(n, group)}
+                       for n in nodes]
+            path = rd / "config" / "processes" / f"{proc.name}.json"
+            path.write_text(json.dumps({"process": proc.name, "run_id": self.run_id, "nodes": entries}, indent=1))
+            self.manifests[proc.name] = (path, [n.fqn for n in nodes])
+        (rd / "config" / "launch.json").write_text(json.dumps({
+            "run_id": self.run_id, "layout": self.desc.layout, "source": self.desc.source,
+            "processes": {name: fqns for name, (_, fqns) in self.manifests.items()},
+            "record": {"path": str(rd), "storage": self.desc.record.storage},
+            "settings": vars(self.settings)}, indent=1, default=str))
+
+    def node_parameters(self, n, batch_group: str) -> dict:
+        """A node's parameters as its process manifest gives them (what only the launcher knows added)."""
+        cfg, rd = self.cfg, self.run_dir
+        if n.role == "sim":
+            return {"run_config": str(rd / "config" / "run_config.json"), "run_id": self.run_id}
+        g = n.generator
+        base = {"generator": g, "context_file": str(rd / "config" / f"g{g:02d}.json"), "run_id": self.run_id}
+        if n.role == "dse":
+            model = n.parameters.get("model", "sixth")
+            return {**base, "model": model, "tve_pct": float(n.parameters.get("tve_pct", cfg["tve_pct"])),
+                    "batch_group": batch_group if model != "true" else "",
+                    "batch_timeout_s": float(cfg["dse_batch_timeout_s"])}
+        return {**base, "controller_type": n.parameters.get("controller_type", "AVR")}
+
+    def env(self) -> dict:
+        e = dict(os.environ)
+        e.update(ROS_DOMAIN_ID=str(self.domain.id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                 ROS_HOME=str(self.run_dir / "ros_home"), ROS_LOG_DIR=str(self.run_dir / "ros_home" / "log"),
+                 OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1",
+                 PYTHONPATH=os.pathsep.join([str(P.REPO)] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else [])))
+        e.pop("ROS_LOCALHOST_ONLY", None)
+        if self.settings.transport == "udp":
+            e["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+        return e
+
+    def metadata(self) -> dict:
+        c, d = self.cfg, self.desc
+        models = c["dse_models"]
+        dse_model = ("true-state relay" if c["states"] == "true" else
+                     models[0] if len(set(models)) == 1 else "mixed")
+        return {"kind": "run_metadata", "v": ms.JSON_VERSION, "step": 0, "t": 0.0,
+                "scenario": c["scenario"], "controllers": list(c["controllers"]), "seed": c["seed"],
+                "tve_pct": c["tve_pct"], "exchange_dt": c["exchange_dt"], "duration": c["duration"], "plant": c["plant"],
+                "mode": c["mode"], "states": c["states"], "dse_model": dse_model,
+                "layout": d.layout, "separate": list(d.separate), "dse_batch": bool(c["dse_batch"]),
+                "transport": self.settings.transport, "command_timeout_s": c["command_timeout_s"],
+                "code_version": code_version(), "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
+                "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
+                "bus_numbers": self.bus_numbers, "gen_bus": self.gen_bus, "H_system_base": self.H,
+                "n_steps": int(round(c["duration"] / c["exchange_dt"])), "plant_state_rows": list(ms.PLANT_STATE_ROWS),
+                "law_codes": list(ms.law_codes()), "modes": list(ms.MODES), "domain_id": self.domain.id,
+                "started_unix": time.time(), "run_id": self.run_id, "storage": d.record.storage,
+                "dse_models": list(models), "processes": {n: f for n, (_, f) in self.manifests.items()},
+                "launch_file": d.source}
+
+    # ================================================================ 3. start
+    def _start_janitor(self, env):
+        try:
+            self.janitor = subprocess.Popen([sys.executable, "-m", "lyapgrid.launch.janitor", str(self.run_dir),
+                                             str(current_pointer())], env=env, cwd=str(P.REPO), stdin=subprocess.PIPE,
+                                            stdout=subprocess.PIPE, stderr=open(self.run_dir / "logs" / "janitor.log", "w"),
+                                            text=True, start_new_session=True)
+            line = self.janitor.stdout.readline()          # its /dev/shm snapshot is taken before any ROS process
+            if "ready" not in line:
+                raise OSError(f"janitor said {line!r}")
+        except OSError as e:
+            self.log(f"no janitor ({e}): a SIGKILL of this launcher would leave shared-memory files")
+            self.janitor = None
+
+    def _tell_janitor(self, **msg):
+        if self.janitor is not None:
+            try:
+                self.janitor.stdin.write(json.dumps(msg) + "\n")
+                self.janitor.stdin.flush()
+            except (OSError, ValueError):
+                pass
+
+    def start(self, env):
+        import rclpy
+        from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import String
+
+        from lyapgrid.bag_writer import BagWriter
+        from ros_runtime import make_executor
+
+        from .recorder import Recorder
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_HOME", "ROS_LOG_DIR",
+                  "FASTDDS_BUILTIN_TRANSPORTS"):
+            if k in env:
+                os.environ[k] = env[k]
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        self.context = rclpy.Context()
+        # args: not sys.argv, whose launch arguments (NAME:=VALUE) rcl would take for remapping rules
+        rclpy.init(args=[sys.argv[0]], context=self.context, domain_id=self.domain.id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.executor = make_executor(self.context)
+        self.node = Node(ms.RECORDER_NODE[1], namespace=ms.RECORDER_NODE[0], context=self.context)
+        self.executor.add_node(self.node)
+        meta = self.metadata()
+        self.meta_json = json.dumps(meta)
+        sink = BagWriter(self.run_dir / "bag", self.desc.record.storage)
+        sink.custom["lyapgrid.metadata"] = self.meta_json
+        self.recorder = rec = Recorder(self.node, sink)
+        for topic, typ in ms.all_topics().items():
+            rec.add(topic, typ)
+        rec.add("/rosout", "rcl_interfaces/msg/Log")
+        rec.add("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
+        self.ctl_pub = self.node.create_publisher(String, ms.RUN_CONTROL_TOPIC, ms.qos_latched())
+        self.meta_pub = self.node.create_publisher(String, ms.RUN_METADATA_TOPIC, ms.qos_latched())
+        self.events_pub = self.node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.meta_pub.publish(String(data=self.meta_json))
+        self.t_spawn = time.perf_counter()
+        self.start_children(env)
+        self.write_graph()
+
+    def start_children(self, env):
+        logs = self.run_dir / "logs"
+        if self.settings.spawn == "fork":
+            from .zygote import SpawnError, Zygote
+            self.zygote = Zygote(env, logs)
+            self._tell_janitor(pids=[self.zygote.proc.pid])
+            try:
+                for name, (manifest, _) in self.manifests.items():
+                    self.procs[name] = self.zygote.spawn(name, manifest, logs / f"{name}.log")
+                    self._tell_janitor(pids=[self.procs[name].pid])
+            except SpawnError as e:
+                raise LaunchError(str(e)) from None
+            return
+        for name, (manifest, _) in self.manifests.items():
+            self.procs[name] = P.spawn_exec(name, manifest, logs / f"{name}.log", env)
+            self._tell_janitor(pids=[self.procs[name].pid])
+
+    def write_graph(self):
+        d = self.desc
+        graph = {"domain_id": self.domain.id, "run_id": self.run_id, "run_dir": str(self.run_dir),
+                 "launcher_pid": os.getpid(), "launcher_start_time": proc_start_time(),
+                 "transport": self.settings.transport, "discovery_range": "LOCALHOST", "mode": self.cfg["mode"],
+                 "layout": d.layout, "controllers": list(self.cfg["controllers"]),
+                 "controller_nodes": [d.node_of("controller", g).fqn for g in range(1, ms.N_GEN + 1)],
+                 "processes": {n: {"pid": p.pid, "manifest": self.manifests[n][0].name, "nodes": self.manifests[n][1]}
+                               for n, p in self.procs.items()},
+                 "zygote_pid": self.zygote.proc.pid if self.zygote is not None else None,
+                 "janitor_pid": self.janitor.pid if self.janitor is not None else None}
+        (self.run_dir / "graph.json").write_text(json.dumps(graph, indent=1))
+        cur = current_pointer()
+        cur.parent.mkdir(parents=True, exist_ok=True)
+        cur.write_text(str(self.run_dir / "graph.json"))
+
+    # ================================================================ 4. wait for the graph
+    def expected_nodes(self) -> set:
+        return {n.fqn for n in self.desc.nodes}
+
+    def graph_connected(self):
+        nd = self.node
+        have = {(ns.rstrip("/") + "/" + n) for n, ns in nd.get_node_names_and_namespaces()}
+        if not self.expected_nodes() <= have:
+            miss = sorted(self.expected_nodes() - have)
+            return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
+        relay = set(self.cfg["true_state_gens"])
+        for g in range(1, ms.N_GEN + 1):
+            need = [(ms.pmu_topic(g), 1, 1 if g in relay else 2), (ms.estimate_topic(g), 1, 2),
+                    (ms.excitation_topic(g), 1, 2)]
+            if g in relay:
+                need.append((ms.true_state_topic(g), 1, 2))
+            for topic, npub, nsub in need:
+                if nd.count_publishers(topic) < npub or nd.count_subscribers(topic) < nsub:
+                    return False, f"{topic} not connected"
+        return True, "connected"
+
+    def wait_connected(self):
+        self.log(f"domain {self.domain.id}, run {self.run_id}: {len(self.procs)} processes ({self.desc.layout}), "
+                 "waiting for the graph")
+        deadline = time.monotonic() + self.settings.connect_timeout_s
+        while True:
+            self.spin(0.05)
+            ok, why = self.graph_connected()
+            if ok:
+                break
+            dead = {n: p.poll() for n, p in self.procs.items() if p.poll() is not None}
+            if dead:
+                raise LaunchError(f"process(es) exited before the graph connected: {dead} (see {self.run_dir}/logs)")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"graph not connected after {self.settings.connect_timeout_s} s: {why}")
+        self.timings["startup_s"] = time.perf_counter() - self.t_spawn
+        self.recorder.discover()
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            self.spin(0.05)
+
+    # ================================================================ 5. run
+    def spin(self, dt=0.05):
+        self.executor.spin_once(timeout_sec=dt)
+
+    def control(self, command: str, **kw):
+        self.ctl_pub.publish(ms.encode_json("run_control", max(self.recorder.last_step, 0), self.recorder.last_t,
+                                            command=command, run_id=self.run_id, **kw))
+
+    def pause(self):
+        self.control("pause")
+
+    def resume(self):
+        self.control("resume")
+
+    def event(self, kind, **kw):
+        """A launcher event on /grid/events, stamped with the last step and simulated time the recorder saw."""
+        self.events_pub.publish(ms.encode_json(kind, max(self.recorder.last_step, 0), self.recorder.last_t,
+                                               node="/run/launcher", **kw))
+
+    def child_of(self, node_id: str):
+        """(process name, process) running node ``node_id``: 'ctrl:7', 'dse:3', 'sim' or a node name."""
+        fq = node_id
+        if not node_id.startswith("/"):
+            role, _, g = node_id.partition(":")
+            role = {"ctrl": "controller"}.get(role, role)
+            fq = (self.desc.sim if role == "sim" else self.desc.node_of(role, int(g))).fqn
+        for name, (_, fqns) in self.manifests.items():
+            if fq in fqns:
+                return name, self.procs[name]
+        raise LaunchError(f"no process runs {node_id}")
+
+    def run_loop(self) -> str:
+        from .progress import RunProgress
+        rec, cfg = self.recorder, self.cfg
+        self.log(f"graph connected in {self.timings['startup_s']:.1f} s; starting")
+        self.control("start")
+        t_run = time.perf_counter()
+        dur = cfg["duration"]
+        wall_to = self.settings.wall_timeout_s or (60.0 + 20.0 * dur + (dur if cfg["mode"] == "realtime" else 0))
+        hooks = list(self.hooks)
+        n_steps = int(round(dur / cfg["exchange_dt"]))
+        bar = RunProgress(n_steps, cfg["exchange_dt"], enabled=self.settings.progress)
+        sim_proc = self.procs[next(n for n, (_, f) in self.manifests.items() if self.desc.sim.fqn in f)]
+        last_disc = last_poll = time.monotonic()
+        status = "ok"
+        try:
+            while True:
+                self.spin(0.05)              # returns after each recorded message
+                while hooks and rec.last_step >= hooks[0][0]:
+                    _, fn = hooks.pop(0)
+                    fn(self)
+                now = time.monotonic()
+                if now - last_poll < 0.1:    # children, progress and timeouts: 10 checks a second is plenty
+                    continue
+                last_poll = now
+                bar.update(rec.last_step, rec.last_t)
+                for n, p in self.procs.items():
+                    if p is not sim_proc and n not in self.exit_codes and p.poll() is not None:
+                        self.exit_codes[n] = p.returncode
+                        nodes = self.manifests[n][1]
+                        why = f"process {n} ({', '.join(nodes[:3])}{' ...' if len(nodes) > 3 else ''}) exited with " \
+                              f"{p.returncode} at step {max(rec.last_step, 0)}"
+                        self.degraded.append(why)
+                        self.log(why)
+                        self.event("child_exited", process=n, nodes=nodes, returncode=p.returncode)
+                if rec.finished is not None or sim_proc.poll() is not None:
+                    break
+                if time.perf_counter() - t_run > wall_to:
+                    status = "wall timeout"
+                    self.log(f"wall timeout {wall_to:.0f} s: stopping")
+                    break
+                if now - last_disc > 2.0:
+                    rec.discover()
+                    last_disc = now
+            # wait for the sim to exit (it lingers briefly to flush), draining the recorder
+            end = time.monotonic() + 5.0
+            while sim_proc.poll() is None and time.monotonic() < end:
+                self.spin(0.05)
+            bar.update(rec.last_step, rec.last_t)
+        finally:
+            bar.close()
+        self.timings["run_wall_s"] = time.perf_counter() - t_run
+        if rec.finished is None and status == "ok":
+            status = f"simulator exited ({sim_proc.poll()}) before finishing"
+        if status == "ok" and self.degraded:
+            status = "degraded"
+        return status
+
+    # ================================================================ 6. finish
+    def finish(self, status: str) -> list:
+        from ros_runtime.shutdown import ignore_signals
+        ignore_signals()                          # a second Ctrl-C must not cut the clean-up short
+        P.stop(self.procs, self.settings.grace_s, self.log)
+        if self.zygote is not None:
+            self.zygote.close()
+        if self.node is not None:
+            try:
+                end = time.monotonic() + 0.3
+                while time.monotonic() < end:
+                    self.spin(0.05)
+            except Exception:
+                pass
+        if self.recorder is not None:
+            try:
+                self.recorder.close({"lyapgrid.metadata": self.meta_json, "lyapgrid.status": status,
+                                     "lyapgrid.run_id": self.run_id})
+            except Exception as e:
+                self.log(f"bag close failed: {e}")
+        if self.node is not None:
+            import rclpy
+            try:
+                self.executor.shutdown(timeout_sec=1.0)
+                self.node.destroy_node()
+            except Exception:
+                pass
+            try:
+                rclpy.shutdown(context=self.context)
+            except Exception:
+                pass
+        return []
+
+    def run(self) -> dict:
+        from ros_runtime.shutdown import Interrupted
+        from .shm import clean_shm, shm_entries
+        t_launch = time.perf_counter()
+        self.resolve()                            # LaunchError: nothing written, nothing held
+        main_thread = threading.current_thread() is threading.main_thread()
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
+        interrupted = None
+        status = "error: did not start"
+        try:
+            self.prepare()
+            env = self.env()
+            self._start_janitor(env)
+            shm_before = shm_entries()
+            if main_thread:
+                from ros_runtime.shutdown import install_signal_handlers
+                install_signal_handlers()
+            try:
+                self.start(env)
+                self.domain.set_info({"run_id": self.run_id, "run_dir": str(self.run_dir),
+                                      "transport": self.settings.transport})
+                self.wait_connected()
+                status = self.run_loop()
+            except Interrupted as e:
+                interrupted = e
+                status = STATUS_BY_SIGNAL.get(e.signum, "interrupted")
+                self.log(f"{status}: shutting down")
+            except KeyboardInterrupt:
+                interrupted = Interrupted(signal.SIGINT)
+                status = "interrupted"
+                self.log("interrupted: shutting down")
+            except LaunchError as e:
+                status = f"error: {e}"
+                self.log(status)
+            finally:
+                self.finish(status)
+            removed = clean_shm(shm_before)
+            summary = self.summary(status, removed, t_launch)
+        finally:
+            try:
+                cur = current_pointer()
+                if cur.exists() and cur.read_text().strip() == str(self.run_dir / "graph.json"):
+                    cur.unlink()
+            except OSError:
+                pass
+            self.domain.release()
+            self._tell_janitor(done=True)
+            if self.janitor is not None:
+                try:
+                    self.janitor.stdin.close()
+                    self.janitor.wait(timeout=5)
+                except (OSError, subprocess.TimeoutExpired):
+                    pass
+            for s, h in old.items():
+                signal.signal(s, h)
+        if interrupted is not None:
+            raise interrupted
+        return summary
+
+    def summary(self, status, removed, t_launch) -> dict:
+        p = self.run_dir / "sim_summary.json"
+        sim_summary = json.loads(p.read_text()) if p.exists() else {}
+        s = {"status": status, "run_id": self.run_id, "run_dir": str(self.run_dir), "bag": str(self.run_dir / "bag"),
+             "storage": self.desc.record.storage, "domain_id": self.domain.id, "layout": self.desc.layout,
+             "mode": self.cfg["mode"], "processes": len(self.procs), **self.timings,
+             "total_wall_s": time.perf_counter() - t_launch,
+             "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "degraded": list(self.degraded),
+             "messages_recorded": self.recorder.n_messages if self.recorder else 0,
+             "shm_removed": removed, "sim": sim_summary}
+        (self.run_dir / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
+        return s

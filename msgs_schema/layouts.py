@@ -1,0 +1,214 @@
+"""Field order of every ``std_msgs/Float64MultiArray`` of the graph: one :class:`ArraySchema` per kind.
+
+The message's layout has exactly one dimension whose label names the kind, the layout version and
+the fields (``"pmu/v2:step,t,V_re,V_im,I_re,I_im,efd,efd_start"``); its size is the array length.
+Every message starts with ``step`` (exchange step number) and ``t`` (simulated time, s).
+
+:func:`pack` / :func:`unpack` validate kind, layout version, length and finiteness (and the
+excitation mode and law codes) and raise :class:`SchemaError` with a one-line reason.  ``unpack`` is
+duck-typed: it accepts rclpy messages and the message objects rosbags deserializes from a bag.
+The serialized (CDR) form of the same arrays is in :mod:`msgs_schema.cdr`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from machine_models import SIXTH_STATES
+
+from .errors import SchemaError
+from .topics import (APPLIED_TOPIC, BUS_PHASORS_TOPIC, N_BUS, N_GEN, PLANT_STATE_TOPIC, STEP_STATS_TOPIC)
+
+# Plant state rows recorded on /grid/plant_state (Plant.state_rows without the dummy coil).
+PLANT_STATE_ROWS = ("delta", "omega", "Ed", "Eq", "psi1d", "psi2q", "Vr", "Tm", "Psv", "ps1", "ps2", "ps3")
+
+MODES = ("vss", "efd", "pss")          # excitation.mode code = index
+
+_LAW_CODES: tuple | None = None
+
+
+def law_codes() -> tuple:
+    """excitation.law code = index: 0 = a law this code does not know, then the laws in the order
+    of ``lyap_controller_node.registry.LAWS`` (the one list of laws; recorded in every bag's
+    metadata as ``law_codes``)."""
+    global _LAW_CODES
+    if _LAW_CODES is None:
+        from lyap_controller_node.registry import controller_names
+        _LAW_CODES = ("?",) + tuple(controller_names())
+    return _LAW_CODES
+
+
+def law_code(name: str) -> int:
+    codes = law_codes()
+    return codes.index(name) if name in codes else 0
+
+
+def __getattr__(name):                # msgs_schema.LAW_CODES, computed on first use
+    if name == "LAW_CODES":
+        return law_codes()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+_SLICES: dict = {}
+
+
+@dataclass(frozen=True)
+class ArraySchema:
+    kind: str
+    version: int
+    fields: tuple          # ((name, length), ...)
+
+    @property
+    def size(self) -> int:
+        return sum(n for _, n in self.fields)
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind}/v{self.version}:" + ",".join(n for n, _ in self.fields)
+
+    @property
+    def slices(self) -> dict:
+        c = _SLICES.get(self)
+        if c is None:
+            c, k = {}, 0
+            for name, n in self.fields:
+                c[name] = slice(k, k + n)
+                k += n
+            _SLICES[self] = c
+        return c
+
+    def field_names(self):
+        return tuple(n for n, _ in self.fields)
+
+
+def _hdr(*rest):
+    return (("step", 1), ("t", 1)) + tuple(rest)
+
+
+# v2 adds efd_start: the field voltage at the start of the interval that ends at this frame, just
+# after the previous command took effect (a Vss or direct-Efd command steps Efd at the frame instant,
+# so the previous frame's efd is not what the machine saw; dse_node LocalUKF.update(efd_start=)).
+PMU = ArraySchema("pmu", 2, _hdr(("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1), ("efd", 1), ("efd_start", 1)))
+# v2 (estimate and true state) carries the PMU phasors of the frame the states belong to: a controller
+# needs both its frame and its estimate, and one message per step instead of two saves a delivery
+# per generator and step (the controller subscribes to its estimate only).
+_PHASORS = (("V_re", 1), ("V_im", 1), ("I_re", 1), ("I_im", 1))
+ESTIMATE = ArraySchema("state_estimate", 2, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1),
+                                                 *_PHASORS))
+TRUE_STATE = ArraySchema("true_state", 2, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1),
+                                               *_PHASORS))
+EXCITATION = ArraySchema("excitation", 1, _hdr(("mode", 1), ("value", 1), ("law", 1), ("fallback", 1)))
+BUS_PHASORS = ArraySchema("bus_phasors", 1, _hdr(("V_re", N_BUS), ("V_im", N_BUS)))
+PLANT_STATE = ArraySchema("plant_state", 1, _hdr(("X", len(PLANT_STATE_ROWS) * N_GEN)))
+APPLIED = ArraySchema("applied_excitation", 1, _hdr(("vss", N_GEN), ("efd_direct", N_GEN), ("efd_cmd", N_GEN),
+                                                   ("pss_on", N_GEN), ("fallback", N_GEN), ("efd", N_GEN),
+                                                   ("cmd_law", N_GEN)))
+STEP_STATS = ArraySchema("step_stats", 1, _hdr(("wall", 1), ("roundtrip", 1), ("n_late", 1), ("n_missing", 1),
+                                               ("n_fallback", 1), ("n_rejected", 1), ("n_retransmit", 1)))
+
+SCHEMAS = {s.kind: s for s in (PMU, ESTIMATE, TRUE_STATE, EXCITATION, BUS_PHASORS, PLANT_STATE, APPLIED, STEP_STATS)}
+LAYOUT_VERSIONS = {k: s.version for k, s in SCHEMAS.items()}
+
+
+def schema_for_topic(topic: str) -> ArraySchema | None:
+    """The array schema a Float64MultiArray topic carries (None: not an array topic of ours)."""
+    tail = topic.rsplit("/", 1)[-1]
+    if topic.startswith("/g") and tail in ("pmu", "state_estimate", "excitation", "true_state"):
+        return SCHEMAS[tail]
+    return {BUS_PHASORS_TOPIC: BUS_PHASORS, PLANT_STATE_TOPIC: PLANT_STATE, APPLIED_TOPIC: APPLIED,
+            STEP_STATS_TOPIC: STEP_STATS}.get(topic)
+
+
+# ---------------------------------------------------------------------------- pack / validate
+def pack(schema: ArraySchema, values: dict) -> np.ndarray:
+    """Flat float64 array in the schema's field order; validates lengths and finiteness."""
+    out = np.empty(schema.size)
+    for name, sl in schema.slices.items():
+        if name not in values:
+            raise SchemaError(f"{schema.kind}: field '{name}' missing")
+        v = np.asarray(values[name], dtype=float).reshape(-1)
+        if v.size != sl.stop - sl.start:
+            raise SchemaError(f"{schema.kind}: field '{name}' has {v.size} values, layout wants {sl.stop - sl.start}")
+        out[sl] = v
+    extra = set(values) - set(schema.field_names())
+    if extra:
+        raise SchemaError(f"{schema.kind}: unknown field(s) {', '.join(sorted(extra))}")
+    check_values(schema, out)
+    return out
+
+
+def check_values(schema: ArraySchema, arr: np.ndarray):
+    """Finiteness, a non-negative integer step, and (excitation) mode and law codes in range."""
+    if not np.isfinite(arr).all():
+        bad = [n for n, sl in schema.slices.items() if not np.all(np.isfinite(arr[sl]))]
+        raise SchemaError(f"{schema.kind}: non-finite value in field(s) {', '.join(bad)}")
+    step = arr[0]
+    if step < 0 or step != math.floor(step) or step > 2 ** 53:
+        raise SchemaError(f"{schema.kind}: step must be a non-negative integer, got {step!r}")
+    if schema is EXCITATION:
+        m, law = arr[schema.slices["mode"]][0], arr[schema.slices["law"]][0]
+        if m not in (0.0, 1.0, 2.0):
+            raise SchemaError(f"excitation: mode code {m!r} not in 0 (vss), 1 (efd), 2 (pss)")
+        n_codes = len(law_codes())
+        if not (0 <= law < n_codes and law == int(law)):
+            raise SchemaError(f"excitation: law code {law!r} not in 0..{n_codes - 1}")
+
+
+def parse_label(label: str):
+    """(kind, version, field names) from a layout label; SchemaError if it is not ours."""
+    head, sep, names = label.partition(":")
+    kind, sep2, ver = head.rpartition("/v")
+    if not sep or not sep2 or not ver.isdigit():
+        raise SchemaError(f"layout label {label[:60]!r} is not a msgs_schema label (kind/vN:fields)")
+    return kind, int(ver), tuple(names.split(","))
+
+
+def validate(schema: ArraySchema, dims, data_offset, arr) -> np.ndarray:
+    """Checks of a received array: ``dims`` [(label, size)], ``data_offset``, flat ``arr``."""
+    if len(dims) != 1:
+        raise SchemaError(f"{schema.kind}: layout must have exactly 1 labelled dim, got {len(dims)}")
+    label, size = dims[0]
+    if label != schema.label:
+        kind, ver, names = parse_label(label)
+        if kind != schema.kind:
+            raise SchemaError(f"expected a '{schema.kind}' message, got layout '{kind}'")
+        if ver != schema.version:
+            raise SchemaError(f"{schema.kind}: layout version {ver} is unknown; this code reads version {schema.version}")
+        raise SchemaError(f"{schema.kind} v{ver}: field list {','.join(names)[:80]!r} differs from the schema's")
+    if int(data_offset) != 0:
+        raise SchemaError(f"{schema.kind}: data_offset must be 0, got {data_offset}")
+    if arr.size != schema.size or int(size) != schema.size:
+        raise SchemaError(f"{schema.kind}: {arr.size} values (dim size {size}), layout v{schema.version} "
+                          f"wants {schema.size}")
+    check_values(schema, arr)
+    return arr
+
+
+def unpack(schema: ArraySchema, msg) -> np.ndarray:
+    """Validated flat array of a Float64MultiArray-like message (rclpy or rosbags object)."""
+    dims = [(d.label, d.size) for d in msg.layout.dim]
+    arr = np.asarray(msg.data, dtype=float).reshape(-1)
+    return validate(schema, dims, msg.layout.data_offset, arr)
+
+
+def as_dict(schema: ArraySchema, arr: np.ndarray) -> dict:
+    """Field name -> float (length-1 fields; step as int) or numpy array."""
+    out = {}
+    for name, sl in schema.slices.items():
+        v = arr[sl]
+        out[name] = float(v[0]) if v.size == 1 and name not in ("x", "X") else v.copy()
+    out["step"] = int(out["step"])
+    return out
+
+
+def encode(schema: ArraySchema, values: dict):
+    """An rclpy std_msgs/Float64MultiArray carrying ``values`` (dict field -> number or array)."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    arr = pack(schema, values)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=schema.label, size=schema.size, stride=schema.size)]
+    msg.layout.data_offset = 0
+    msg.data = arr.tolist()
+    return msg

@@ -1,0 +1,163 @@
+"""The simulator's exchange protocol (grid_sim_node.exchange.ExchangeScheduler), without DDS: the wall
+time is passed in, commands are offered by hand, and every decision is checked."""
+from __future__ import annotations
+
+import pytest
+
+from grid_sim_node.exchange import ExchangeScheduler
+from machine_models.signals import LocalCommand
+
+N, T = 16, 0.01
+
+
+def cmd(step, value=0.0, law="LYPF1"):
+    return LocalCommand(step=step, mode="vss", value=value, law=law)
+
+
+def publish(s, k, now):
+    s.next_step(k)
+    a = s.poll(now)
+    assert a.kind == "publish", a
+    s.published(now)
+
+
+def answer(s, k, now, gens=range(N), value=lambda i, k: 0.001 * (k + 1) * (i + 1)):
+    for i in gens:
+        assert s.offer(i, cmd(k, value(i, k)), now) is None
+
+
+def lockstep(**kw):
+    return ExchangeScheduler(N, T, "lockstep", command_timeout_s=kw.get("timeout", 1.0), retransmit_s=0.25,
+                             first_step_timeout_s=kw.get("first", 10.0))
+
+
+def test_lockstep_does_not_advance_without_every_command():
+    """Step 1 with G16's command missing: the step is never settled before the timeout (retransmits
+    for G16 only), G16's stale step-0 command is never applied, and after the timeout G16 is on its AVR."""
+    s = lockstep()
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    answer(s, 0, 0.001)
+    assert s.poll(0.002).kind == "apply"
+    assert [c.step for c in s.applied()] == [0] * N
+    publish(s, 1, 1.0)
+    answer(s, 1, 1.001, gens=range(N - 1))
+    seen = []
+    for t in (1.01, 1.2, 1.26, 1.3, 1.52, 1.9, 1.99):
+        a = s.poll(t)
+        seen.append(a.kind)
+        if a.kind == "retransmit":
+            assert a.gens == [N - 1]
+    assert "apply" not in seen and seen.count("retransmit") == 3 and s.n_retransmit == 3
+    assert not s.drain_events()
+    a = s.poll(2.01)
+    assert a.kind == "apply"
+    applied = s.applied()
+    assert applied[N - 1] is None, "a stale command was applied"
+    assert all(c.step == 1 for c in applied[:N - 1])
+    ev = s.drain_events()
+    assert [k for k, _ in ev] == ["fallback"] and ev[0][1]["gen"] == N and s.n_missing == 1
+    assert s.fallback[N - 1] and s.n_fallback_events == 1
+
+
+def test_lockstep_applies_each_steps_own_command():
+    """A law whose command changes every step: what is applied at step k is step k's command."""
+    s = lockstep()
+    s.start(0.0)
+    for k in range(5):
+        publish(s, k, k * 0.1)
+        for i in reversed(range(N)):             # any arrival order
+            s.offer(i, cmd(k, 0.01 * k + i), k * 0.1 + 0.001)
+            if i:
+                assert s.poll(k * 0.1 + 0.002).kind == "wait"
+        assert s.poll(k * 0.1 + 0.003).kind == "apply"
+        assert [(c.step, c.value) for c in s.applied()] == [(k, 0.01 * k + i) for i in range(N)]
+
+
+def test_lockstep_step0_grace_and_recovery():
+    s = lockstep(timeout=0.5, first=3.0)
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    answer(s, 0, 0.1, gens=range(1, N))
+    assert s.poll(2.9).kind in ("wait", "retransmit")        # step 0: the longer grace
+    assert s.poll(3.01).kind == "apply" and s.fallback[0]
+    s.drain_events()
+    publish(s, 1, 3.1)                                        # G1 is not waited for any more
+    answer(s, 1, 3.11, gens=range(1, N))
+    assert s.poll(3.12).kind == "apply" and s.applied()[0] is None
+    publish(s, 2, 3.2)
+    answer(s, 2, 3.21)                                        # G1 answers step 2: back in
+    assert s.poll(3.22).kind == "apply"
+    assert [k for k, _ in s.drain_events()] == ["recovered"]
+    assert not s.fallback[0] and s.applied()[0].step == 2
+
+
+def test_future_and_repeated_commands():
+    s = lockstep()
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    assert "step 5" in s.offer(3, cmd(5), 0.0) and s.n_future == 1
+    answer(s, 0, 0.01)
+    s.poll(0.02)
+    publish(s, 1, 0.1)
+    answer(s, 1, 0.11)
+    assert s.offer(3, cmd(0, 99.0), 0.12) is None            # an old repeat: ignored
+    assert s.poll(0.13).kind == "apply" and s.applied()[3].step == 1 and s.applied()[3].value != 99.0
+
+
+def test_realtime_pacing_deadline_and_fallback():
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=0.2, deadline_frac=0.9, first_step_timeout_s=0.5)
+    s.start(10.0)
+    s.next_step(0)
+    assert s.poll(10.0).kind == "publish"
+    s.published(10.0)
+    answer(s, 0, 10.005)
+    assert s.poll(10.006).kind == "apply" and s.n_late == 0
+    s.next_step(1)
+    a = s.poll(10.01)
+    assert a.kind == "wait" and a.timeout == pytest.approx(0.005)    # the frame is due at t0 + T
+    assert s.poll(10.02).kind == "publish"
+    s.published(10.02)
+    answer(s, 1, 10.025, gens=range(N - 1))
+    assert s.poll(10.03).kind == "wait"                      # deadline 0.9 T after the frame
+    assert s.poll(10.0381).kind == "apply"
+    assert s.n_late == 1 and s.applied()[N - 1].step == 0     # the latest command of G16, counted late
+    assert not s.fallback[N - 1]
+    for k in range(2, 14):                                    # G16 silent for more than 0.2 s: AVR
+        s.next_step(k)
+        assert s.poll(10.0 + k * 0.02).kind == "publish"
+        s.published(10.0 + k * 0.02)
+        answer(s, k, 10.0 + k * 0.02 + 0.001, gens=range(N - 1))
+        s.poll(10.0 + k * 0.02 + 0.019)
+    assert s.fallback[N - 1] and s.applied()[N - 1] is None
+    assert [k for k, _ in s.drain_events()] == ["fallback"]
+
+
+def test_pause_resume_and_stop():
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=5.0, first_step_timeout_s=5.0)
+    s.start(0.0)
+    s.pause()
+    s.next_step(3)
+    assert s.poll(0.06).kind == "wait" and s.poll(5.0).kind == "wait"
+    assert [k for k, _ in s.drain_events()] == ["paused"]
+    s.resume()
+    assert s.poll(7.0).kind == "publish"                      # real time restarts from the resume
+    assert [k for k, _ in s.drain_events()] == ["resumed"]
+    assert s.due(4) == pytest.approx(7.02)
+    s.published(7.0)
+    s.stop()
+    s.poll(7.019)
+    s.next_step(4)
+    assert s.poll(7.02).kind == "stop"
+    ls = lockstep()
+    ls.start(0.0)
+    publish(ls, 0, 0.0)
+    ls.stop()                                                 # a stop while waiting settles the step
+    assert ls.poll(0.01).kind == "apply"
+
+
+def test_bad_settings_refused():
+    with pytest.raises(ValueError, match="mode"):
+        ExchangeScheduler(N, T, "sometimes")
+    with pytest.raises(ValueError):
+        ExchangeScheduler(N, 0.0)
