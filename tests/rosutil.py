@@ -17,7 +17,9 @@ class ShmWatch:
 
     def __init__(self, run_dir: Path, extra_pids=()):
         import threading
+        from lyapgrid.launch.shm import shm_entries
         self.run_dir, self.pids, self.names = Path(run_dir), set(extra_pids), set()
+        self.before = shm_entries()
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._loop, daemon=True)
         self._t.start()
@@ -49,6 +51,13 @@ class ShmWatch:
         return self.names
 
 
+def _mtime(name: str) -> float:
+    try:
+        return os.stat(f"/dev/shm/{name}").st_mtime
+    except OSError:
+        return 0.0
+
+
 def assert_clean(run_dir: Path, watch: ShmWatch):
     """No process of the run left (children, their process groups, zygote, janitor), no shm file one of
     its processes used left behind unless a live process still uses it."""
@@ -67,5 +76,15 @@ def assert_clean(run_dir: Path, watch: ShmWatch):
         for extra in (f"{base}_el", f"sem.{base}_mutex"):
             if os.path.exists(f"/dev/shm/{extra}"):
                 ours.add(extra)
+    # a file touched after the run ended is another graph's (the port files 7000... are shared by every
+    # participant on the host, whatever its domain)
+    end = max((run_dir / f).stat().st_mtime for f in ("launch_summary.json", "graph.json") if (run_dir / f).exists())
+    ours = {n for n in ours if _mtime(n) <= end + 1.0}
+    # ... and one another live process used when the run cleaned up (recorded in the summary) is not ours
+    try:
+        ours -= set(json.loads((run_dir / "launch_summary.json").read_text()).get("shm_kept_in_use", []))
+    except (OSError, ValueError):
+        pass
     stale = ours - shm_in_use(exclude=(os.getpid(),)) if ours else set()
-    assert not stale, f"Fast DDS shared-memory files left: {sorted(stale)[:5]} ({len(stale)} of {len(names)} used)"
+    assert not stale, (f"Fast DDS shared-memory files left: {sorted(stale)[:5]} ({len(stale)} of {len(names)} used; "
+                       f"existed before the run: {sorted(stale & watch.before)[:5]})")

@@ -675,6 +675,9 @@ def test_sigkill_to_launcher_loses_nothing(tmp_path):
         _kill_all(rd, p)
     s = json.loads((rd / "launch_summary.json").read_text())
     assert s["status"] == "launcher died" and "bag repair" in s["note"]
+    end = time.monotonic() + 10
+    while alive(g["janitor_pid"]) and time.monotonic() < end:
+        time.sleep(0.1)
     assert not alive(g["janitor_pid"])
     assert_clean(rd, p.watch)
     # the plain reader opens what was left

@@ -5,7 +5,7 @@ child); on SIGKILL it can do nothing.  Its children then die with it (``PR_SET_P
 their Fast DDS shared-memory files stay in /dev/shm (about 200 for a 33-process graph).  So the
 launcher starts this janitor first.  It notes the shm files that exist, then reads the launcher's
 messages on its stdin (one JSON line each: ``{"pids": [...]}`` as children start, ``{"done": true}``
-at a normal end).  When stdin closes without ``done`` (the launcher died), it kills whatever is left
+at a normal end) and notes, every second, which shm files those processes map.  When stdin closes without ``done`` (the launcher died), it kills whatever is left
 in the children's process groups, waits for them to go, removes the shm files that appeared during
 the run and no live process uses, clears the run's ``current_run`` pointer and writes
 ``launch_summary.json`` (status ``launcher died``, what it removed) unless the launcher wrote one.
@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from .procs import alive, group_members
-from .shm import clean_shm, shm_entries
+from .shm import clean_shm, mapped_by, shm_entries
 
 
 def main(argv=None) -> int:
@@ -35,15 +35,29 @@ def main(argv=None) -> int:
     before = shm_entries()
     t0 = time.time()
     print(json.dumps({"ready": True}), flush=True)
-    pids, done = set(), False
-    for line in sys.stdin:
-        try:
-            m = json.loads(line)
-        except ValueError:
+    import select
+    pids, done, used = set(), False, set()
+    buf, last = b"", 0.0
+    fd = sys.stdin.fileno()
+    while True:                                          # every second: which shm files the run maps
+        r, _, _ = select.select([fd], [], [], 1.0)
+        if time.monotonic() - last > 1.0:
+            used |= mapped_by(pids)
+            last = time.monotonic()
+        if not r:
             continue
-        pids.update(int(p) for p in m.get("pids", ()))
-        if m.get("done"):
-            done = True
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            break
+        buf += chunk
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            try:
+                m = json.loads(line)
+            except ValueError:
+                continue
+            pids.update(int(p) for p in m.get("pids", ()))
+            done = done or bool(m.get("done"))
     if done:
         return 0
     # the launcher is gone without saying so
@@ -56,7 +70,8 @@ def main(argv=None) -> int:
     end = time.monotonic() + 10
     while time.monotonic() < end and any(alive(p) or group_members(p) for p in pids):
         time.sleep(0.05)
-    removed = clean_shm(before, exclude=(os.getpid(),))
+    kept = []
+    removed = clean_shm(before, exclude=(os.getpid(),), used_by_run=used, kept=kept)
     graph = run_dir / "graph.json"
     try:
         if current is not None and current.exists() and current.read_text().strip() == str(graph):
@@ -69,7 +84,7 @@ def main(argv=None) -> int:
             "status": "launcher died", "run_dir": str(run_dir), "bag": str(run_dir / "bag"),
             "note": "the launcher was killed; the bag holds everything up to its last checkpoint: "
                     "run `lyapgrid bag repair` (or `lyapgrid analyse`) to finish it",
-            "shm_removed": removed, "janitor_s": time.time() - t0}, indent=1))
+            "shm_removed": removed, "shm_kept_in_use": kept, "janitor_s": time.time() - t0}, indent=1))
     return 0
 
 

@@ -64,6 +64,7 @@ class Launch:
         self.zygote = self.janitor = self.node = self.recorder = self.domain = None
         self.exit_codes: dict = {}
         self.degraded: list = []
+        self.shm_used: set = set()              # Fast DDS shm files the run's processes were seen to map
         self.timings: dict = {}
         self.run_id = new_run_id()
         self.run_dir = None
@@ -348,6 +349,7 @@ class Launch:
             if time.monotonic() > deadline:
                 raise LaunchError(f"graph not connected after {self.settings.connect_timeout_s} s: {why}")
         self.timings["startup_s"] = time.perf_counter() - self.t_spawn
+        self.sample_shm()
         self.recorder.discover()
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
@@ -396,7 +398,7 @@ class Launch:
         n_steps = int(round(dur / cfg["exchange_dt"]))
         bar = RunProgress(n_steps, cfg["exchange_dt"], enabled=self.settings.progress)
         sim_proc = self.procs[next(n for n, (_, f) in self.manifests.items() if self.desc.sim.fqn in f)]
-        last_disc = last_poll = time.monotonic()
+        last_disc = last_poll = last_own = time.monotonic()
         status = "ok"
         try:
             while True:
@@ -409,6 +411,10 @@ class Launch:
                     continue
                 last_poll = now
                 bar.update(rec.last_step, rec.last_t)
+                if now - last_own > 0.5:     # the launcher maps the ports of whoever it talks to (set-controller too)
+                    from .shm import mapped_by
+                    self.shm_used |= mapped_by([os.getpid()])
+                    last_own = now
                 for n, p in self.procs.items():
                     if p is not sim_proc and n not in self.exit_codes and p.poll() is not None:
                         self.exit_codes[n] = p.returncode
@@ -426,6 +432,7 @@ class Launch:
                     break
                 if now - last_disc > 2.0:
                     rec.discover()
+                    self.sample_shm()
                     last_disc = now
             # wait for the sim to exit (it lingers briefly to flush), draining the recorder
             end = time.monotonic() + 5.0
@@ -441,10 +448,18 @@ class Launch:
             status = "degraded"
         return status
 
+    def sample_shm(self):
+        from .shm import mapped_by
+        self.shm_used |= mapped_by([os.getpid()] + [p.pid for p in self.procs.values()])
+
     # ================================================================ 6. finish
     def finish(self, status: str) -> list:
         from ros_runtime.shutdown import ignore_signals
         ignore_signals()                          # a second Ctrl-C must not cut the clean-up short
+        try:
+            self.sample_shm()
+        except Exception:
+            pass
         P.stop(self.procs, self.settings.grace_s, self.log)
         if self.zygote is not None:
             self.zygote.close()
@@ -510,7 +525,8 @@ class Launch:
                 self.log(status)
             finally:
                 self.finish(status)
-            removed = clean_shm(shm_before)
+            self.shm_kept = []
+            removed = clean_shm(shm_before, used_by_run=self.shm_used, kept=self.shm_kept)
             summary = self.summary(status, removed, t_launch)
         finally:
             try:
@@ -542,6 +558,6 @@ class Launch:
              "total_wall_s": time.perf_counter() - t_launch,
              "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "degraded": list(self.degraded),
              "messages_recorded": self.recorder.n_messages if self.recorder else 0,
-             "shm_removed": removed, "sim": sim_summary}
+             "shm_removed": removed, "shm_kept_in_use": getattr(self, "shm_kept", []), "sim": sim_summary}
         (self.run_dir / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
         return s

@@ -54,18 +54,38 @@ def owner(name: str) -> str:
     return name[:-3] if name.endswith(("_el", "_sl")) else name
 
 
-def clean_shm(before: set, exclude=None) -> list:
-    """Remove Fast DDS shm files that no other live process uses: those created since ``before``,
-    and older ones untouched for ``STALE_AGE_S`` (a crashed participant's segment, or a port file
-    that two overlapping runs each thought the other's).
+def mapped_by(pids) -> set:
+    """The Fast DDS shm files the processes ``pids`` map now."""
+    out = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/maps") as f:
+                for line in f:
+                    if "/dev/shm/" in line:
+                        n = line.rsplit("/dev/shm/", 1)[1].strip().replace(" (deleted)", "")
+                        if n.startswith(SHM_PATTERNS):
+                            out.add(n)
+        except OSError:
+            continue
+    return out
 
+
+def clean_shm(before: set, exclude=None, used_by_run=(), kept=None) -> list:
+    """Remove Fast DDS shm files that no other live process uses: those created since ``before``,
+    those the run's own processes were seen to map (``used_by_run``: the port files 7000... are
+    shared by every participant on the host whatever its domain, so a run reuses files that existed
+    before it), and older ones untouched for ``STALE_AGE_S`` (a crashed participant's segment, or a
+    port file that two overlapping runs each thought the other's).
+
+    ``kept`` (a list): the files left because another live process uses them, appended.
     The caller's own mappings do not count (``exclude``, default this process): once its ROS
     context is shut down it keeps the segments of crashed or killed children mapped (Fast DDS caches
     them), which would otherwise leave their files behind."""
     now = time.time()
     new = set()
+    ours = set(used_by_run) | {f"sem.{owner(n)}_mutex" for n in used_by_run} | {f"{owner(n)}_el" for n in used_by_run}
     for name in shm_entries():
-        if name not in before:
+        if name not in before or name in ours:
             new.add(name)
             continue
         try:
@@ -79,6 +99,8 @@ def clean_shm(before: set, exclude=None) -> list:
     removed = []
     for name in sorted(new):
         if name in used or owner(name) in used:
+            if kept is not None:         # the caller's record: another live process uses it now
+                kept.append(name)
             continue
         try:
             os.unlink(f"{SHM_DIR}/{name}")
