@@ -94,6 +94,19 @@ class LocalUKF(FilterIntrospection):
         """The bank of one that runs this filter's cycle."""
         return self._b
 
+    def retune(self, tuning: DSETuning):
+        """Measure with ``tuning``'s noise terms (TVE class, R scale, gate) from the next frame on; the
+        state, covariance and input memory stay.  The fields that shape the filter (process model,
+        sigma points, Q, P0, hold rules) cannot change on a running filter."""
+        fixed = [k for k in ("sigma", "kappa", "alpha", "beta", "substeps", "hold_v", "hold_efd", "q_sixth", "q_third",
+                             "p0_sixth", "p0_third", "update_first", "max_consecutive_rejects", "max_events")
+                 if getattr(tuning, k) != getattr(self.tuning, k)]
+        if fixed:
+            raise ValueError(f"G{self.gen}: {', '.join(fixed)} cannot change on a running filter")
+        self.tuning = tuning
+        self._b.z_var[0] = tuning.z_var
+        self._b.gate[0] = float(tuning.gate) if tuning.gate else math.inf
+
     # ---------------------------------------------------------------- state of member 0
     x = _member_property("x", "state estimate (n,), in the model's state order")
     P = _member_property("P", "covariance (n, n)")
