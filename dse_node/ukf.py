@@ -104,6 +104,8 @@ class LocalUKF(FilterIntrospection):
         if fixed:
             raise ValueError(f"G{self.gen}: {', '.join(fixed)} cannot change on a running filter")
         self.tuning = tuning
+        if isinstance(getattr(self._b, "tunings", None), list):
+            self._b.tunings[0] = tuning
         self._b.z_var[0] = tuning.z_var
         self._b.gate[0] = float(tuning.gate) if tuning.gate else math.inf
 
