@@ -33,8 +33,11 @@ def recorded(tmp_path_factory):
     os.environ["LYAPGRID_STATE_DIR"] = str(tmp / "state")
     o = LaunchOptions(scenario=load_scenario("fault54"), duration=2.5, controllers=controller_assignment("LYPF1"),
                       record=str(tmp / "run"), states="true", layout="grouped", quiet=True, seed=SEED, tve_pct=TVE)
+    from lyapgrid import code_version
+    version = code_version()                 # what the launcher records (a commit during the tests moves it)
     out = Launch(o).run()
     assert out["status"] == "ok", out["status"]
+    out["code_version_at_launch"] = version
     return tmp / "run", o, out
 
 
@@ -83,7 +86,6 @@ def test_every_metadata_field(recorded):
     the one the launcher measured); analyse reports the run fields from it."""
     from grid_sim_node.data import load_grid
     from grid_sim_node.node import build_simulation
-    from lyapgrid import code_version
     from lyapgrid.bag_analysis import analyse
     from lyapgrid.bag_reader import read_bag
     from lyapgrid.bag_repair import read_metadata
@@ -98,7 +100,7 @@ def test_every_metadata_field(recorded):
         "scenario": o.scenario.to_dict(), "controllers": ["LYPF1"] * 16, "seed": SEED, "tve_pct": TVE,
         "exchange_dt": 0.01, "duration": 2.5, "plant": {"dt": 0.005, "exciter": "st1a", "governors": True},
         "mode": "lockstep", "states": "true", "dse_model": "true-state relay", "layout": "grouped", "separate": [],
-        "dse_batch": True, "transport": "udp", "command_timeout_s": 1.0, "code_version": code_version(),
+        "dse_batch": True, "transport": "udp", "command_timeout_s": 1.0, "code_version": out["code_version_at_launch"],
         "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
         "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
         "bus_numbers": [int(x) for x in grid.bus_numbers], "gen_bus": [int(x) for x in grid.gen_bus],
@@ -120,7 +122,7 @@ def test_every_metadata_field(recorded):
     assert custom["lyapgrid.status"] == "ok" and custom["lyapgrid.run_id"] == out["run_id"]
     res = analyse(run_dir, plots=False)
     for k, v in {"scenario": "fault54", "controllers": ["LYPF1"] * 16, "states": "true", "mode": "lockstep",
-                 "layout": "grouped", "seed": SEED, "code_version": code_version(), "steps_expected": 250,
+                 "layout": "grouped", "seed": SEED, "code_version": out["code_version_at_launch"], "steps_expected": 250,
                  "run_id": out["run_id"]}.items():
         assert res[k] == v, k
 
