@@ -290,6 +290,8 @@ def rerender_report(out) -> dict:
     generated = time.strftime("%Y-%m-%d %H:%M:%S")
     note = (f"Tables re-rendered from the saved results (report.json) by `{version}` on {generated} "
             f"(lyapgrid report --rerender); the numbers are those of `{computed_by}`.") if computed_by != version else ""
+    for name, info in saved.get("sections", {}).items():      # a section added from another run, with its provenance
+        note += f" Section '{name}': {info}"
     (out / "README.md").write_text(render_report(results, figs, timing, computed_by, note=note,
                                                  generated=when, ideal=saved.get("results_ideal"),
                                                  figures_ideal=saved.get("figures_ideal")))

@@ -132,12 +132,11 @@ def render(res) -> str:
            md_table(["exciter, governors"] + laws + ["ordering", "tau"], rows)]
     if notes:
         txt += ["", "Unbracketed: " + "; ".join(notes) + " (ranked at their bound)."]
-    txt += ["", "Verdict: " + res["verdict"]]
     return "\n".join(txt)
 
 
 def COMMENT(res) -> str:
-    return res["verdict"]
+    return "Verdict: " + res["verdict"]
 
 
 def figures(res, out):
