@@ -261,3 +261,18 @@ def load_scenario(name_or_path: str, grid=None) -> Scenario:
     except OSError as e:
         raise ScenarioError(f"scenario file {p}: cannot read: {e.strerror}") from None
     return parse_scenario(data, name=p.stem, source=str(p), grid=grid)
+
+
+def fault_scenario(bus: int, open_line, circuit: int = 1, start: float = 1.0, duration: float = 0.18,
+                   admittance: float | None = None, grid=None) -> Scenario:
+    """A three-phase fault at ``bus`` cleared by opening circuit ``circuit`` of the line ``open_line``
+    = (a, b), built by :func:`parse_scenario` (so it is checked like a file: with ``grid`` the bus and
+    the line must exist).  ``fault_scenario(54, (53, 54))`` is the shipped ``fault54``."""
+    a, b = (int(x) for x in open_line)
+    f = {"bus": int(bus), "start": float(start), "duration": float(duration), "open_line": [a, b],
+         "circuit": int(circuit)}
+    if admittance is not None:
+        f["admittance"] = float(admittance)
+    name = f"fault{bus}-line{a}-{b}" + (f"-c{circuit}" if circuit != 1 else "")
+    return parse_scenario({"name": name, "description": f"Three-phase fault at bus {bus} at t = {start:g} s, cleared "
+                           f"by opening line {a}-{b} (circuit {circuit}).", "fault": f}, name=name, grid=grid)

@@ -2,14 +2,16 @@
 
 Each study module defines ``NAME``, ``TITLE``, ``add_arguments(p)``, ``run(opts, progress) -> dict``,
 ``render(result) -> str`` (Markdown table with the paper's numbers beside ours) and
-``figures(result, out) -> [paths]``.  Simulations go through ``common.run_many`` (parallel over
-the cores), and every number is computed by ``lyapgrid.metrics`` from the project's own runs.
+``figures(result, out) -> [paths]``.  Simulations go through ``lyapgrid.execution.map_tasks`` (directly
+or by ``common.run_many``: an embedded Dask cluster over the cores, or ``--scheduler``), and every number
+is computed by ``lyapgrid.metrics`` from the project's own runs.
 """
 from __future__ import annotations
 
 import importlib
 
-STUDY_MODULES = ("cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "modes", "compat", "computation")
+STUDY_MODULES = ("cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "modes", "compat", "computation",
+                 "atlas")
 
 
 def study(name: str):

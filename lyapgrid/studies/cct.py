@@ -10,14 +10,15 @@ ST1A ceilings by default, ``--exciter ideal`` for the paper's unlimited one), th
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
 from lyapgrid.options import exciter_choice
 
-from .common import LAWS_PAPER, RunSpec, add_law_arguments, available_laws, execute, md_table, workers
+from .common import LAWS_PAPER, RunSpec, add_law_arguments, available_laws, execute, md_table
 
 NAME = "cct"
 TITLE = "Critical clearing time and transient energy (Tables IV-V, Figs. 9-11)"
@@ -26,6 +27,29 @@ PAPER_CCT = {54: {"PSS": 190, "LYP1": 385, "LYP2": 125, "LYPF1": 330, "LYPF2": 3
              47: {"PSS": 187, "LYP1": 368.2, "LYP2": 121, "LYPF1": 324.5, "LYPF2": 343},
              60: {"PSS": 189, "LYP1": 383.1, "LYP2": 122.8, "LYPF1": 328, "LYPF2": 345.5}}
 PAPER_WTK = {"PSS": 1.531, "LYP1": 0.112, "LYP2": 4.576, "LYPF1": 0.121, "LYPF2": 0.117}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A three-phase fault at ``bus`` cleared by opening circuit ``circuit`` of ``line`` = (a, b), any bus
+    and line of the grid (the atlas); the paper's three are ``FAULTS`` (shipped scenarios)."""
+    bus: int
+    line: tuple
+    circuit: int = 1
+
+    @property
+    def label(self) -> str:
+        return f"bus {self.bus}, line {self.line[0]}-{self.line[1]}" + (f" (circuit {self.circuit})"
+                                                                        if self.circuit != 1 else "")
+
+    def scenario(self, start=1.0, duration=0.18):
+        from grid_sim_node.scenario import fault_scenario
+        return fault_scenario(self.bus, self.line, self.circuit, start=start, duration=duration)
+
+
+def _scenario_of(fault):
+    """The scenario of a paper bus (its shipped file) or of a :class:`Fault`."""
+    return fault.scenario() if isinstance(fault, Fault) else FAULTS[fault][0]
 
 
 def add_arguments(p):
@@ -37,6 +61,7 @@ def add_arguments(p):
     p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
     p.add_argument("--limits-variant", action="store_true",
                    help="also bisect the bus-54 fault with the paper's ideal (unlimited) exciter, all laws")
+    add_execution_arguments(p)
 
 
 def _exciter_opt(opts) -> str:
@@ -44,13 +69,14 @@ def _exciter_opt(opts) -> str:
 
 
 def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True,
-              info=None):
-    """Stable by the CCT criterion; ``info`` (a dict) receives the run's max angle from the COI (deg)."""
+              info=None, tve_pct=0.1):
+    """Does the fault (a paper bus of ``FAULTS`` or a :class:`Fault`) cleared after ``duration`` s keep
+    synchronism (criterion C17, ``post`` s after clearing)?  ``info`` (a dict) receives the run's max angle
+    from the COI (deg)."""
     from lyapgrid.metrics import synchronism
-    name = FAULTS[fault_bus][0]
-    spec = RunSpec(scenario=name, controller=controller, duration=1.0 + duration + post, states=states,
-                   fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors, seed=seed,
-                   keep=("t", "X", "state_names", "H"))
+    spec = RunSpec(scenario=_scenario_of(fault_bus), controller=controller, duration=1.0 + duration + post,
+                   states=states, fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors,
+                   seed=seed, tve_pct=tve_pct, keep=("t", "X", "state_names", "H"))
     r = execute(spec)
     if info is not None:
         info["max_angle_from_coi_deg"] = float(r["max_angle_sep_deg"])
@@ -60,13 +86,15 @@ def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", se
 
 
 def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
-               hi_max=1.2, governors=True):
-    """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations."""
+               hi_max=1.2, governors=True, tve_pct=0.1):
+    """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations.  ``fault_bus``:
+    a paper bus (54, 47, 60) or a :class:`Fault` (any bus, any line at it)."""
     n = 0
     info = {}
 
     def stable(d):
-        return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors, info=info)
+        return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors, info=info,
+                         tve_pct=tve_pct)
     stable_lo = stable(lo); n += 1
     if not stable_lo:
         return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],
@@ -91,23 +119,46 @@ def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=
     return {"cct_ms": round(1000 * lo, 1), "bracket_ms": [1000 * lo, 1000 * hi], "simulations": n}
 
 
+def wtk_run(fault, controller, states="true", exciter="st1a", governors=True, seed=0, clear_s=0.18,
+            duration=30.0, tve_pct=0.1):
+    """The run of the transient-energy index: the fault (paper bus or :class:`Fault`) at 1 s cleared
+    after ``clear_s``, integrated on for ``duration`` s even if synchronism is lost."""
+    return execute(RunSpec(scenario=_scenario_of(fault), controller=controller, duration=duration, states=states,
+                           fault_start=1.0, fault_duration=clear_s, exciter=exciter, governors=governors,
+                           seed=seed, tve_pct=tve_pct, stop_on_loss=False,
+                           keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p")))
+
+
+def wtk_of(r) -> dict:
+    """W_tk (raw, k_n) and whether the run stayed in synchronism (simulator and criterion C17)."""
+    from lyapgrid.metrics import synchronism, transient_energy
+    w = transient_energy(r)
+    return {"W_tk_raw": w["W_tk"], "k_n": w["k_n"], "stable": synchronism(r)["stable"] and r["in_synchronism"]}
+
+
 def _job(args):
     kind = args[0]
     if kind in ("cct", "cct_lim"):
         _, fb, c, states, exc, gov, seed, tol = args
         return (kind, fb, c, bisect_cct(fb, c, states, exc, seed, tol_ms=tol, governors=gov))
     _, c, states, exc, gov, seed = args
-    from lyapgrid.metrics import transient_energy, block
-    r = execute(RunSpec(scenario="fault54", controller=c, duration=30.0, states=states, fault_start=1.0,
-                        fault_duration=0.18, exciter=exc, governors=gov, seed=seed, stop_on_loss=False,
-                        keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p")))
-    w = transient_energy(r)
-    from lyapgrid.metrics import synchronism
-    syn = synchronism(r)
-    return ("wtk", None, c, {"W_tk_raw": w["W_tk"], "k_n": w["k_n"], "stable": syn["stable"] and r["in_synchronism"],
+    from lyapgrid.metrics import block
+    r = wtk_run(54, c, states, exc, gov, seed)
+    return ("wtk", None, c, {**wtk_of(r),
                              "traj": {"t": r["t"], "slip": block(r, "omega")[:, [0, 7, 12]] - 0 * 1,
                                       "Vt": r["Vt"][:, [0, 7, 12]], "tie": r["intertie_60_61_p"],
                                       "omega_all": block(r, "omega"), "H": r["H"]}})
+
+
+def _job_label(job, out):
+    if out is None:
+        return f"{job[0]} {' '.join(map(str, job[1:3]))}"
+    kind, fb, c, val = out
+    if kind == "cct_lim":
+        return f"CCT fault 54, ideal exciter, {c}: {val['cct_ms']} ms"
+    if kind == "cct":
+        return f"CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)"
+    return f"W_tk {c}: {val['W_tk_raw']:.4g}"
 
 
 def run(opts, progress):
@@ -130,20 +181,14 @@ def run(opts, progress):
            "fault_admittance_pu": 1e6}
     if variant:
         res["cct_limits_variant"] = {"54": {}}
-    n = workers()
-    with ProcessPoolExecutor(max_workers=n) as ex:
-        futs = [ex.submit(_job, j) for j in jobs]
-        for k, f in enumerate(as_completed(futs)):
-            kind, fb, c, val = f.result()
-            if kind == "cct_lim":
-                res["cct_limits_variant"]["54"][c] = val
-                progress(f"{k + 1}/{len(jobs)} CCT fault 54, ideal exciter, {c}: {val['cct_ms']} ms")
-            elif kind == "cct":
-                res["cct"][str(fb)][c] = val
-                progress(f"{k + 1}/{len(jobs)} CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)")
-            else:
-                res["wtk"][c] = val
-                progress(f"{k + 1}/{len(jobs)} W_tk {c}: {val['W_tk_raw']:.4g}")
+    for kind, fb, c, val in map_tasks(_job, jobs, progress=progress, label=_job_label, unit="jobs", name="cct",
+                                      **engine_options(opts)):
+        if kind == "cct_lim":
+            res["cct_limits_variant"]["54"][c] = val
+        elif kind == "cct":
+            res["cct"][str(fb)][c] = val
+        else:
+            res["wtk"][c] = val
     if res["wtk"]:
         ref = res["wtk"].get("PSS", {}).get("W_tk_raw")
         for c, v in res["wtk"].items():

@@ -15,12 +15,12 @@ the combination that agrees best and says whether any reproduces the ordering.
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor, as_completed
-
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
+
 from .cct import PAPER_CCT, bisect_cct
-from .common import LAWS_PAPER, add_law_arguments, available_laws, md_table, workers
+from .common import LAWS_PAPER, add_law_arguments, available_laws, md_table
 
 NAME = "ceilings"
 TITLE = "Exciter ceilings and governors: which assumption reproduces the paper's CCT ordering (Table IV)"
@@ -33,6 +33,7 @@ def add_arguments(p):
     p.add_argument("--exciters", default=",".join(EXCITERS), help=f"comma-separated subset of {', '.join(EXCITERS)}")
     p.add_argument("--governors", default="on,off", help="'on' (TGOV1), 'off' (Tm constant) or both")
     p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance, ms (default 1)")
+    add_execution_arguments(p)
 
 
 def _job(args):
@@ -69,12 +70,11 @@ def run(opts, progress):
     jobs = [(e, g, c, states, tol) for e in excs for g in govs for c in laws]
     res = {"laws": laws, "states": states, "paper": PAPER_CCT[54], "paper_order": list(PAPER_ORDER), "combos": []}
     found = {}
-    with ProcessPoolExecutor(max_workers=workers()) as ex:
-        futs = [ex.submit(_job, j) for j in jobs]
-        for k, f in enumerate(as_completed(futs)):
-            e, g, c, val = f.result()
-            found.setdefault((e, g), {})[c] = val
-            progress(f"{k + 1}/{len(jobs)} {e}, {'TGOV1' if g else 'Tm const'}, {c}: {val['cct_ms']} ms")
+    label = (lambda j, out: f"{j[0]}, {'TGOV1' if j[1] else 'Tm const'}, {j[2]}"
+             + ("" if out is None else f": {out[3]['cct_ms']} ms"))
+    for e, g, c, val in map_tasks(_job, jobs, progress=progress, label=label, unit="bisections", name="ceilings",
+                                  **engine_options(opts)):
+        found.setdefault((e, g), {})[c] = val
     for e in excs:
         for g in govs:
             per = found.get((e, g), {})

@@ -4,8 +4,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -15,8 +14,10 @@ KEEP = ("t", "X", "state_names", "efd", "Vt", "H", "intertie_60_61_p", "Pe", "Vb
 
 @dataclass(frozen=True)
 class RunSpec:
-    """Everything that defines one in-process run (picklable, so it can go to a worker)."""
-    scenario: str = "none"
+    """Everything that defines one in-process run (picklable, so it can go to a worker).  ``scenario``: a
+    shipped name, a TOML path, or a :class:`grid_sim_node.scenario.Scenario` built in code (e.g.
+    ``fault_scenario``)."""
+    scenario: object = "none"
     controller: object = "PSS"
     duration: float = 20.0
     states: str = "true"
@@ -36,10 +37,11 @@ def execute(spec: RunSpec) -> dict:
     """Run one simulation and return the arrays the metrics need, plus run facts."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from grid_sim_node.plant import PlantConfig
-    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.scenario import Scenario, load_scenario
     from grid_sim_node.plant import exciter_params
     from lyapgrid.closed_loop import build_run
-    sc = load_scenario(spec.scenario).with_fault_timing(spec.fault_start, spec.fault_duration)
+    sc = spec.scenario if isinstance(spec.scenario, Scenario) else load_scenario(spec.scenario)
+    sc = sc.with_fault_timing(spec.fault_start, spec.fault_duration)
     cfg = PlantConfig(exciter=exciter_params(spec.exciter), dt=spec.dt, governors=spec.governors)
     sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
                           tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss)
@@ -55,34 +57,21 @@ def execute(spec: RunSpec) -> dict:
 
 
 def workers() -> int:
-    return max(1, min(os.cpu_count() or 1, int(os.environ.get("LYAPGRID_WORKERS", os.cpu_count() or 1))))
+    """Local worker processes: the cores, or ``LYAPGRID_WORKERS`` (``lyapgrid.execution.local_workers``)."""
+    from lyapgrid.execution import local_workers
+    return local_workers()
 
 
-def run_many(specs, progress=None, n_workers=None, exciter=None):
-    """Run specs in parallel (processes), results in the order of ``specs``.  ``exciter``: run every spec
-    with this exciter variant (grid_sim_node.plant.EXCITERS) instead of its own."""
+def run_many(specs, progress=None, n_workers=None, exciter=None, scheduler=None):
+    """Run specs in parallel (``lyapgrid.execution.map_tasks``: the embedded Dask cluster, or the cluster
+    at ``scheduler``), results in the order of ``specs``.  ``exciter``: run every spec with this exciter
+    variant (grid_sim_node.plant.EXCITERS) instead of its own."""
+    from lyapgrid.execution import map_tasks
     specs = list(specs)
     if exciter is not None:
         specs = [replace(s, exciter=exciter) for s in specs]
-    n = n_workers or workers()
-    if n <= 1 or len(specs) == 1:
-        out = []
-        for i, s in enumerate(specs):
-            out.append(execute(s))
-            if progress:
-                progress(f"{i + 1}/{len(specs)} {s.tag or s.controller}")
-        return out
-    res = [None] * len(specs)
-    with ProcessPoolExecutor(max_workers=n) as ex:
-        futs = {ex.submit(execute, s): i for i, s in enumerate(specs)}
-        done = 0
-        for f in as_completed(futs):
-            i = futs[f]
-            res[i] = f.result()
-            done += 1
-            if progress:
-                progress(f"{done}/{len(specs)} {specs[i].tag or specs[i].controller}")
-    return res
+    return map_tasks(execute, specs, scheduler=scheduler, n_workers=n_workers, progress=progress, unit="runs",
+                     label=lambda s, r: s.tag or str(s.controller), name="run")
 
 
 def progress_printer(enabled=True, prefix=""):

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
@@ -34,6 +35,7 @@ MOVED_TOL = 1e-6
 def add_arguments(p):
     add_law_arguments(p, LAWS, seed=False)
     p.add_argument("--duration", type=float, default=20.0, help="seconds of undisturbed run (default 20)")
+    add_execution_arguments(p)
 
 
 def compat_spec(law, duration=20.0) -> RunSpec:
@@ -76,7 +78,7 @@ def moved(v: dict) -> bool:
 def run(opts, progress):
     laws = opts.get("controller") or available_laws(LAWS)
     duration = float(opts.get("duration", 20.0) or 20.0)
-    runs = run_many([compat_spec(c, duration) for c in laws], progress, exciter=exciter_choice(opts))
+    runs = run_many([compat_spec(c, duration) for c in laws], progress, exciter=exciter_choice(opts), **engine_options(opts))
     res = {"laws": {}, "order": list(laws), "duration_s": duration, "states": "true", "tve_pct": 0.0,
            "traj": {}}
     for c, r in zip(laws, runs):

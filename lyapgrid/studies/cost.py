@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
@@ -30,6 +31,7 @@ def add_arguments(p):
     add_law_arguments(p, LAWS, states="estimated", tve=0.1)
     p.add_argument("--no-ideal", action="store_true",
                    help="skip the reference runs with true states and noise-free PMUs")
+    add_execution_arguments(p)
 
 
 def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0):
@@ -61,7 +63,7 @@ def run(opts, progress):
     ideal = not opts.get("no_ideal") and not (states == "true" and float(opts.get("tve", 0.1)) == 0.0)
     if ideal:   # the law's own cost, without estimator or PMU noise: separates dynamics from noise amplification
         specs += cost_specs(laws, states="true", tve=0.0)
-    runs = run_many(specs, progress, exciter=exciter_choice(opts))
+    runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
     res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {}}
     if ideal:
         res["cost_ideal"] = {c: score(r) for c, r in zip(laws, runs[len(laws):])}

@@ -8,10 +8,11 @@ then match its Table I; docs/modal.md).  LYP1/LYP2 are linearized at their shift
 """
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from .common import available_laws, md_table, workers
+from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
+
+from .common import available_laws, md_table
 
 NAME = "modes"
 TITLE = "Inter-area modes and participation factors (Tables I-II, Figs. 6-7)"
@@ -29,6 +30,13 @@ def add_arguments(p):
                    help="inter-area frequency band, Hz (default 0.1 1.0)")
     p.add_argument("--no-track", action="store_true",
                    help="skip tracking the open-loop inter-area modes while each Lyapunov law is blended in")
+    add_execution_arguments(p)
+
+
+def _label(job, out):
+    if job[0] == "track":
+        return f"{job[1]}: open-loop inter-area modes tracked to the full law"
+    return f"{job[0]} {'with' if job[1] else 'without'} governors"
 
 
 def _track(law):
@@ -71,15 +79,13 @@ def run(opts, progress):
     if not opts.get("no_track"):
         jobs += [("track", c) for c in confs if c in TRACKED]
     res = {"configs": confs, "with_governors": {}, "tm_constant": {}, "tracked": {}}
-    with ProcessPoolExecutor(max_workers=workers()) as ex:
-        for k, out in enumerate(ex.map(_one, jobs)):
-            if out[0] == "track":
-                res["tracked"][out[1]] = out[2]
-                progress(f"{k + 1}/{len(jobs)} {out[1]}: open-loop inter-area modes tracked to the full law")
-                continue
-            c, g, r = out
-            res["with_governors" if g else "tm_constant"][c] = r
-            progress(f"{k + 1}/{len(jobs)} {c} {'with' if g else 'without'} governors")
+    for out in map_tasks(_one, jobs, progress=progress, label=_label, unit="analyses", name="modes",
+                         **engine_options(opts)):
+        if out[0] == "track":
+            res["tracked"][out[1]] = out[2]
+            continue
+        c, g, r = out
+        res["with_governors" if g else "tm_constant"][c] = r
     return res
 
 

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
@@ -23,6 +24,7 @@ def add_arguments(p):
     add_law_arguments(p, LAWS)
     p.add_argument("--tve", type=float, action="append",
                    help="TVE level, percent; repeat the option for several (default 0.5 1 2)")
+    add_execution_arguments(p)
 
 
 def run(opts, progress):
@@ -31,7 +33,7 @@ def run(opts, progress):
     specs = []
     for tve in tves:
         specs += cost_specs(laws, states="estimated", tve=tve, seed=int(opts.get("seed", 0)))
-    runs = run_many(specs, progress, exciter=exciter_choice(opts))
+    runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
     res = {"laws": laws, "tves": tves, "cost": {}}
     for s, r in zip(specs, runs):
         res["cost"].setdefault(str(s.tve_pct), {})[s.controller] = score(r)

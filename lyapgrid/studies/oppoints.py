@@ -4,6 +4,7 @@ Case I base; II +50 MW at bus 61; III +70 MW at bus 47 (power flow re-solved, ev
 re-initialized, design constants kept; NOTES 6.7)."""
 from __future__ import annotations
 
+from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
@@ -20,6 +21,7 @@ PAPER = {"I base": {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.
 
 def add_arguments(p):
     add_law_arguments(p, LAWS, states="estimated")
+    add_execution_arguments(p)
 
 
 def run(opts, progress):
@@ -27,7 +29,7 @@ def run(opts, progress):
     specs = []
     for label, sc in CASES:
         specs += cost_specs(laws, scenario=sc, states=opts.get("states", "estimated"), seed=int(opts.get("seed", 0)))
-    runs = run_many(specs, progress, exciter=exciter_choice(opts))
+    runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
     res = {"laws": laws, "cases": [c for c, _ in CASES], "cost": {}}
     k = 0
     for label, _ in CASES:

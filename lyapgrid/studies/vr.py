@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import RunSpec, add_law_arguments, available_laws, md_table, run_many
@@ -27,6 +28,7 @@ def add_arguments(p):
     add_law_arguments(p, LAWS, states="true", seed=False)
     p.add_argument("--fault-duration", type=float, default=0.1,
                    help="duration of the faults of events I and II, s (default 0.1)")
+    add_execution_arguments(p)
 
 
 def run(opts, progress):
@@ -39,7 +41,7 @@ def run(opts, progress):
             specs.append(RunSpec(scenario=sc, controller=c, duration=t_ev + 0.1 + 20.0, states=opts.get("states", "true"),
                                  fault_duration=fd if sc.startswith("fault") else None,
                                  tag=f"{label} {c}", keep=("t", "X", "state_names", "Vt", "H")))
-    runs = run_many(specs, progress, exciter=exciter_choice(opts))
+    runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
     res = {"laws": laws, "events": [e[0] for e in EVENTS], "vr": {}, "traj": {}}
     k = 0
     for label, sc, t_ev in EVENTS:

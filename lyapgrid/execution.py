@@ -1,0 +1,385 @@
+"""Many independent tasks on Dask distributed: an embedded ``LocalCluster``, or a cluster of machines.
+
+:func:`map_tasks` maps a picklable function over inputs and returns the results in the order of the
+inputs, whichever worker ran which task and in whatever order they finished.  Every task is a pure
+function of its input (noise is seeded), so the results are the same bit for bit in this process, on
+the local cluster or on a remote one; only timing facts differ.
+
+Where the tasks run:
+
+* ``scheduler="tcp://HOST:8786"`` (``--scheduler``, or ``LYAPGRID_SCHEDULER``): an existing Dask
+  cluster (``dask scheduler`` on one machine, ``dask worker tcp://HOST:8786`` on each; docs/studies.md).
+  An unreachable address is a one-line :class:`~lyapgrid.errors.UserError` after ``connect_timeout`` s;
+  a scheduler without workers one after ``LYAPGRID_WAIT_WORKERS_S`` (default 60) s.  Every task
+  first checks that its worker runs the same lyapgrid code version and numerical libraries as this
+  process (:class:`WorkerMismatch` otherwise): results from two code versions are never mixed.
+* otherwise an embedded ``LocalCluster`` of worker processes (one thread each) on this machine, one
+  per core or ``LYAPGRID_WORKERS`` (``--workers``), no dashboard, Dask's logging at ERROR, bound to
+  127.0.0.1 on free ports; closed when the work ends, also on Ctrl-C (running tasks are killed);
+* in this process, without Dask, when one local worker is asked for or there is a single task.
+
+A lost worker (killed, machine gone) is Dask's business: the scheduler reschedules its tasks on the
+others, each task's result arrives once.  ``on_result(i, result, status)`` is called in this process as
+each task finishes (a study stores its rows there, so an interrupted run loses no finished work);
+``progress(line)`` gets one line per finished task with cases done, running and left and an ETA.
+
+:func:`session` keeps one engine (one cluster) across several maps, e.g. the studies of one report.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from dataclasses import dataclass
+
+from lyapgrid.errors import UserError
+
+ENV_WORKERS = "LYAPGRID_WORKERS"
+ENV_SCHEDULER = "LYAPGRID_SCHEDULER"
+ENV_WAIT_WORKERS = "LYAPGRID_WAIT_WORKERS_S"
+POLL_S = 0.05
+
+
+class WorkerMismatch(UserError):
+    """A remote worker runs other code (lyapgrid version or numerical libraries) than this process."""
+
+
+class TaskFailed(RuntimeError):
+    """A task raised, or Dask gave up on it (it killed several workers in turn)."""
+
+
+# ---------------------------------------------------------------------------------------- settings
+def local_workers() -> int:
+    """Worker processes of the embedded cluster: the cores, or ``LYAPGRID_WORKERS`` (at most the cores)."""
+    cores = os.cpu_count() or 1
+    raw = os.environ.get(ENV_WORKERS, "").strip()
+    if not raw:
+        return cores
+    try:
+        n = int(raw)
+    except ValueError:
+        raise UserError(f"{ENV_WORKERS} must be a whole number >= 1, got {raw!r}") from None
+    if n < 1:
+        raise UserError(f"{ENV_WORKERS} must be a whole number >= 1, got {raw!r}")
+    return min(n, cores)
+
+
+def scheduler_address(text) -> str | None:
+    """``tcp://HOST:PORT`` (also tls://, ws://, wss://; a bare ``HOST:PORT`` means tcp), or None for the
+    embedded cluster; anything else is a one-line UserError."""
+    if text is None or not str(text).strip():
+        return None
+    s = str(text).strip()
+    proto, sep, rest = s.partition("://")
+    if not sep:
+        proto, rest = "tcp", s
+    if proto not in ("tcp", "tls", "ws", "wss"):
+        raise UserError(f"--scheduler {s!r}: the protocol must be tcp://, tls://, ws:// or wss://")
+    host, colon, port = rest.rpartition(":")
+    if not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(f"--scheduler {s!r}: expected {proto}://HOST:PORT, e.g. tcp://10.0.0.5:8786")
+    return f"{proto}://{host}:{int(port)}"
+
+
+def add_execution_arguments(p):
+    """``--scheduler`` and ``--workers`` for a study with many independent simulations."""
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the simulations on this Dask cluster (dask scheduler + dask worker processes; "
+                        f"default: ${ENV_SCHEDULER}, else an embedded cluster on this machine)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help=f"worker processes of the embedded cluster (default: ${ENV_WORKERS}, else one per core)")
+
+
+def engine_options(opts) -> dict:
+    """``scheduler``/``n_workers`` of a study's options (dict or argparse Namespace), checked."""
+    get = opts.get if isinstance(opts, dict) else (lambda k, d=None: getattr(opts, k, d))
+    n = get("workers")
+    if n is not None and (isinstance(n, bool) or int(n) < 1):
+        raise UserError(f"--workers must be a whole number >= 1, got {n!r}")
+    return {"scheduler": get("scheduler"), "n_workers": None if n is None else int(n)}
+
+
+# ------------------------------------------------------------------------------------------ status
+def _hms(s) -> str:
+    if s is None or s != s:
+        return "?"
+    s = int(round(s))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s // 3600}h{(s % 3600) // 60:02d}m"
+
+
+@dataclass(frozen=True)
+class Status:
+    """Where a map stands: ``done + running + left == total`` (``left``: not started yet)."""
+    total: int
+    done: int
+    running: int
+    elapsed_s: float
+    unit: str = "tasks"
+
+    @property
+    def left(self) -> int:
+        return max(0, self.total - self.done - self.running)
+
+    @property
+    def eta_s(self) -> float | None:
+        """Seconds to go at this run's mean rate so far (None before the first task finished)."""
+        if self.done == 0:
+            return None
+        return self.elapsed_s / self.done * (self.total - self.done)
+
+    def line(self) -> str:
+        eta = "" if self.done == self.total else f", ETA {_hms(self.eta_s)}"
+        return (f"{self.done}/{self.total} {self.unit} done, {self.running} running, {self.left} left, "
+                f"{_hms(self.elapsed_s)} elapsed{eta}")
+
+
+# ------------------------------------------------------------------------------------------ worker
+def worker_facts() -> dict:
+    """What must agree between this process and a worker for the results to be the same."""
+    import platform
+    import numpy
+    import scipy
+    from lyapgrid import __version__, code_version
+    try:
+        import numba
+        nb = numba.__version__
+    except ImportError:
+        nb = None
+    return {"lyapgrid": __version__, "code_version": code_version(), "python": platform.python_version(),
+            "numpy": numpy.__version__, "scipy": scipy.__version__, "numba": nb}
+
+
+_FACTS: dict | None = None
+
+
+def _checked_call(fn, expected, x):
+    """Run ``fn(x)`` on a remote worker after checking the worker's code against the client's."""
+    global _FACTS
+    if _FACTS is None:
+        _FACTS = worker_facts()
+    diff = [f"{k} {_FACTS.get(k)} (client: {v})" for k, v in expected.items()
+            if _FACTS.get(k) != v and "unknown" not in (str(_FACTS.get(k)), str(v))]
+    if diff:
+        import socket
+        raise WorkerMismatch(f"worker on {socket.gethostname()} (pid {os.getpid()}) runs other code: "
+                             + ", ".join(diff) + "; install the same version on every worker")
+    return fn(x)
+
+
+def _quiet_dask():
+    import dask
+    for name in ("distributed", "distributed.client", "distributed.scheduler", "distributed.nanny",
+                 "distributed.worker", "distributed.core", "distributed.comm"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    dask.config.set({"distributed.admin.tick.limit": "60s", "distributed.worker.daemon": True,
+                     "distributed.scheduler.allowed-failures": 3,
+                     "distributed.comm.timeouts.connect": "10s"})
+
+
+# ------------------------------------------------------------------------------------------ engine
+class Engine:
+    """Where tasks run; started on first use, closed by :meth:`close` (or ``with Engine(...)``)."""
+
+    def __init__(self, scheduler=None, n_workers: int | None = None, connect_timeout: float = 5.0):
+        self.scheduler = scheduler_address(scheduler if scheduler is not None else os.environ.get(ENV_SCHEDULER))
+        self.n_workers = int(n_workers) if n_workers else local_workers()
+        if self.n_workers < 1:
+            raise UserError(f"--workers must be a whole number >= 1, got {n_workers!r}")
+        self.connect_timeout = float(connect_timeout)
+        self.client = None
+        self.cluster = None
+        self._expected = None
+
+    # -- lifecycle
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close(interrupted=exc_type is not None and issubclass(exc_type, KeyboardInterrupt))
+        return False
+
+    def inline_for(self, n_tasks: int) -> bool:
+        return self.scheduler is None and self.client is None and (self.n_workers == 1 or n_tasks <= 1)
+
+    def start(self, n_tasks: int | None = None):
+        """Connect to the scheduler, or start the local cluster (at most one worker per task)."""
+        if self.client is not None:
+            return self
+        _quiet_dask()
+        from distributed import Client
+        if self.scheduler:
+            try:
+                self.client = Client(self.scheduler, timeout=self.connect_timeout, set_as_default=False)
+            except (OSError, TimeoutError) as e:
+                why = " ".join(str(e).split()) or type(e).__name__
+                raise UserError(f"cannot reach the Dask scheduler at {self.scheduler} within "
+                                f"{self.connect_timeout:g} s ({why})") from None
+            wait = float(os.environ.get(ENV_WAIT_WORKERS, "60"))
+            try:
+                self.client.wait_for_workers(1, timeout=wait)
+            except (TimeoutError, OSError):
+                self.close()
+                raise UserError(f"the Dask scheduler at {self.scheduler} has no workers after {wait:g} s; "
+                                f"start some with: dask worker {self.scheduler}") from None
+            self._expected = worker_facts()
+            return self
+        from distributed import LocalCluster
+        n = self.n_workers if n_tasks is None else max(1, min(self.n_workers, n_tasks))
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    dashboard_address=None, worker_dashboard_address=None,
+                                    silence_logs=logging.ERROR)
+        self.client = Client(self.cluster, set_as_default=False)
+        return self
+
+    def close(self, interrupted: bool = False):
+        """Close the client (and the local cluster).  ``interrupted``: kill running tasks at once instead
+        of letting the workers finish them (Ctrl-C)."""
+        client, cluster = self.client, self.cluster
+        self.client = self.cluster = None
+        with contextlib.suppress(Exception):
+            if client is not None:
+                client.close(timeout=5)
+        if cluster is not None:
+            if interrupted:
+                import asyncio
+                with contextlib.suppress(Exception):
+                    cluster.sync(lambda: asyncio.gather(*[w.close(timeout=0.5, reason="interrupted")
+                                                          for w in list(cluster.workers.values())]))
+            with contextlib.suppress(Exception):
+                cluster.close(timeout=20)
+
+    def describe(self, n_tasks: int | None = None) -> str:
+        if self.inline_for(n_tasks or 2):
+            return "this process (one worker)"
+        if self.client is None:
+            return f"an embedded Dask cluster (up to {self.n_workers} worker processes)"
+        nthreads = self.client.nthreads()
+        where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else "an embedded Dask cluster"
+        return f"{where}: {len(nthreads)} workers, {sum(nthreads.values())} threads"
+
+    # -- work
+    def map(self, fn, inputs, on_result=None, progress=None, label=None, unit="tasks", name=None):
+        """``[fn(x) for x in inputs]``, in parallel; see the module docstring."""
+        inputs = list(inputs)
+        if not inputs:
+            return []
+        if self.inline_for(len(inputs)):
+            return self._map_inline(fn, inputs, on_result, progress, label, unit)
+        self.start(len(inputs))
+        return self._map_dask(fn, inputs, on_result, progress, label, unit, name)
+
+    def _report(self, i, x, r, st, on_result, progress, label):
+        if on_result is not None:
+            on_result(i, r, st)
+        if progress is not None:
+            progress(st.line() + (f": {label(x, r)}" if label else ""))
+
+    def _map_inline(self, fn, inputs, on_result, progress, label, unit):
+        t0 = time.perf_counter()
+        out = []
+        for i, x in enumerate(inputs):
+            r = fn(x)
+            out.append(r)
+            st = Status(len(inputs), i + 1, 0 if i + 1 == len(inputs) else 1, time.perf_counter() - t0, unit)
+            self._report(i, x, r, st, on_result, progress, label)
+        return out
+
+    def _map_dask(self, fn, inputs, on_result, progress, label, unit, name):
+        from dask.base import tokenize
+        client = self.client
+        prefix = name or getattr(fn, "__name__", "task")
+        t0 = time.perf_counter()
+        futs = []
+        try:
+            for i, x in enumerate(inputs):
+                key = f"lyapgrid-{prefix}-{i}-{tokenize(fn, x)}"
+                if self._expected is not None:      # remote workers: check their code first
+                    futs.append(client.submit(_checked_call, fn, self._expected, x, key=key, pure=False))
+                else:
+                    futs.append(client.submit(fn, x, key=key, pure=False))
+            index = {f.key: i for i, f in enumerate(futs)}
+            out = [None] * len(inputs)
+            pending = dict(enumerate(futs))
+            while pending:
+                finished = [i for i, f in pending.items() if f.done()]
+                if not finished:
+                    time.sleep(POLL_S)
+                    continue
+                running = None
+                for i in sorted(finished):
+                    f = pending.pop(i)
+                    if f.status != "finished":
+                        self._raise_failed(f, inputs[i], label, i)
+                    out[i] = f.result()
+                    f.release()
+                    if running is None:
+                        running = self._running(index, pending)
+                    st = Status(len(inputs), len(inputs) - len(pending), min(running, len(pending)),
+                                time.perf_counter() - t0, unit)
+                    self._report(i, inputs[i], out[i], st, on_result, progress, label)
+            return out
+        except BaseException:
+            with contextlib.suppress(Exception):
+                client.cancel([f for f in futs if not f.done()])
+            raise
+
+    def _running(self, index, pending) -> int:
+        """Our tasks being computed now: per worker, those it is processing, at most its threads."""
+        try:
+            proc = self.client.processing()
+            nthreads = self.client.nthreads()
+        except Exception:
+            return len(pending)
+        keys = {f.key for f in pending.values()}
+        return sum(min(nthreads.get(w, 1), sum(1 for k in ks if k in keys)) for w, ks in proc.items())
+
+    @staticmethod
+    def _raise_failed(f, x, label, i):
+        what = f"task {i}"
+        if label:
+            with contextlib.suppress(Exception):
+                what = label(x, None)
+        if f.status == "cancelled":
+            raise TaskFailed(f"{what}: cancelled by the Dask scheduler (was it stopped or restarted?)")
+        exc = f.exception()
+        if isinstance(exc, UserError):
+            raise exc
+        if type(exc).__name__ == "KilledWorker":
+            raise TaskFailed(f"{what}: Dask gave up after the task's workers died in turn ({exc})") from None
+        raise exc
+
+
+# ----------------------------------------------------------------------------------------- helpers
+_SESSION: Engine | None = None
+
+
+@contextlib.contextmanager
+def session(scheduler=None, n_workers: int | None = None):
+    """One engine for every :func:`map_tasks` inside the block that asks for the same place."""
+    global _SESSION
+    prev = _SESSION
+    with Engine(scheduler, n_workers) as eng:
+        _SESSION = eng
+        try:
+            yield eng
+        finally:
+            _SESSION = prev
+
+
+def map_tasks(fn, inputs, *, scheduler=None, n_workers: int | None = None, on_result=None, progress=None,
+              label=None, unit: str = "tasks", name: str | None = None) -> list:
+    """``[fn(x) for x in inputs]`` on the engine of the current :func:`session` (when it runs where
+    asked), else on a new one closed afterwards.  See the module docstring."""
+    want = scheduler_address(scheduler if scheduler is not None else os.environ.get(ENV_SCHEDULER))
+    eng = _SESSION
+    if eng is not None and eng.scheduler == want and (n_workers is None or n_workers == eng.n_workers):
+        return eng.map(fn, inputs, on_result, progress, label, unit, name)
+    with Engine(want, n_workers) as eng:
+        return eng.map(fn, inputs, on_result, progress, label, unit, name)
