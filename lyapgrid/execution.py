@@ -15,7 +15,7 @@ Where the tasks run:
   process (:class:`WorkerMismatch` otherwise): results from two code versions are never mixed.
 * otherwise an embedded ``LocalCluster`` of worker processes (one thread each) on this machine, one
   per core or ``LYAPGRID_WORKERS`` (``--workers``), no dashboard, Dask's logging at ERROR, bound to
-  127.0.0.1 on free ports; closed when the work ends, also on Ctrl-C (running tasks are killed);
+  127.0.0.1 on free ports (no clash with another cluster's 8786/8787); closed when the work ends, also on Ctrl-C (running tasks are killed);
 * in this process, without Dask, when one local worker is asked for or there is a single task.
 
 A lost worker (killed, machine gone) is Dask's business: the scheduler reschedules its tasks on the
@@ -139,6 +139,46 @@ class Status:
 
 
 # ------------------------------------------------------------------------------------------ worker
+_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
+                 "openblas_set_num_threads", "MKL_Set_Num_Threads")
+_BLAS_DONE: set = set()
+
+
+def single_thread_blas() -> int:
+    """Put every BLAS library loaded in this process (numpy's and scipy's OpenBLAS, MKL) on one thread,
+    whatever ``OPENBLAS_NUM_THREADS`` was when numpy was imported: a multi-threaded BLAS sums in another
+    order, and a 30 s fault run then ends some 1e-5 away in W_tk.  Every task and every simulation calls
+    it, so a result does not depend on the process it ran in.  Returns the number of libraries set."""
+    import ctypes
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {ln.split()[-1] for ln in f if ".so" in ln and ("openblas" in ln.lower() or "mkl_rt" in ln)}
+    except OSError:
+        return 0
+    n = 0
+    for path in sorted(libs - _BLAS_DONE):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(1)
+                n += 1
+                break
+        _BLAS_DONE.add(path)
+    return n
+
+
+def _task(fn, expected, x):
+    """A task as it runs on a worker: one-thread BLAS, and (remote workers) the code check first."""
+    single_thread_blas()
+    if expected is not None:
+        return _checked_call(fn, expected, x)
+    return fn(x)
+
+
 def worker_facts() -> dict:
     """What must agree between this process and a worker for the results to be the same."""
     import platform
@@ -217,8 +257,10 @@ class Engine:
                 self.client = Client(self.scheduler, timeout=self.connect_timeout, set_as_default=False)
             except (OSError, TimeoutError) as e:
                 why = " ".join(str(e).split()) or type(e).__name__
+                if "timed out" in why.lower():
+                    why = "no answer; is `dask scheduler` running there and the port open?"
                 raise UserError(f"cannot reach the Dask scheduler at {self.scheduler} within "
-                                f"{self.connect_timeout:g} s ({why})") from None
+                                f"{self.connect_timeout:g} s: {why}") from None
             wait = float(os.environ.get(ENV_WAIT_WORKERS, "60"))
             try:
                 self.client.wait_for_workers(1, timeout=wait)
@@ -232,9 +274,11 @@ class Engine:
         n = self.n_workers if n_tasks is None else max(1, min(self.n_workers, n_tasks))
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        # No dashboard; the scheduler's HTTP routes (health, metrics) on a free port of 127.0.0.1, never
+        # 8787 (dashboard_address=None would still try 8787 and warn when another cluster holds it).
         self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    dashboard_address=None, worker_dashboard_address=None,
-                                    silence_logs=logging.ERROR)
+                                    dashboard_address="127.0.0.1:0", worker_dashboard_address=None,
+                                    scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
         self.client = Client(self.cluster, set_as_default=False)
         return self
 
@@ -282,6 +326,7 @@ class Engine:
             progress(st.line() + (f": {label(x, r)}" if label else ""))
 
     def _map_inline(self, fn, inputs, on_result, progress, label, unit):
+        single_thread_blas()
         t0 = time.perf_counter()
         out = []
         for i, x in enumerate(inputs):
@@ -300,10 +345,7 @@ class Engine:
         try:
             for i, x in enumerate(inputs):
                 key = f"lyapgrid-{prefix}-{i}-{tokenize(fn, x)}"
-                if self._expected is not None:      # remote workers: check their code first
-                    futs.append(client.submit(_checked_call, fn, self._expected, x, key=key, pure=False))
-                else:
-                    futs.append(client.submit(fn, x, key=key, pure=False))
+                futs.append(client.submit(_task, fn, self._expected, x, key=key, pure=False))
             index = {f.key: i for i, f in enumerate(futs)}
             out = [None] * len(inputs)
             pending = dict(enumerate(futs))

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from lyapgrid.errors import UserError
-from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
+from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks, session
 from lyapgrid.options import add_exciter_argument, exciter_choice
 
 from .cct import FAULTS, Fault, bisect_cct, wtk_of, wtk_run
@@ -373,10 +373,6 @@ def run(opts, progress):
             for r in rows:
                 stored.setdefault(_row_key(r), r)
         todo = [c for c in cases if c.key not in stored]
-        where = eng["scheduler"] or os.environ.get("LYAPGRID_SCHEDULER") or "an embedded Dask cluster"
-        progress(f"{len(cases)} cases ({len(faults)} faults x {len(laws)} laws x {len(seeds)} seeds)"
-                 + (f", {len(cases) - len(todo)} already in {table.path}" if table is not None and stored else "")
-                 + f"; computing {len(todo)} on {where}")
 
         def keep(i, row, status):
             row = {**row, **want, "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
@@ -384,13 +380,20 @@ def run(opts, progress):
             if table is not None:
                 table.append(row)
 
-        try:
-            map_tasks(run_case, todo, on_result=keep, progress=progress, unit="cases", name="atlas",
-                      label=lambda c, r: c.label + ("" if r is None else f": {_cct_text(r)}"), **eng)
-        except KeyboardInterrupt:
-            if table is not None:
-                progress(f"interrupted: {len(stored)} cases are in {table.path}; the same command resumes")
-            raise
+        with session(**eng) as engine:
+            if todo and not engine.inline_for(len(todo)):
+                engine.start(len(todo))          # a scheduler that cannot be reached fails here, before any line
+            progress(f"{len(cases)} cases ({len(faults)} faults x {len(laws)} laws x {len(seeds)} seeds)"
+                     + (f", {len(cases) - len(todo)} already in {table.path}" if table is not None and stored else "")
+                     + f"; computing {len(todo)} on {engine.describe(len(todo))}")
+            try:
+                map_tasks(run_case, todo, on_result=keep, progress=progress, unit="cases", name="atlas",
+                          label=lambda c, r: c.label + ("" if r is None else f": {_cct_text(r)}"), **eng)
+            except KeyboardInterrupt:
+                if table is not None:
+                    progress(f"interrupted: {sum(c.key in stored for c in cases)} of {len(cases)} cases are in {table.path}; "
+                             "the same command resumes")
+                raise
         if table is not None:
             table.rewrite_sorted(list(stored.values()))
     finally:

@@ -1,7 +1,6 @@
 """Shared machinery of the studies: run specifications, parallel execution, progress."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -35,7 +34,8 @@ class RunSpec:
 
 def execute(spec: RunSpec) -> dict:
     """Run one simulation and return the arrays the metrics need, plus run facts."""
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from lyapgrid.execution import single_thread_blas
+    single_thread_blas()                 # the same numbers in any process (see there)
     from grid_sim_node.plant import PlantConfig
     from grid_sim_node.scenario import Scenario, load_scenario
     from grid_sim_node.plant import exciter_params
