@@ -221,6 +221,26 @@ def _quiet_dask():
                      "distributed.comm.timeouts.connect": "10s"})
 
 
+@contextlib.contextmanager
+def _sigint_blocked():
+    """While the local cluster starts, SIGINT is ignored (and blocked, so that one sent meanwhile waits):
+    the worker processes spawned now inherit the ignored disposition, so Ctrl-C (sent to the whole
+    process group) reaches only this process, which then closes the cluster; a Ctrl-C during the start
+    is delivered right after it."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
 # ------------------------------------------------------------------------------------------ engine
 class Engine:
     """Where tasks run; started on first use, closed by :meth:`close` (or ``with Engine(...)``)."""
@@ -234,6 +254,7 @@ class Engine:
         self.client = None
         self.cluster = None
         self._expected = None
+        self.keep = False               # a session's engine: start every local worker, not one per task
 
     # -- lifecycle
     def __enter__(self):
@@ -271,15 +292,16 @@ class Engine:
             self._expected = worker_facts()
             return self
         from distributed import LocalCluster
-        n = self.n_workers if n_tasks is None else max(1, min(self.n_workers, n_tasks))
+        n = self.n_workers if n_tasks is None or self.keep else max(1, min(self.n_workers, n_tasks))
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         # No dashboard; the scheduler's HTTP routes (health, metrics) on a free port of 127.0.0.1, never
         # 8787 (dashboard_address=None would still try 8787 and warn when another cluster holds it).
-        self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                    dashboard_address="127.0.0.1:0", worker_dashboard_address=None,
-                                    scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
-        self.client = Client(self.cluster, set_as_default=False)
+        with _sigint_blocked():
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                        dashboard_address="127.0.0.1:0", worker_dashboard_address=None,
+                                        scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
+            self.client = Client(self.cluster, set_as_default=False)
         return self
 
     def close(self, interrupted: bool = False):
@@ -408,6 +430,7 @@ def session(scheduler=None, n_workers: int | None = None):
     global _SESSION
     prev = _SESSION
     with Engine(scheduler, n_workers) as eng:
+        eng.keep = True
         _SESSION = eng
         try:
             yield eng

@@ -77,9 +77,10 @@ def test_table_round_trip_partial_line_settings_and_lock(tmp_path):
     assert len(rows) == 2 and t.path.read_text().endswith("\n")
     assert rows[0]["W_tk"] == 1 / 3 and rows[0]["bracket_hi_ms"] == float("inf") and rows[0]["cct_ms"] is None
     assert rows[1]["cct_ms"] == 221.9 and rows[1]["bracket_hi_ms"] == 230.46875 and rows[0]["wtk_stable"] is True
-    import pandas
-    df = pandas.read_csv(t.path)                         # a table a user opens in pandas
-    assert list(df.columns) == list(atlas.COLUMNS) and len(df) == 2 and df["code_version"].nunique() == 1
+    with open(t.path, newline="") as f:                   # plain CSV: one header, one row per case
+        table = list(csv.reader(f))
+    assert tuple(table[0]) == atlas.COLUMNS and len(table) == 3 and {r[-1] for r in table[1:]} == {rows[0]["code_version"]}
+    assert table[1][atlas.COLUMNS.index("bracket_hi_ms")] == "inf" and table[1][atlas.COLUMNS.index("W_tk")] == repr(1 / 3)
     other = atlas.Settings(tol_ms=4.0).columns()
     with pytest.raises(UserError, match="tol_ms"):
         atlas.check_settings(rows, other, t.path)
@@ -254,6 +255,17 @@ def test_killing_a_worker_mid_atlas_loses_and_repeats_no_case(cluster, reference
     assert len(keys) == len(set(keys)) == 4 and got["computed"] == 4
     assert cells(new, CCT_COLS) == cells(rows, CCT_COLS)
     assert len(cluster.client.scheduler_info()["workers"]) == 1   # the victim is really gone
+
+
+def test_a_worker_with_other_code_is_refused(cluster):
+    """Every task first compares its worker's code version and numerical libraries with the client's."""
+    from lyapgrid import execution
+    with execution.Engine(cluster.address) as eng:
+        eng.start()
+        assert eng.map(abs, [-1, -2]) == [1, 2]
+        eng._expected = {**eng._expected, "code_version": "v0-other"}
+        with pytest.raises(execution.WorkerMismatch, match="runs other code: code_version"):
+            eng.map(abs, [-3])
 
 
 def test_interrupted_atlas_resumes_and_computes_only_the_missing_cases(reference, tmp_path):

@@ -103,6 +103,27 @@ def test_unreachable_scheduler_is_a_one_line_error_within_seconds():
     assert time.perf_counter() - t0 < 15
 
 
+def test_a_scheduler_without_workers_is_a_one_line_error(monkeypatch, tmp_path):
+    port = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                          "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        monkeypatch.setenv("LYAPGRID_WAIT_WORKERS_S", "1")
+        for _ in range(3):                                 # the scheduler may still be starting
+            try:
+                execution.map_tasks(math.sqrt, [1.0, 4.0], scheduler=f"tcp://127.0.0.1:{port}")
+            except UserError as e:
+                if "no workers" in str(e):
+                    assert "dask worker tcp://127.0.0.1:" in str(e)
+                    break
+                time.sleep(2)
+        else:
+            pytest.fail("no 'has no workers' error")
+    finally:
+        os.killpg(p.pid, 9)
+        p.wait(timeout=30)
+
+
 def _start(*args):
     env = {**os.environ, "PYTHONPATH": REPO}
     return subprocess.Popen([sys.executable, "-m", "lyapgrid", *args], stdout=subprocess.PIPE,

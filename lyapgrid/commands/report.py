@@ -15,6 +15,8 @@ def add_arguments(p):
     p.add_argument("--exciters", default="st1a,ideal", metavar="LIST",
                    help="exciter passes, comma-separated, the first is the main one (default st1a,ideal: every "
                         "table with the IEEE 421.5 ceilings and with the paper's ideal exciter); st1a alone halves the time")
+    from lyapgrid.execution import add_execution_arguments
+    add_execution_arguments(p)
     p.add_argument("--rerender", action="store_true",
                    help="run nothing: write OUT/README.md again from OUT/report.json (same numbers, current table format)")
 
@@ -37,7 +39,9 @@ def run(args):
     bad = [e for e in exciters if e not in EXCITERS]
     if bad or not exciters:
         raise UserError(f"--exciters: unknown {', '.join(bad) or '(empty)'}; choose from {', '.join(EXCITERS)}")
-    summary = write_report(args.out, studies, progress=log, exciters=exciters)
+    from lyapgrid.execution import engine_options, session
+    with session(**engine_options(args)):          # one cluster for every study of the report
+        summary = write_report(args.out, studies, progress=log, exciters=exciters)
     if not args.json:
         print(f"wrote {args.out}/README.md ({len(studies)} studies, {sum(summary['timing_s'].values()):.0f} s)")
         for v in summary["verdicts"]:
