@@ -14,7 +14,8 @@ Where the tasks run:
   first checks that its worker runs the same lyapgrid code version and numerical libraries as this
   process (:class:`WorkerMismatch` otherwise): results from two code versions are never mixed.
 * otherwise an embedded ``LocalCluster`` of worker processes (one thread each) on this machine, one
-  per core or ``LYAPGRID_WORKERS`` (``--workers``), no dashboard, Dask's logging at ERROR, bound to
+  per core or ``LYAPGRID_WORKERS`` (``--workers``), forked from a fork server that imported the
+  simulator once (``PRELOAD``), no dashboard, Dask's logging at ERROR, bound to
   127.0.0.1 on free ports (no clash with another cluster's 8786/8787); closed when the work ends, also on Ctrl-C (running tasks are killed);
 * in this process, without Dask, when one local worker is asked for or there is a single task.
 
@@ -221,6 +222,21 @@ def _quiet_dask():
                      "distributed.comm.timeouts.connect": "10s"})
 
 
+#: Imported once by the fork server the local workers are forked from (not by every worker).
+PRELOAD = ("distributed", "numpy", "scipy.sparse.linalg", "lyapgrid.execution", "lyapgrid.studies.common",
+           "lyapgrid.closed_loop", "grid_sim_node.simulation")
+
+
+def _forkserver():
+    """Local workers are forked from one fork server that imported ``PRELOAD``: a worker starts with the
+    simulator already imported (spawned ones import it each, ~1-3 s), and exits without tearing the
+    interpreter down (closing a spawned worker takes 1.5-3 s, a forked one 0.1 s)."""
+    import dask
+    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+    from distributed.utils import get_mp_context
+    get_mp_context().set_forkserver_preload(list(PRELOAD))
+
+
 @contextlib.contextmanager
 def _sigint_blocked():
     """While the local cluster starts, SIGINT is ignored (and blocked, so that one sent meanwhile waits):
@@ -292,6 +308,7 @@ class Engine:
             self._expected = worker_facts()
             return self
         from distributed import LocalCluster
+        _forkserver()
         n = self.n_workers if n_tasks is None or self.keep else max(1, min(self.n_workers, n_tasks))
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
