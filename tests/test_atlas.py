@@ -214,9 +214,16 @@ def cells(rows, cols=RESULT_COLS) -> list:
     return [tuple(r[c] for c in cols) for r in rows]
 
 
-def test_atlas_on_a_real_cluster_equals_the_one_computed_in_process(cluster, reference, tmp_path):
-    res, rows = reference
-    got, err = lyapgrid_atlas(tmp_path, "--scheduler", cluster.address)
+def test_atlas_on_a_real_cluster_equals_the_one_computed_in_process(cluster, request, tmp_path):
+    p = lyapgrid_atlas(tmp_path, "--scheduler", cluster.address, wait=False)
+    try:
+        res, rows = request.getfixturevalue("reference")     # computed here while the cluster works
+        out, err = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 0, err[-3000:]
+    got = json.loads(out)
     assert got["computed"] == 4 and "2 workers" in err
     new = read_csv(tmp_path / "atlas.csv")
     assert cells(new) == cells(rows)                    # case for case, the same text of every number

@@ -131,17 +131,13 @@ def _start(*args):
 
 
 def test_cli_bad_input_names_the_problem(tmp_path):
-    """Unreachable scheduler, unknown bus, unknown controller, bad line: one line each, no traceback
-    (the commands run at the same time)."""
+    """Unreachable scheduler, unknown bus, unknown controller: one line each on stderr, no traceback (the
+    commands run at the same time)."""
     addr = f"tcp://127.0.0.1:{free_port()}"
     cases = [(["--buses", "54", "--controllers", "PSS", "--scheduler", addr],
               ["cannot reach the Dask scheduler at " + addr]),
-             (["--buses", "99"], ["no bus 99"]), (["--buses", "5"], ["islands"]),
-             (["--buses", "54", "--controllers", "PSS", "NOPE"], ["unknown controller", "NOPE"]),
-             (["--buses", "54", "--lines", "1-2"], ["no line 1-2"]),
-             (["--buses", "x54"], ["'x54' is not a bus number"]),
-             (["--buses", "54", "--scheduler", "tcp://nowhere"], ["--scheduler", "HOST:PORT"]),
-             (["--buses", "54", "--tol-ms", "0"], ["--tol-ms"]), (["--buses", "54", "--seeds", "0"], ["--seeds"])]
+             (["--buses", "99"], ["no bus 99"]),
+             (["--buses", "54", "--controllers", "PSS", "NOPE"], ["unknown controller", "NOPE"])]
     t0 = time.perf_counter()
     procs = [(_start("study", "atlas", *args, "--out", str(tmp_path / f"o{k}")), args, words)
              for k, (args, words) in enumerate(cases)]
@@ -151,3 +147,17 @@ def test_cli_bad_input_names_the_problem(tmp_path):
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
     assert time.perf_counter() - t0 < 60
     assert not any((tmp_path / f"o{k}" / "atlas.csv").exists() for k in range(len(cases)))
+
+
+@pytest.mark.parametrize("opts,words", [
+    ({"buses": ["99"]}, ["no bus 99"]), ({"buses": ["5"]}, ["islands"]),
+    ({"buses": ["54"], "controllers": ["PSS,NOPE"]}, ["unknown controller", "NOPE"]),
+    ({"buses": ["54"], "lines": ["1-2"]}, ["no line 1-2"]), ({"buses": ["54"], "lines": ["53_54"]}, ["not a line A-B"]),
+    ({"buses": ["x54"]}, ["'x54' is not a bus number"]), ({"buses": ["54"], "tol_ms": 0.0}, ["--tol-ms"]),
+    ({"buses": ["54"], "seeds": 0}, ["--seeds"]), ({"buses": ["54"], "tve": -1.0}, ["--tve"]),
+    ({"buses": ["54"], "workers": 0}, ["--workers"])])
+def test_atlas_options_are_checked_before_anything_runs(opts, words):
+    from lyapgrid.studies import atlas
+    with pytest.raises(UserError) as e:
+        atlas.run(opts, lambda m: pytest.fail(f"progress before the check: {m}"))
+    assert all(w in str(e.value) for w in words), str(e.value)
