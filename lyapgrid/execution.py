@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -148,8 +149,9 @@ _BLAS_DONE: set = set()
 def single_thread_blas() -> int:
     """Put every BLAS library loaded in this process (numpy's and scipy's OpenBLAS, MKL) on one thread,
     whatever ``OPENBLAS_NUM_THREADS`` was when numpy was imported: a multi-threaded BLAS sums in another
-    order, and a 30 s fault run then ends some 1e-5 away in W_tk.  Every task and every simulation calls
-    it, so a result does not depend on the process it ran in.  Returns the number of libraries set."""
+    order and the last digits change (LYPF2's W_tk by 3e-12 relative between a two-thread and a one-thread
+    process).  Every task and every simulation calls it, so a result does not depend on the process it
+    ran in.  Returns the number of libraries set."""
     import ctypes
     try:
         with open("/proc/self/maps") as f:
@@ -377,48 +379,54 @@ class Engine:
 
     def _map_dask(self, fn, inputs, on_result, progress, label, unit, name):
         from dask.base import tokenize
+        from distributed import as_completed
         client = self.client
+        n = len(inputs)
         prefix = name or getattr(fn, "__name__", "task")
         t0 = time.perf_counter()
+        # keys: unique in this map (the index) and across clients of a shared scheduler (the content)
+        keys = [f"lyapgrid-{prefix}-{i}-{tokenize(fn, x)}" for i, x in enumerate(inputs)]
         futs = []
         try:
-            for i, x in enumerate(inputs):
-                key = f"lyapgrid-{prefix}-{i}-{tokenize(fn, x)}"
-                futs.append(client.submit(_task, fn, self._expected, x, key=key, pure=False))
+            futs = client.map(_task, [fn] * n, [self._expected] * n, inputs, key=keys, pure=False)
             index = {f.key: i for i, f in enumerate(futs)}
-            out = [None] * len(inputs)
-            pending = dict(enumerate(futs))
-            while pending:
-                finished = [i for i, f in pending.items() if f.done()]
-                if not finished:
+            out = [None] * n
+            left = set(index)
+            done = as_completed(futs, loop=client.loop, with_results=False)
+            running, t_running = 0, -math.inf
+            while left:
+                batch = done.next_batch(block=False)
+                if not batch:
                     time.sleep(POLL_S)
                     continue
-                running = None
-                for i in sorted(finished):
-                    f = pending.pop(i)
+                batch = sorted(batch, key=lambda f: index[f.key])
+                for f in batch:
                     if f.status != "finished":
-                        self._raise_failed(f, inputs[i], label, i)
-                    out[i] = f.result()
+                        self._raise_failed(f, inputs[index[f.key]], label, index[f.key])
+                results = client.gather(batch)
+                now = time.perf_counter()
+                if now - t_running > 1.0:            # at most one look at the workers per second
+                    running, t_running = self._running(left - {f.key for f in batch}), now
+                for f, r in zip(batch, results):
+                    i = index[f.key]
+                    out[i] = r
+                    left.discard(f.key)
                     f.release()
-                    if running is None:
-                        running = self._running(index, pending)
-                    st = Status(len(inputs), len(inputs) - len(pending), min(running, len(pending)),
-                                time.perf_counter() - t0, unit)
-                    self._report(i, inputs[i], out[i], st, on_result, progress, label)
+                    st = Status(n, n - len(left), min(running, len(left)), now - t0, unit)
+                    self._report(i, inputs[i], r, st, on_result, progress, label)
             return out
         except BaseException:
             with contextlib.suppress(Exception):
                 client.cancel([f for f in futs if not f.done()])
             raise
 
-    def _running(self, index, pending) -> int:
+    def _running(self, keys) -> int:
         """Our tasks being computed now: per worker, those it is processing, at most its threads."""
         try:
             proc = self.client.processing()
             nthreads = self.client.nthreads()
         except Exception:
-            return len(pending)
-        keys = {f.key for f in pending.values()}
+            return len(keys)
         return sum(min(nthreads.get(w, 1), sum(1 for k in ks if k in keys)) for w, ks in proc.items())
 
     @staticmethod

@@ -144,7 +144,8 @@ class Cluster:
         dask = [sys.executable, "-m", "dask"]
         self.logs = Path(tmp)
         self.procs["scheduler"] = subprocess.Popen(
-            dask + ["scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard"],
+            dask + ["scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard",
+                    "--dashboard-address", "127.0.0.1:0"],
             env=_env(self.mark), stdout=subprocess.DEVNULL, stderr=open(self.logs / "scheduler.log", "w"),
             start_new_session=True)
         for k in (0, 1):

@@ -106,7 +106,8 @@ def test_unreachable_scheduler_is_a_one_line_error_within_seconds():
 def test_a_scheduler_without_workers_is_a_one_line_error(monkeypatch, tmp_path):
     port = free_port()
     p = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                          "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+                          "--no-dashboard", "--dashboard-address", "127.0.0.1:0"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         monkeypatch.setenv("LYAPGRID_WAIT_WORKERS_S", "1")
         for _ in range(3):                                 # the scheduler may still be starting
