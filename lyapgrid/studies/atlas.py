@@ -413,6 +413,25 @@ def run(opts, progress):
     return res
 
 
+def _ms(v):
+    """A CCT statistic over ranked values for a table: censored bounds as text ('< 50', '> 1200')."""
+    if v is None:
+        return None
+    if v <= 0.0:
+        return "< 50"
+    if v >= 1200.0:
+        return f"> {v:g}"
+    return round(v, 1)
+
+
+def _cct_cell(r):
+    if r["cct_ms"] is not None:
+        return r["cct_ms"]
+    if math.isinf(r["bracket_hi_ms"]):
+        return f"> {r['bracket_lo_ms']:g}"
+    return f"< {r['bracket_hi_ms']:g}"
+
+
 def _cct_text(r) -> str:
     if r["cct_ms"] is not None:
         return f"{r['cct_ms']:g} ms ({r['simulations']} runs)"
@@ -476,7 +495,7 @@ def render(res) -> str:
     head = ["", "cases", "bracketed", "stable to 1.2 s", "unstable at 50 ms", "median CCT (ms)",
             "10th pct (ms)", "min (ms)", "worst case", "max (ms)", "median W_tk (pu^2, stable cases)"]
     rows = [[c, sm[c]["cases"], sm[c]["bracketed"], sm[c]["stable_to_bound"], sm[c]["unstable_at_lower"],
-             sm[c]["median_ms"], sm[c]["p10_ms"], sm[c]["min_ms"], sm[c]["worst"], sm[c]["max_ms"],
+             _ms(sm[c]["median_ms"]), _ms(sm[c]["p10_ms"]), _ms(sm[c]["min_ms"]), sm[c]["worst"], _ms(sm[c]["max_ms"]),
              sm[c]["wtk_median"]] for c in laws]
     txt = [f"{len(res['cases'])} cases on {len(res['buses'])} buses: {_settings_line(res)}; censored CCTs "
            "(no bracket) counted at their bound.", "", md_table(head, rows)]
@@ -486,12 +505,13 @@ def render(res) -> str:
         cells = []
         for c in laws:
             v = pb[c].get(b)
-            cells.append(None if v is None else (v[1]["cct_ms"] if v[1]["cct_ms"] is not None
-                                                  else ("> 1200" if math.isinf(v[1]["bracket_hi_ms"]) else "< 50")))
-        worst_line = min((r for r in res["cases"] if r["bus"] == b), key=ranked)["line"]
-        brow.append([f"{b}" + (" (paper)" if b in res["paper_buses"] else ""), worst_line] + cells)
-    txt += ["", "Worst clearing line per bus: CCT (ms) of the line with the shortest CCT at that bus "
-            "(over seeds: the shortest)", "", md_table(["bus", "line (worst, first law)"] + laws, brow)]
+            cells.append(None if v is None else _cct_cell(v[1]))
+        worst = min((r for r in res["cases"] if r["bus"] == b), key=ranked)
+        brow.append([f"{b}" + (" (paper)" if b in res["paper_buses"] else ""),
+                     worst["line"] + (f" c{worst['circuit']}" if worst["circuit"] != 1 else "")] + cells)
+    txt += ["", "Worst clearing line per bus: per law the CCT (ms) of the line with the shortest CCT at that bus "
+            "(over seeds: the shortest); '> T': stable up to the search bound, '< 50': unstable at the shortest "
+            "fault tried", "", md_table(["bus", "weakest line (any law)"] + laws, brow)]
     if res["excluded"]:
         ex = {}
         for e in res["excluded"]:
@@ -509,8 +529,8 @@ def COMMENT(res) -> str:
         return ""
     order = sorted(laws, key=lambda c: sm[c]["median_ms"], reverse=True)
     out = [f"Median CCT over the {len(res['cases']) // max(1, len(res['controllers']))} cases per law: "
-           + ", ".join(f"{c} {sm[c]['median_ms']:.0f} ms" for c in order) + "."]
-    out.append("Weakest case per law: " + ", ".join(f"{c} {sm[c]['worst']} ({sm[c]['min_ms']:.0f} ms)" for c in order) + ".")
+           + ", ".join(f"{c} {_ms(sm[c]['median_ms'])} ms" for c in order) + "."]
+    out.append("Weakest case per law: " + ", ".join(f"{c} {sm[c]['worst']} ({_ms(sm[c]['min_ms'])} ms)" for c in order) + ".")
     paper = [b for b in res["paper_buses"] if b in res["buses"]]
     if paper:
         pb = per_bus(res)
@@ -580,8 +600,8 @@ def figures(res, out):
         ax.boxplot([v], positions=[k], widths=0.5, showfliers=False)
         x = k + 0.18 * (rng.random(len(v)) - 0.5)
         cens = np.array([r["cct_ms"] is None for r in rs])
-        pap = np.array([r["bus"] in res["paper_buses"] and (r["bus"], r["line"]) in
-                        {(b, f"{FAULTS[b][1]}") for b in FAULTS} for r in rs])
+        pap = np.array([(r["bus"], r["line"], r["circuit"]) in {(b, FAULTS[b][1], 1) for b in FAULTS}
+                        for r in rs])
         ax.scatter(x[~cens & ~pap], v[~cens & ~pap], s=10, color="C0", alpha=0.6,
                    label="bisected" if k == 0 else None)
         ax.scatter(x[cens], v[cens], s=22, marker="^", color="C1", label="censored (bound)" if k == 0 else None)
