@@ -12,8 +12,9 @@ of one case and the projected time of the full atlas on N workers.
   averages out); efficiency = T1 / (2 T2) (>= 85 % wanted).  The machine's load average is printed: other
   processes on the two cores take their share and show up as lost efficiency.
 * cost: full-setting cases (1 ms bisection, W_tk of the 180 ms clearing, true states) of each of the
-  five laws at ``--cost-faults`` faults, on 2 workers; seconds per case by law, and the full atlas
-  (136 faults x 5 laws) projected on N workers from them.
+  five laws at ``--cost-faults`` faults, on 2 workers; CPU seconds per case by law (what a case takes
+  on an idle core, whatever else runs on the machine), and the full atlas (136 faults x 5 laws)
+  projected on N idle workers from them.
 """
 from __future__ import annotations
 
@@ -68,6 +69,7 @@ def efficiency(tol):
     from lyapgrid.studies.atlas import run_case
     cases = eff_cases(tol)
     walls = {1: [], 2: []}
+    util = {}
     rows = None
     for n in (1, 2, 2, 1):
         e, _ = _engine(n)
@@ -80,12 +82,18 @@ def efficiency(tol):
         res = [(x["cct_ms"], x["bracket_lo_ms"], x["bracket_hi_ms"]) for x in r]
         assert rows is None or res == rows, "results differ between runs"
         rows = res
-        print(f"  {n} worker(s): {len(cases)} cases in {walls[n][-1]:.1f} s "
-              f"(sum of case walls {sum(x['wall_s'] for x in r):.1f} s; load average {os.getloadavg()[0]:.1f})")
+        busy = sum(x["wall_s"] for x in r)
+        util.setdefault(n, []).append(busy / (n * walls[n][-1]))
+        print(f"  {n} worker(s): {len(cases)} cases in {walls[n][-1]:.1f} s; the workers were inside a case "
+              f"{100 * util[n][-1]:.1f} % of the time (case walls {busy:.1f} s, case CPU "
+              f"{sum(x['cpu_s'] for x in r):.1f} s); load average {os.getloadavg()[0]:.1f}")
     t1, t2 = sum(walls[1]) / 2, sum(walls[2]) / 2
     eff = t1 / (2 * t2)
-    print(f"  T1 {t1:.1f} s, T2 {t2:.1f} s: speed-up {t1 / t2:.2f}, efficiency {100 * eff:.0f} %")
-    return {"T1_s": t1, "T2_s": t2, "efficiency": eff, "cases": len(cases), "runs": walls}
+    print(f"  T1 {t1:.1f} s, T2 {t2:.1f} s: speed-up {t1 / t2:.2f}, efficiency {100 * eff:.0f} % (wall clock; "
+          "meaningful on an idle machine)")
+    print("  worker utilization (time inside cases / workers x wall, what the engine and the scheduling lose, "
+          "independent of other load): " + ", ".join(f"{n} worker(s) {100 * sum(u) / len(u):.1f} %" for n, u in util.items()))
+    return {"T1_s": t1, "T2_s": t2, "efficiency": eff, "cases": len(cases), "runs": walls, "utilization": util}
 
 
 def cost(n_faults):
@@ -99,13 +107,15 @@ def cost(n_faults):
     rows = map_tasks(run_case, cases, n_workers=2,
                      progress=lambda m: print("   ", m, flush=True), label=lambda c, r: c.label, unit="cases")
     wall = time.perf_counter() - t0
-    by = {c: [r["wall_s"] for r in rows if r["controller"] == c] for c in LAWS_PAPER}
+    by = {c: [r["cpu_s"] for r in rows if r["controller"] == c] for c in LAWS_PAPER}
     mean = {c: sum(v) / len(v) for c, v in by.items()}
     per_case = sum(mean.values()) / len(mean)
     n_full = len(faults) * len(LAWS_PAPER)
-    print(f"  {len(cases)} cases in {wall:.0f} s on 2 workers; seconds per case (1 ms, W_tk): "
+    print(f"  {len(cases)} cases in {wall:.0f} s on 2 workers (load average {os.getloadavg()[0]:.1f}; case walls "
+          f"{sum(r['wall_s'] for r in rows):.0f} s, case CPU {sum(r['cpu_s'] for r in rows):.0f} s)")
+    print("  CPU seconds per case (1 ms, W_tk; = wall seconds on an idle core): "
           + ", ".join(f"{c} {v:.1f}" for c, v in mean.items()) + f"; mean {per_case:.1f}")
-    longest = max(r["wall_s"] for r in rows)
+    longest = max(r["cpu_s"] for r in rows)
     print(f"  full atlas, true states: {len(faults)} faults x {len(LAWS_PAPER)} laws = {n_full} cases, "
           f"{n_full * per_case / 3600:.1f} worker-hours")
     print(f"  {'workers':>8s} {'projected wall':>15s}")

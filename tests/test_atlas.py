@@ -61,7 +61,7 @@ def _row(**kw):
     r = {c: None for c in atlas.COLUMNS}
     r.update(bus=54, line="53-54", circuit=1, controller="PSS", seed=0, cct_ms=None, bracket_lo_ms=1200.0,
              bracket_hi_ms=float("inf"), simulations=6, note="stable up to 1200 ms", W_tk=1 / 3,
-             wtk_stable=True, wall_s=1.5, worker="h:1", finished_utc="x")
+             wtk_stable=True, wall_s=1.5, cpu_s=1.25, worker="h:1", finished_utc="x")
     r.update(atlas.Settings().columns())
     r.update(kw)
     return r

@@ -41,7 +41,7 @@ TABLE = "atlas.csv"
 #: Columns of atlas.csv: the case, its result, how it ran, the settings (the same on every row).
 CASE_COLUMNS = ("bus", "line", "circuit", "controller", "seed")
 RESULT_COLUMNS = ("cct_ms", "bracket_lo_ms", "bracket_hi_ms", "simulations", "note", "W_tk", "wtk_stable")
-RUN_COLUMNS = ("wall_s", "worker", "finished_utc")
+RUN_COLUMNS = ("wall_s", "cpu_s", "worker", "finished_utc")
 SETTING_COLUMNS = ("states", "tve_pct", "exciter", "governors", "tol_ms", "wtk_clear_ms", "dt_s",
                    "fault_admittance_pu", "criterion", "lyapgrid_version", "code_version")
 COLUMNS = CASE_COLUMNS + RESULT_COLUMNS + RUN_COLUMNS + SETTING_COLUMNS
@@ -228,7 +228,7 @@ def run_case(case: Case) -> dict:
     """One case: the CCT by bisection and the W_tk of the reference clearing time (a pure function of
     ``case``; ``wall_s`` and ``worker`` say how it ran)."""
     import socket
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     s = case.settings
     r = bisect_cct(case.fault, case.controller, s.states, s.exciter, case.seed, tol_ms=s.tol_ms,
                    governors=s.governors, tve_pct=s.tve_pct)
@@ -241,7 +241,8 @@ def run_case(case: Case) -> dict:
         w = wtk_of(wtk_run(case.fault, case.controller, s.states, s.exciter, s.governors, case.seed,
                            clear_s=s.wtk_clear_ms / 1000.0, tve_pct=s.tve_pct))
         row.update(W_tk=w["W_tk_raw"], wtk_stable=w["stable"])
-    row.update(wall_s=time.perf_counter() - t0, worker=f"{socket.gethostname()}:{os.getpid()}")
+    row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
+               worker=f"{socket.gethostname()}:{os.getpid()}")
     return row
 
 
@@ -263,7 +264,7 @@ def _value(col, text):
         return int(text)
     if col in ("governors", "wtk_stable"):
         return text == "true"
-    if col in ("cct_ms", "bracket_lo_ms", "bracket_hi_ms", "W_tk", "wall_s", "tve_pct", "tol_ms",
+    if col in ("cct_ms", "bracket_lo_ms", "bracket_hi_ms", "W_tk", "wall_s", "cpu_s", "tve_pct", "tol_ms",
                "wtk_clear_ms", "dt_s", "fault_admittance_pu"):
         return float(text)
     return text
@@ -408,7 +409,8 @@ def run(opts, progress):
            "computed": len(todo), "resumed": len(cases) - len(todo),
            "table": str(table.path) if table is not None else None,
            "wall_s": time.perf_counter() - t0,
-           "case_wall_s_mean": float(np.mean([r["wall_s"] for r in computed])) if computed else None}
+           "case_wall_s_mean": float(np.mean([r["wall_s"] for r in computed])) if computed else None,
+           "case_cpu_s_mean": float(np.mean([r["cpu_s"] for r in computed])) if computed else None}
     res["summary"] = summary(res)
     return res
 
@@ -439,7 +441,7 @@ def _cct_text(r) -> str:
 
 
 def _record(row) -> dict:
-    return {c: row.get(c) for c in CASE_COLUMNS + RESULT_COLUMNS + ("wall_s", "worker")}
+    return {c: row.get(c) for c in CASE_COLUMNS + RESULT_COLUMNS + ("wall_s", "cpu_s", "worker")}
 
 
 # ------------------------------------------------------------------------------------ what it shows
