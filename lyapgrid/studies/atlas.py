@@ -564,55 +564,74 @@ def figures(res, out):
     pos = _layout(G)
     gens = {int(b) for b in grid.gen_bus}
     pb = per_bus(res)
-    vmax = max(ranked(r) for r in res["cases"]) or 1.0
+    bracketed = [r["cct_ms"] for r in res["cases"] if r["cct_ms"] is not None]
+    top = max(ranked(r) for r in res["cases"])
+    vmax = 50.0 * math.ceil(max(bracketed) / 50.0) if bracketed else max(top, 1.0)
     cmap = plt.get_cmap("RdYlGn")
     ncol = min(3, len(laws))
     nrow = math.ceil(len(laws) / ncol)
-    fig, axs = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.8 * nrow), squeeze=False)
+    fig, axs = plt.subplots(nrow, ncol, figsize=(4.6 * ncol + 1.2, 4.4 * nrow + 0.6), squeeze=False)
     for ax, c in zip(axs.flat, laws):
-        nx.draw_networkx_edges(G, pos, ax=ax, edge_color="0.7", width=0.8)
+        nx.draw_networkx_edges(G, pos, ax=ax, edge_color="0.65", width=0.8)
         for shape, group in (("o", [b for b in G if b not in gens]), ("s", [b for b in G if b in gens])):
             done = [b for b in group if b in pb[c]]
             rest = [b for b in group if b not in pb[c]]
-            nx.draw_networkx_nodes(G, pos, nodelist=rest, node_color="0.85", node_shape=shape, node_size=40,
+            nx.draw_networkx_nodes(G, pos, nodelist=rest, node_color="0.88", node_shape=shape, node_size=55,
                                    ax=ax, edgecolors="0.6", linewidths=0.5)
             if done:
-                nx.draw_networkx_nodes(G, pos, nodelist=done, node_color=[pb[c][b][0] for b in done], cmap=cmap,
-                                       vmin=0.0, vmax=vmax, node_shape=shape, node_size=90, ax=ax,
-                                       edgecolors="0.3", linewidths=0.5)
+                nx.draw_networkx_nodes(G, pos, nodelist=done, node_color=[min(pb[c][b][0], vmax) for b in done],
+                                       cmap=cmap, vmin=0.0, vmax=vmax, node_shape=shape, node_size=150, ax=ax,
+                                       edgecolors="0.25", linewidths=0.6)
         paper = [b for b in res["paper_buses"] if b in G]
-        nx.draw_networkx_nodes(G, pos, nodelist=paper, node_color="none", edgecolors="black", linewidths=2.0,
-                               node_size=260, ax=ax)
-        nx.draw_networkx_labels(G, pos, labels={b: str(b) for b in G}, font_size=5, ax=ax)
-        ax.set_title(f"{c}: worst-line CCT per bus (ring: paper's buses)", fontsize=9)
+        nx.draw_networkx_nodes(G, pos, nodelist=paper, node_color="none", edgecolors="black", linewidths=1.8,
+                               node_size=380, ax=ax)
+        nx.draw_networkx_labels(G, pos, labels={b: str(b) for b in G}, font_size=5.5, ax=ax)
+        ax.set_title(c, fontsize=11, fontweight="bold")
         ax.set_axis_off()
+        ax.margins(0.03)
     for ax in list(axs.flat)[len(laws):]:
         ax.set_axis_off()
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0.0, vmax))
-    fig.colorbar(sm, ax=axs.ravel().tolist(), shrink=0.7, label="CCT (ms), shortest over the lines at the bus; "
-                 "grey: not screened")
+    fig.colorbar(sm, ax=axs.ravel().tolist(), shrink=0.6, extend="max" if top > vmax else "neither",
+                 label="CCT (ms) of the weakest line at the bus")
+    fig.suptitle(f"Transient-stability atlas, {len(res['cases'])} cases: CCT per bus (rings: the paper's buses "
+                 f"{', '.join(map(str, res['paper_buses']))}; squares: generator buses; grey: not screened)", fontsize=10)
     f1 = out / "atlas_network.png"
-    fig.savefig(f1, dpi=110)
+    fig.savefig(f1, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(laws) + 2), 4.5))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(laws) + 2), 4.8))
     rng = np.random.default_rng(0)                 # jitter of the strip plot only
+    high = vmax + 60.0                             # the band of faults survived up to the search bound
     for k, c in enumerate(laws):
         rs = [r for r in res["cases"] if r["controller"] == c]
-        v = np.array([ranked(r) for r in rs])
-        ax.boxplot([v], positions=[k], widths=0.5, showfliers=False)
-        x = k + 0.18 * (rng.random(len(v)) - 0.5)
-        cens = np.array([r["cct_ms"] is None for r in rs])
-        pap = np.array([(r["bus"], r["line"], r["circuit"]) in {(b, FAULTS[b][1], 1) for b in FAULTS}
-                        for r in rs])
-        ax.scatter(x[~cens & ~pap], v[~cens & ~pap], s=10, color="C0", alpha=0.6,
-                   label="bisected" if k == 0 else None)
-        ax.scatter(x[cens], v[cens], s=22, marker="^", color="C1", label="censored (bound)" if k == 0 else None)
-        ax.scatter(x[pap], v[pap], s=60, marker="*", color="C3", label="paper's fault/line" if k == 0 else None)
+        fin = [r for r in rs if r["cct_ms"] is not None]
+        if fin:
+            ax.boxplot([[r["cct_ms"] for r in fin]], positions=[k], widths=0.5, showfliers=False)
+        for r in rs:
+            x = k + 0.3 * (rng.random() - 0.5)
+            paper = (r["bus"], r["line"], r["circuit"]) in {(b, FAULTS[b][1], 1) for b in FAULTS}
+            if r["cct_ms"] is not None:
+                y, m, col, sz = r["cct_ms"], "o", "C0", 14
+            elif math.isinf(r["bracket_hi_ms"]):
+                y, m, col, sz = high, "^", "C2", 26
+            else:
+                y, m, col, sz = 20.0, "v", "C3", 26
+            ax.scatter([x], [y], marker="*" if paper else m, s=90 if paper else sz, color="C3" if paper else col,
+                       alpha=0.9 if paper else 0.6, zorder=3)
+    ax.axhspan(high - 30, high + 30, color="0.93", zorder=0)
+    ax.axhspan(0, 40, color="0.93", zorder=0)
+    ax.text(-0.55, high + 22, "stable up to the search bound (1.2 s)", ha="left", va="center", fontsize=7)
+    ax.text(-0.55, 33, "unstable already at 50 ms", ha="left", va="center", fontsize=7)
+    from matplotlib.lines import Line2D
+    ax.legend(handles=[Line2D([], [], marker="o", ls="", color="C0", label="bisected case (box: their quartiles)"),
+                       Line2D([], [], marker="*", ls="", color="C3", ms=10, label="the paper's three faults")],
+              fontsize=7, loc="upper left", bbox_to_anchor=(0.0, (high - 35) / (high + 40)))
     ax.set_xticks(range(len(laws)), laws)
+    ax.set_xlim(-0.6, len(laws) - 0.4)
+    ax.set_ylim(0, high + 40)
     ax.set_ylabel("CCT (ms)")
     ax.set_title(f"CCT of every screened fault and clearing line ({len(res['cases'])} cases)")
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7)
     fig.tight_layout()
     f2 = out / "atlas_cct_distribution.png"
     fig.savefig(f2, dpi=110)
