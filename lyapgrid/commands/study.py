@@ -16,7 +16,8 @@ def add_arguments(p):
         sp = sub.add_parser(name, help=mod.TITLE, description=mod.TITLE)
         sp.add_argument("--json", action="store_true", help="print one JSON document on stdout")
         sp.add_argument("--out", default=f"runs/study_{name}",
-                        help=f"folder for {name}.md, {name}.json and the figures (default runs/study_{name})")
+                        help=getattr(mod, "OUT_HELP", f"folder for {name}.md, {name}.json and the figures")
+                        + f" (default runs/study_{name})")
         mod.add_arguments(sp)
 
 

@@ -38,6 +38,8 @@ NAME = "atlas"
 TITLE = "Transient-stability atlas: CCT of every bus fault and every clearing line, per controller"
 PAPER_BUSES = tuple(FAULTS)                 # 54, 47, 60
 TABLE = "atlas.csv"
+OUT_HELP = ("folder for atlas.csv (one row per case, written as each finishes: the same --out resumes an "
+            "interrupted atlas), atlas.md, atlas.json and the figures")
 #: Columns of atlas.csv: the case, its result, how it ran, the settings (the same on every row).
 CASE_COLUMNS = ("bus", "line", "circuit", "controller", "seed")
 RESULT_COLUMNS = ("cct_ms", "bracket_lo_ms", "bracket_hi_ms", "simulations", "note", "W_tk", "wtk_stable")
