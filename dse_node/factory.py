@@ -55,8 +55,13 @@ def make_estimator(ctx_or_params, model: str = "sixth", tuning: DSETuning | None
     return est
 
 
-def make_estimator_for_context(ctx, model: str = "sixth", tuning: DSETuning | None = None) -> LocalUKF:
-    """The closed-loop hook: one estimator for generator ``ctx.gen`` from its own context."""
+def make_estimator_for_context(ctx, model: str = "sixth", tuning: DSETuning | None = None):
+    """The closed-loop hook: one estimator for generator ``ctx.gen`` from its own context.  ``model`` is a
+    process model of the local UKF ('sixth', 'third') or the name of a plugin estimator (``lyapgrid.estimators``,
+    returned contained: :class:`ContainedEstimator`)."""
+    from .process_models import MODELS
+    if model not in MODELS:
+        return make_plugin_estimator(model, ctx, tuning=tuning)
     return make_estimator(ctx, model=model, tuning=tuning)
 
 
@@ -70,3 +75,92 @@ def make_bank(ctxs, model: str = "sixth", tuning: DSETuning | None = None, **kw)
 def make_bank_for_contexts(ctxs, model: str = "sixth", tuning: DSETuning | None = None):
     """The in-process closed-loop hook: one bank holding every generator's own filter."""
     return make_bank(ctxs, model=model, tuning=tuning)
+
+
+# ---------------------------------------------------------------------------- estimator plugins
+def _check_estimator_factory(obj):
+    return None if callable(obj) else f"entry point is a {type(obj).__name__}, not a callable factory(ctx, tuning=None)"
+
+
+def plugin_estimators(include_broken=False) -> tuple:
+    """The ``lyapgrid.estimators`` plugins (``msgs_schema.plugins.Plugin``), sorted by name (docs/plugins.md)."""
+    from msgs_schema.plugins import ESTIMATOR_GROUP, discover
+
+    from .process_models import MODELS
+    ps = discover(ESTIMATOR_GROUP, check=_check_estimator_factory, reserved=tuple(MODELS) + ("true",))
+    return ps if include_broken else tuple(p for p in ps if p.ok)
+
+
+def estimator_names() -> tuple:
+    """Built-in process models of the local UKF, then the plugin estimators."""
+    from .process_models import MODELS
+    return tuple(MODELS) + tuple(p.name for p in plugin_estimators())
+
+
+class EstimatorPluginError(ValueError):
+    pass
+
+
+class ContainedEstimator:
+    """A plugin estimator behind checks: ``update`` that raises or returns anything but a LocalEstimate with
+    six finite states is answered with an invalid estimate (``valid=False``: the law falls back to its AVR,
+    ``limits.estimate_problem``), the first failure reported on stderr naming the plugin."""
+
+    def __init__(self, plugin, ctx, tuning=None):
+        import inspect
+        self.plugin, self.ctx, self.name = plugin, ctx, plugin.name
+        try:
+            self.inner = plugin.obj(ctx, tuning=tuning)
+        except Exception as e:      # noqa: BLE001
+            raise EstimatorPluginError(f"plugin estimator {plugin.label()} cannot be built for G{ctx.gen:02d}: "
+                                       f"{type(e).__name__}: {e}") from None
+        if not callable(getattr(self.inner, "update", None)):
+            raise EstimatorPluginError(f"plugin estimator {plugin.label()}: its factory returned a "
+                                       f"{type(self.inner).__name__} without update(meas, efd=...)")
+        try:
+            self._efd_start = "efd_start" in inspect.signature(self.inner.update).parameters
+        except (TypeError, ValueError):
+            self._efd_start = False
+        self.n_errors = 0
+        self.errors: list = []
+
+    def __getattr__(self, k):
+        return getattr(self.__dict__["inner"], k)
+
+    def update(self, meas, efd=float("nan"), efd_start=None):
+        from machine_models.signals import LocalEstimate
+        try:
+            est = (self.inner.update(meas, efd=efd, efd_start=efd_start) if self._efd_start
+                   else self.inner.update(meas, efd=efd))
+            why = None
+            if not isinstance(est, LocalEstimate):
+                why = f"returned a {type(est).__name__}, not a LocalEstimate"
+            else:
+                x = np.asarray(est.x, dtype=float)
+                if x.shape != (6,):
+                    why = f"returned states of shape {x.shape}, expected (6,)"
+                elif not np.all(np.isfinite(x)):
+                    why = "returned non-finite states"
+        except Exception as e:      # noqa: BLE001
+            why = f"raised {type(e).__name__}: {' '.join(str(e).split())}"
+        if why is None:
+            return est
+        self.n_errors += 1
+        reason = f"plugin estimator {self.plugin.label()} on G{self.ctx.gen:02d} {why}"
+        if len(self.errors) < 20:
+            self.errors.append((int(meas.step), reason))
+        if self.n_errors == 1:
+            import sys
+            print(f"lyapgrid: {reason} at step {meas.step}; the estimate is marked invalid (the law falls back "
+                  "to its AVR; further failures are counted)", file=sys.stderr, flush=True)
+        return LocalEstimate(step=meas.step, t=meas.t, x=np.zeros(6), valid=False)
+
+
+def make_plugin_estimator(name: str, ctx, tuning: DSETuning | None = None):
+    """Plugin estimator ``name`` for ``ctx``'s generator, contained (:class:`ContainedEstimator`)."""
+    p = next((p for p in plugin_estimators() if p.name == name), None)
+    if p is None:
+        bad = [q for q in plugin_estimators(include_broken=True) if q.name == name]
+        why = f" (broken plugin of package {bad[0].package}: {bad[0].error})" if bad else ""
+        raise EstimatorPluginError(f"unknown estimator {name!r}{why}; known: {', '.join(estimator_names())}")
+    return ContainedEstimator(p, ctx, tuning=tuning)

@@ -8,7 +8,8 @@ phasors, written by the launcher; see docs/ros_graph.md).
 
 Parameters (each declared with a descriptor; read-only ones are refused by the parameter service):
 ``generator`` (1..16, read-only), ``context_file`` (JSON, ``msgs_schema.context_record``, read-only),
-``model`` (read-only: '' = the factory's default, 'sixth'; or 'third'), passed to the factory; or
+``model`` (read-only: '' = the factory's default, 'sixth'; or 'third'; or a plugin estimator's name,
+docs/plugins.md), passed to the factory; or
 ``model:=true``: no filter, the node subscribes to its own ``/gNN/true_state`` instead of
 ``/gNN/pmu`` and relays those plant states as its estimate (the true-state runs that must equal the
 in-process loop, where controllers get the true states); ``tve_pct`` (0..100, the PMU's TVE class,
@@ -53,7 +54,10 @@ def _make_estimator(ctx, model: str, tve_pct: float = 0.1):
     except ImportError as e:
         return None, f"no estimator core: dse_node.factory.make_estimator_for_context unavailable ({e})"
     tuning = DSETuning(tve_pct=max(float(tve_pct), TVE_FLOOR_PCT))
-    return make_estimator_for_context(ctx, model=model or "sixth", tuning=tuning), ""
+    try:
+        return make_estimator_for_context(ctx, model=model or "sixth", tuning=tuning), ""
+    except ValueError as e:         # a plugin estimator that cannot be built: no estimator, said so
+        return None, str(e)
 
 
 load_context = ms.load_context
@@ -168,8 +172,10 @@ class DSENode:
         self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
-        if self.model not in ("", "sixth", "third", "true"):
-            raise SystemExit(f"dse node G{self.gen}: model must be sixth, third or true, got {self.model!r}")
+        from dse_node.factory import estimator_names
+        if self.model not in ("", "true") + estimator_names():
+            raise SystemExit(f"dse node G{self.gen}: model must be one of sixth, third, true or a plugin estimator "
+                             f"({', '.join(estimator_names())}), got {self.model!r}")
         self.ctx = ms.load_context(path)
         if self.ctx.gen != self.gen:
             raise SystemExit(f"dse node G{self.gen}: context file is for G{self.ctx.gen}")
@@ -190,7 +196,8 @@ class DSENode:
         self.n_processed = 0
         self.t = 0.0
         self.batch, self.member = None, None
-        if group and self.estimator is not None:
+        from dse_node.ukf import LocalUKF
+        if group and isinstance(self.estimator, LocalUKF):      # a plugin estimator runs on its own
             batch = _process_batch(ctx, group, timeout)
             self.batch, self.member = batch, batch.join(self)
         node.add_on_set_parameters_callback(self._on_set_parameters)
@@ -215,6 +222,8 @@ class DSENode:
                                                   "whose R tve_pct could set")
             if self.estimator is None:
                 return R(successful=False, reason=f"G{self.gen} has no estimator ({self.no_estimator_reason})")
+            if not callable(getattr(self.estimator, "retune", None)) or not hasattr(self.estimator, "tuning"):
+                return R(successful=False, reason=f"G{self.gen}: estimator {self.model} has no retune(tuning)")
             if not (isinstance(v, float) and math.isfinite(v) and v >= 0):
                 return R(successful=False, reason=f"tve_pct must be a finite number >= 0, got {v!r}")
             from dataclasses import replace

@@ -29,6 +29,10 @@ from .registry import UnknownControllerError
 MAX_KEPT_ERRORS = 20
 
 
+class _PluginOutput(Exception):
+    """What a plugin's compute returned is not one finite number."""
+
+
 class PluginLawError(UnknownControllerError):
     """A plugin law that cannot be built for a generator."""
 
@@ -68,6 +72,21 @@ class ContainedLaw:
             raise PluginLawError(f"plugin law {plugin.label()} cannot be built for G{ctx.gen:02d}: "
                                  f"{_one_line(e)}") from None
         self.inner.name = plugin.name         # its commands carry the name (and code) it is known by
+        compute = self.inner.compute          # what compute returns is checked where it is returned
+
+        def checked_compute(meas, est, _compute=compute):
+            v = _compute(meas, est)
+            shape = np.shape(v)
+            if shape != ():
+                raise _PluginOutput(f"compute returned a value of shape {shape}, expected one float")
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                raise _PluginOutput(f"compute returned a {type(v).__name__}, not a number") from None
+            if not math.isfinite(f):
+                raise _PluginOutput(f"compute returned a non-finite command ({f!r})")
+            return f
+        self.inner.compute = checked_compute
         self.budget_s = budget_s(ctx)
         self.errors: list = []                # (step, reason), the first MAX_KEPT_ERRORS
         self.n_errors = 0
@@ -98,6 +117,8 @@ class ContainedLaw:
         try:
             cmd = inner.step(meas, est)
             why = None
+        except _PluginOutput as e:
+            cmd, why = None, str(e)
         except Exception as e:      # noqa: BLE001 - contained: any error of the plugin
             cmd, why = None, f"raised {_one_line(e)}"
         dt = time.perf_counter() - t0

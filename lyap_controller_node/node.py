@@ -59,7 +59,7 @@ class ControllerNode:
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"controller node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
         self.ctx = load_context(path)
-        self.law = make_law(self.law_name, self.ctx)      # a bad start-up value is an error
+        self.law = self._contained(make_law(self.law_name, self.ctx))      # a bad start-up value is an error
         self.pub = node.create_publisher(Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
         self.type_pub = node.create_publisher(String, ms.controller_type_topic(self.gen), ms.qos_latched())
         self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
@@ -86,6 +86,18 @@ class ControllerNode:
                                              controller=self.law_name, previous=previous, reason=reason,
                                              effective_step=self.last_step + 1))
 
+    def _contained(self, law):
+        """A plugin law (``contain.ContainedLaw``) reports its first failure through the node's logger and as a
+        ``plugin_error`` event on /grid/events (recorded in the bag); the generator gets its AVR for that step."""
+        if hasattr(law, "plugin") and hasattr(law, "error_summary"):
+            def report(text, law=law):
+                self.node.get_logger().error(text)
+                first = law.errors[0] if law.errors else (self.last_step + 1, text)
+                self._event("plugin_error", gen=self.gen, controller=law.name, package=law.plugin.package,
+                            reason=first[1], first_step=first[0])
+            law.report = report
+        return law
+
     # ------------------------------------------------------------------ parameter service
     def _on_set_parameters(self, params):
         R = self._SetParametersResult
@@ -104,7 +116,7 @@ class ControllerNode:
                 self.node.get_logger().warning(f"G{self.gen}: controller_type {name!r} rejected: {reason}")
                 self._event("controller_rejected", gen=self.gen, requested=name, kept=self.law_name, reason=str(reason))
                 return R(successful=False, reason=str(reason))
-            previous, self.law, self.law_name = self.law_name, law, name
+            previous, self.law, self.law_name = self.law_name, self._contained(law), name
             self.n_switches += 1
             self.node.get_logger().info(f"G{self.gen}: controller {previous} -> {name} from step {self.last_step + 1}")
             self._publish_type(previous=previous, reason="parameter")

@@ -67,6 +67,14 @@ def _finite_floats(parser):
                 _finite_floats(sp)
 
 
+class _Version(argparse.Action):
+    """``--version``: the version and the plugins found (a broken one named with its package, no traceback)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from lyapgrid.plugin_status import version_text
+        parser.exit(0, version_text(__version__) + "\n")
+
+
 def command_modules():
     mods = []
     for info in sorted(pkgutil.iter_modules(_commands.__path__), key=lambda m: m.name):
@@ -80,7 +88,7 @@ def build_parser():
     ap = Parser(prog="lyapgrid", description="Lyapunov excitation control of the IEEE 68-bus system "
                                              "(simulator, UKF estimators, controllers, ROS 2 graph, studies)",
                 epilog="lyapgrid COMMAND --help shows the options of a command.")
-    ap.add_argument("--version", action="version", version=f"lyapgrid {__version__}")
+    ap.add_argument("--version", action=_Version, nargs=0, help="show the version and the installed plugins, then exit")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for mod in command_modules():
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)

@@ -55,7 +55,8 @@ def local_contexts(sim: Simulation) -> list[LocalContext]:
 class ClosedLoop:
     """Controllers (and optionally estimators) for all 16 generators, driven by the simulation."""
 
-    def __init__(self, sim: Simulation, controllers="AVR", states: str = "true", estimator_factory=None):
+    def __init__(self, sim: Simulation, controllers="AVR", states: str = "true", estimator_factory=None,
+                 estimator: str | None = None):
         if states not in ("true", "estimated"):
             raise ScenarioError(f"states must be 'true' or 'estimated', got {states!r}")
         self.sim = sim
@@ -66,6 +67,14 @@ class ClosedLoop:
         self.estimators = None
         self.bank = None
         if states == "estimated":
+            if estimator_factory is None and estimator not in (None, "", "sixth"):
+                # a named estimator: a process model of the UKF ('third') or a plugin (docs/plugins.md)
+                from dse_node import DSETuning
+                from dse_node.factory import make_estimator_for_context
+                from dse_node.tuning import TVE_FLOOR_PCT
+                tve = max(float(getattr(getattr(sim, "pmu", None), "tve_pct", 0.1)), TVE_FLOOR_PCT)
+                estimator_factory = (lambda c, _n=estimator, _t=DSETuning(tve_pct=tve):
+                                     make_estimator_for_context(c, model=_n, tuning=_t))
             if estimator_factory is None:
                 # default: every generator's own LocalUKF, stepped together as one UKFBank (same numbers as
                 # 16 LocalUKF objects, one vectorized pass; still one independent filter per generator).
@@ -85,6 +94,19 @@ class ClosedLoop:
         self.estimates_log: list = []
         self.commands_log: list = []
         self._rows = [sim.plant.row[s] for s in SIXTH_STATES]
+
+    def plugin_errors(self) -> list:
+        """Per generator whose plugin law or estimator failed at least once: which, how often, the first error
+        (docs/plugins.md "Containment"); empty when every plugin behaved (or none ran)."""
+        out = []
+        for law in self.laws:
+            if getattr(law, "n_errors", 0) and hasattr(law, "error_summary"):
+                out.append(law.error_summary())
+        for est in self.estimators or ():
+            if getattr(type(est), "__name__", "") == "ContainedEstimator" and est.n_errors:
+                out.append({"gen": est.ctx.gen, "estimator": est.name, "package": est.plugin.package,
+                            "n_errors": est.n_errors, "first": est.errors[0][1], "first_step": est.errors[0][0]})
+        return out
 
     def true_estimate(self, i, step, t) -> LocalEstimate:
         X = self.sim.plant.X
@@ -156,16 +178,16 @@ class ClosedLoop:
 
 
 def build_run(scenario: Scenario, controllers="AVR", states="true", config: PlantConfig = PlantConfig(),
-              exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True):
+              exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True, estimator=None):
     sim = Simulation(scenario, config=config, exchange_dt=exchange_dt, tve_pct=tve_pct, seed=seed,
                      stop_on_loss_of_sync=stop_on_loss_of_sync)
-    loop = ClosedLoop(sim, controllers=controllers, states=states)
+    loop = ClosedLoop(sim, controllers=controllers, states=states, estimator=estimator)
     return sim, loop
 
 
 def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true", config: PlantConfig = PlantConfig(),
                        duration=20.0, exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True,
-                       plots=True, on_step=None, warnings=()) -> dict:
+                       plots=True, on_step=None, warnings=(), estimator=None) -> dict:
     """One in-process run saved to ``out`` (trajectory.npz, summary.json, PNG plots): the work of
     ``lyapgrid simulate``.  ``on_step(sim)`` is called after every exchange step (progress, events).
     Returns the summary (also written as summary.json)."""
@@ -176,7 +198,7 @@ def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true",
     from grid_sim_node.plant import exciter_name
     from machine_models import exciter_label
     sim, loop = build_run(scenario, controllers=controller, states=states, config=config, exchange_dt=exchange_dt,
-                          tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=stop_on_loss_of_sync)
+                          tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=stop_on_loss_of_sync, estimator=estimator)
     t0 = time.perf_counter()
     traj = sim.run(duration, loop, progress=on_step)
     wall = time.perf_counter() - t0
@@ -206,7 +228,10 @@ def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true",
         if config.exciter.limits else None,
         "tve_pct": tve_pct, "seed": seed, "exchange_dt": sim.T, "dt": config.dt,
         "output": str(out / "trajectory.npz"),
+        "plugin_errors": loop.plugin_errors(),
     }
+    if estimator:
+        summary["estimator"] = estimator
     if plots:
         from lyapgrid.plots import run_figures
         label = controller if isinstance(controller, str) else "mixed"

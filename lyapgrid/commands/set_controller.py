@@ -25,7 +25,7 @@ HELP = "swap the controller_type of one or all generators' controller nodes on a
 def add_arguments(p):
     p.add_argument("law", nargs="?", default=None, help="law name (same as --type)")
     p.add_argument("--gen", "--generator", dest="gen", default=None, help="generator number 1..16, or 'all'")
-    p.add_argument("--type", dest="type", default=None, help="AVR, PSS, LYP1, LYP2, LYPF1, LYPF2")
+    p.add_argument("--type", dest="type", default=None, help="AVR, PSS, LYP1, LYP2, LYPF1, LYPF2 or an installed plugin law (lyapgrid plugins)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the running graph")
     p.add_argument("--run", default=None, help="run folder of the running graph (reads its graph.json)")
     p.add_argument("--timeout", type=float, default=10.0,

@@ -12,9 +12,27 @@ def add_arguments(p):
     p.add_argument("--out", default="runs/latest",
                    help="output folder for trajectory.npz, summary.json and the PNGs (default runs/latest, "
                         "overwritten by the next run)")
+    p.add_argument("--estimator", default=None, metavar="NAME",
+                   help="with --states estimated: the local estimator, a UKF process model (sixth, the default; "
+                        "third) or a plugin estimator (lyapgrid plugins lists them)")
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots (faster)")
     p.add_argument("--continue-after-loss", action="store_true",
                    help="keep integrating after loss of synchronism (default: stop and report)")
+
+
+def _estimator(args, r):
+    from ..errors import UserError
+    if args.estimator is None:
+        return None
+    from dse_node.factory import estimator_names
+    if r["states"] != "estimated":
+        raise UserError(f"--estimator {args.estimator} needs --states estimated (the laws read true states now)")
+    if args.estimator not in estimator_names():
+        from dse_node.factory import plugin_estimators
+        bad = [p for p in plugin_estimators(include_broken=True) if p.name == args.estimator]
+        why = f" (a broken plugin of package {bad[0].package}: {bad[0].error})" if bad else ""
+        raise UserError(f"--estimator: unknown estimator {args.estimator!r}{why}; known: {', '.join(estimator_names())}")
+    return args.estimator
 
 
 def run(args):
@@ -40,7 +58,8 @@ def run(args):
         s = simulate_to_folder(r["scenario"], args.out, controller=r["controller"], states=r["states"],
                                config=r["config"], duration=r["duration"], exchange_dt=r["exchange_dt"],
                                tve_pct=r["tve_pct"], seed=r["seed"], stop_on_loss_of_sync=not args.continue_after_loss,
-                               plots=not args.no_plots, on_step=on_step, warnings=r["warnings"])
+                               plots=not args.no_plots, on_step=on_step, warnings=r["warnings"],
+                               estimator=_estimator(args, r))
     finally:
         pb.close()
     if not args.json:
@@ -50,6 +69,8 @@ def run(args):
         print(f"max speed deviation {s['max_speed_deviation_pu']:.3e} pu, "
               f"max angle from COI {s['max_angle_from_coi_deg']:.1f} deg, "
               f"max terminal-voltage change {s['max_vt_deviation_pu']:.3e} pu")
+        for e in s["plugin_errors"]:
+            print(f"plugin failures on G{e['gen']:02d}: {e['n_errors']} steps fell back to the AVR; first: {e['first']}")
         print(f"wall {s['wall_s']:.2f} s ({s['wall_per_sim_s']:.4f} s per simulated s)")
         print(f"wrote {s['output']}" + (f" and {len(s['plots'])} plots in {args.out}" if "plots" in s else ""))
     return s
