@@ -3,8 +3,9 @@
 :class:`ContainedLaw` wraps a law from another package.  Each step it calls the law's ``step`` and
 checks what came back; if the law raised, returned something that is not a ``LocalCommand`` with a
 finite float value in an allowed mode, left a state vector of the wrong length, or took longer than
-its budget (default: the exchange interval ``ctx.Ts``, a command later than that is too late for the
-step; ``LYAPGRID_PLUGIN_BUDGET_MS`` overrides it), the generator gets its AVR for that step
+its budget (CPU time of the step's thread, ``time.thread_time``: a law that needs more CPU than the
+exchange interval ``ctx.Ts`` cannot keep up in real time; CPU rather than wall time so that a loaded
+machine does not make a run's result depend on its load; ``LYAPGRID_PLUGIN_BUDGET_MS`` overrides it), the generator gets its AVR for that step
 (mode 'vss', value 0, ``fallback=True``) as for any failed law, the law's state is put back to what it
 was before the step, and the failure is recorded (``errors``, ``last_fallback_reason``) and reported
 once per generator on stderr, naming the plugin and its package.  The run goes on; the next step
@@ -113,7 +114,7 @@ class ContainedLaw:
     def step(self, meas, est):
         inner = self.inner
         z0 = inner.get_state()
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         try:
             cmd = inner.step(meas, est)
             why = None
@@ -121,11 +122,11 @@ class ContainedLaw:
             cmd, why = None, str(e)
         except Exception as e:      # noqa: BLE001 - contained: any error of the plugin
             cmd, why = None, f"raised {_one_line(e)}"
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         if why is None:
             why = self._check(cmd, len(z0))
         if why is None and dt > self.budget_s:
-            why = f"took {dt * 1e3:.1f} ms, longer than its budget of {self.budget_s * 1e3:.1f} ms for the step"
+            why = f"took {dt * 1e3:.1f} ms of CPU, longer than its budget of {self.budget_s * 1e3:.1f} ms for the step"
         if why is None:
             if cmd.fallback:              # the law's own fallback (bad frame, invalid estimate)
                 self.last_fallback_reason = getattr(inner, "last_fallback_reason", None)

@@ -44,7 +44,8 @@ def controller_names():
     return tuple(LAWS) + tuple(p.name for p in plugin_laws())
 
 
-def _unknown(name):
+def unknown_controller(name) -> UnknownControllerError:
+    """The error for a name that is no usable law (a broken plugin's name says which package and why)."""
     known = ", ".join(controller_names())
     msg = f"unknown controller {name!r}; known controllers: {known}"
     bad = [p for p in plugin_laws(include_broken=True) if not p.ok and p.name == name]
@@ -61,6 +62,6 @@ def make_law(name: str, ctx: LocalContext, **options):
         return cls(ctx, **options)
     plugin = next((p for p in plugin_laws() if p.name == name), None) if isinstance(name, str) else None
     if plugin is None:
-        raise _unknown(name)
+        raise unknown_controller(name)
     from .contain import ContainedLaw
     return ContainedLaw(plugin, ctx, **options)

@@ -72,7 +72,8 @@ class _Version(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         from lyapgrid.plugin_status import version_text
-        parser.exit(0, version_text(__version__) + "\n")
+        print(version_text(__version__))
+        parser.exit(0)
 
 
 def command_modules():

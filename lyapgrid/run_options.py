@@ -60,12 +60,12 @@ def check_positive(value, option: str) -> float:
 
 def _check_laws(controller):
     """Unknown law names are an error before anything runs (and before any warning is printed)."""
-    from lyap_controller_node.registry import UnknownControllerError, controller_names
+    from lyap_controller_node.registry import controller_names, unknown_controller
     from lyapgrid.closed_loop import controller_assignment
     known = controller_names()
     for name in controller_assignment(controller):
         if name not in known:
-            raise UnknownControllerError(f"unknown controller {name!r}; known controllers: {', '.join(known)}")
+            raise unknown_controller(name)
 
 
 def plant_config(args):
