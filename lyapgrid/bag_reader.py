@@ -27,6 +27,9 @@ import numpy as np
 import msgs_schema as ms
 
 
+_ANY_LAW_CODE = 2 ** 31       # unpack's range for law codes while the bag's own list is not known yet
+
+
 class BagError(ValueError):
     """The bag cannot be read by this code; one-line reason."""
 
@@ -113,8 +116,8 @@ class RunBag:
                 if sch is None:
                     self.other.setdefault(topic, []).append((stamp, msg))
                     continue
-                try:
-                    arr = ms.unpack(sch, msg)
+                try:       # law codes: checked below against the codes the bag recorded (plugins)
+                    arr = ms.unpack(sch, msg, n_law_codes=_ANY_LAW_CODE)
                 except ms.SchemaError as e:
                     self.rejected.append((topic, str(e)))
                     if "layout version" in str(e):
@@ -138,6 +141,20 @@ class RunBag:
             else:
                 self.other.setdefault(topic, []).append((stamp, msg))
         self._check_versions(bad_version)
+        self._check_law_codes()
+
+    def _check_law_codes(self):
+        """Excitation law codes within the codes the bag recorded (``metadata['law_codes']``: a bag made with a
+        plugin law reads anywhere; ``law_names`` maps them), or this process's codes for a bag without them."""
+        codes = self.metadata.get("law_codes") or list(ms.law_codes())
+        self.law_names = tuple(codes)
+        i = ms.EXCITATION.slices["law"].start
+        for topic, rows in self._rows.items():
+            if ms.schema_for_topic(topic) is not ms.EXCITATION:
+                continue
+            for step in [k for k, a in rows.items() if not a[i] < len(codes)]:
+                self.rejected.append((topic, f"excitation: law code {rows[step][i]!r} not in 0..{len(codes) - 1}"))
+                del rows[step]
 
     def _check_versions(self, bad_version):
         lv = self.metadata.get("layout_versions")

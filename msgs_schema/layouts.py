@@ -139,8 +139,10 @@ def pack(schema: ArraySchema, values: dict) -> np.ndarray:
     return out
 
 
-def check_values(schema: ArraySchema, arr: np.ndarray):
-    """Finiteness, a non-negative integer step, and (excitation) mode and law codes in range."""
+def check_values(schema: ArraySchema, arr: np.ndarray, n_law_codes: int | None = None):
+    """Finiteness, a non-negative integer step, and (excitation) mode and law codes in range (of this
+    process's ``law_codes()``, or of ``n_law_codes`` codes: a bag reader checks against the codes the bag
+    recorded, which may include plugin laws this process does not have)."""
     if not np.isfinite(arr).all():
         bad = [n for n, sl in schema.slices.items() if not np.all(np.isfinite(arr[sl]))]
         raise SchemaError(f"{schema.kind}: non-finite value in field(s) {', '.join(bad)}")
@@ -151,7 +153,7 @@ def check_values(schema: ArraySchema, arr: np.ndarray):
         m, law = arr[schema.slices["mode"]][0], arr[schema.slices["law"]][0]
         if m not in (0.0, 1.0, 2.0):
             raise SchemaError(f"excitation: mode code {m!r} not in 0 (vss), 1 (efd), 2 (pss)")
-        n_codes = len(law_codes())
+        n_codes = len(law_codes()) if n_law_codes is None else int(n_law_codes)
         if not (0 <= law < n_codes and law == int(law)):
             raise SchemaError(f"excitation: law code {law!r} not in 0..{n_codes - 1}")
 
@@ -165,7 +167,7 @@ def parse_label(label: str):
     return kind, int(ver), tuple(names.split(","))
 
 
-def validate(schema: ArraySchema, dims, data_offset, arr) -> np.ndarray:
+def validate(schema: ArraySchema, dims, data_offset, arr, n_law_codes: int | None = None) -> np.ndarray:
     """Checks of a received array: ``dims`` [(label, size)], ``data_offset``, flat ``arr``."""
     if len(dims) != 1:
         raise SchemaError(f"{schema.kind}: layout must have exactly 1 labelled dim, got {len(dims)}")
@@ -182,15 +184,15 @@ def validate(schema: ArraySchema, dims, data_offset, arr) -> np.ndarray:
     if arr.size != schema.size or int(size) != schema.size:
         raise SchemaError(f"{schema.kind}: {arr.size} values (dim size {size}), layout v{schema.version} "
                           f"wants {schema.size}")
-    check_values(schema, arr)
+    check_values(schema, arr, n_law_codes)
     return arr
 
 
-def unpack(schema: ArraySchema, msg) -> np.ndarray:
+def unpack(schema: ArraySchema, msg, n_law_codes: int | None = None) -> np.ndarray:
     """Validated flat array of a Float64MultiArray-like message (rclpy or rosbags object)."""
     dims = [(d.label, d.size) for d in msg.layout.dim]
     arr = np.asarray(msg.data, dtype=float).reshape(-1)
-    return validate(schema, dims, msg.layout.data_offset, arr)
+    return validate(schema, dims, msg.layout.data_offset, arr, n_law_codes)
 
 
 def as_dict(schema: ArraySchema, arr: np.ndarray) -> dict:
