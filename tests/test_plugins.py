@@ -172,3 +172,19 @@ def test_misbehaving_plugin_estimator_marks_estimates_invalid(bad_site, tmp_path
               "--out", str(tmp_path)], bad_site)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "error: --estimator: unknown estimator 'NOSUCH'" in r.stderr.strip().splitlines()[-1]
+
+
+def test_report_compares_a_plugin_law_beside_the_papers(demo_site, tmp_path):
+    """``lyapgrid report --controllers PSS,DEMO``: the plugin's rows beside PSS in the same tables."""
+    out = tmp_path / "report"
+    r = _cli(["report", "--studies", "modes", "--controllers", "PSS,DEMO", "--exciters", "st1a", "--out", str(out),
+              "--json"], demo_site, timeout=900)
+    assert r.returncode == 0, r.stderr
+    text = (out / "README.md").read_text()
+    rows = {l.split("|")[1].strip(): l for l in text.splitlines() if l.startswith("| PSS ours") or l.startswith("| DEMO ours")}
+    assert set(rows) == {"PSS ours", "DEMO ours"}
+    assert (out / "eigenvalues_DEMO.png").exists()
+    saved = json.loads((out / "report.json").read_text())
+    assert "DEMO" in json.dumps(saved["results"]["modes"])
+    bad = _cli(["report", "--studies", "modes", "--controllers", "PSS,NOSUCH", "--out", str(tmp_path / "x")], demo_site)
+    assert bad.returncode == 2 and "unknown controller 'NOSUCH'" in bad.stderr and "Traceback" not in bad.stderr

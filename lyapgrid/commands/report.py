@@ -15,6 +15,9 @@ def add_arguments(p):
     p.add_argument("--exciters", default="st1a,ideal", metavar="LIST",
                    help="exciter passes, comma-separated, the first is the main one (default st1a,ideal: every "
                         "table with the IEEE 421.5 ceilings and with the paper's ideal exciter); st1a alone halves the time")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="laws every study runs, comma-separated, e.g. PSS,LYPF2,DEMO (a plugin law beside the paper's; "
+                        "default: each study's own set)")
     p.add_argument("--rerender", action="store_true",
                    help="run nothing: write OUT/README.md again from OUT/report.json (same numbers, current table format)")
 
@@ -37,7 +40,17 @@ def run(args):
     bad = [e for e in exciters if e not in EXCITERS]
     if bad or not exciters:
         raise UserError(f"--exciters: unknown {', '.join(bad) or '(empty)'}; choose from {', '.join(EXCITERS)}")
-    summary = write_report(args.out, studies, progress=log, exciters=exciters)
+    opts_by_study = None
+    if args.controllers is not None:
+        from lyap_controller_node.registry import controller_names, unknown_controller
+        laws = [c.strip() for c in args.controllers.split(",") if c.strip()]
+        if not laws:
+            raise UserError("--controllers: give at least one law, e.g. PSS,LYPF2,DEMO")
+        for c in laws:
+            if c not in controller_names():
+                raise unknown_controller(c)
+        opts_by_study = {s: {"controller": laws} for s in studies}
+    summary = write_report(args.out, studies, progress=log, exciters=exciters, opts_by_study=opts_by_study)
     if not args.json:
         print(f"wrote {args.out}/README.md ({len(studies)} studies, {sum(summary['timing_s'].values()):.0f} s)")
         for v in summary["verdicts"]:
