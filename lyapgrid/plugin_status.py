@@ -20,13 +20,16 @@ def plugin_status() -> dict:
 
 
 def version_text(version: str) -> str:
-    """``lyapgrid --version``: the version, the plugins found, and one line per broken one."""
+    """``lyapgrid --version``: the version line; when plugins are installed, the usable ones and one line per
+    broken one."""
     try:
         st = plugin_status()
     except Exception as e:        # noqa: BLE001 - --version must print, whatever a plugin does
         return f"lyapgrid {version}\nplugins: discovery failed ({type(e).__name__}: {e})"
+    if not st["plugins"]:
+        return f"lyapgrid {version}"            # no plugin installed: the plain version line
     ok = [f"{d['name']} ({d['package']} {d['version']})" for d in st["plugins"] if d["ok"]]
-    lines = [f"lyapgrid {version}", f"plugins: {', '.join(ok) if ok else 'none'}"]
+    lines = [f"lyapgrid {version}", f"plugins: {', '.join(ok) if ok else 'none usable'}"]
     for d in st["broken"]:
         lines.append(f"broken plugin {d['name']} of package {d['package']} {d['version']} "
                      f"({d['group']}): {d['error']}")

@@ -116,7 +116,7 @@ def test_version_names_broken_plugins_without_a_traceback(bad_site):
     assert f"broken plugin BROKEN of package {BROKEN_PACKAGE} 0.2.0" in r.stdout
     assert f"of package {BAD_PACKAGE}" in r.stdout
     plain = _cli(["--version"])
-    assert plain.returncode == 0 and "plugins: none" in plain.stdout
+    assert plain.returncode == 0 and plain.stdout.strip().startswith("lyapgrid ") and len(plain.stdout.splitlines()) == 1
 
 
 # ---------------------------------------------------------------------------- containment
