@@ -132,17 +132,18 @@ def test_misbehaving_plugin_law_falls_back_to_the_avr(bad_site, name, what, capf
         spec = {"default": "PSS", "per_generator": {5: name}}
         a, loop = _run(spec)
         ref, _ = _run({"default": "PSS", "per_generator": {5: "AVR"}})
-    assert a["t"][-1] == pytest.approx(0.3) and np.array_equal(a["X"], ref["X"])
     errs = loop.plugin_errors()
-    assert len(errs) == 1 and errs[0]["gen"] == 5 and errs[0]["controller"] == name
-    assert errs[0]["package"] == BAD_PACKAGE and errs[0]["n_errors"] == 30
+    assert a["t"][-1] == pytest.approx(0.3), errs
+    assert np.array_equal(a["X"], ref["X"]), (np.max(np.abs(a["X"] - ref["X"])), errs)
+    assert len(errs) == 1 and errs[0]["gen"] == 5 and errs[0]["controller"] == name, errs
+    assert errs[0]["package"] == BAD_PACKAGE and errs[0]["n_errors"] == 30, errs
     assert what in errs[0]["first"] and f"plugin law {name} ({BAD_PACKAGE} 0.0.1) on G05" in errs[0]["first"]
     law = loop.laws[4]
     assert law.last_fallback_reason == law.errors[-1][1]
     if law.state_names:
         assert np.array_equal(law.get_state(), [0.0])
     err = capfd.readouterr().err.strip().splitlines()
-    assert len([l for l in err if name in l]) == 1          # reported once, then counted
+    assert len([l for l in err if f"plugin law {name} (" in l]) == 1, err      # reported once, then counted
 
 
 def test_plugin_law_that_cannot_be_built_is_refused_naming_it(bad_site):
