@@ -180,8 +180,9 @@ class DSENode:
         else:
             self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model, float(tve))
             self.in_topic, self.in_schema = ms.pmu_topic(self.gen), ms.PMU
-        self.pub = node.create_publisher(Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
-        self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.pub = ctx.publisher(node, Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
+        self.events = ctx.publisher(node, String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.node_ctx, self._array_cls = ctx, Float64MultiArray
         self.sub = node.create_subscription(Float64MultiArray, self.in_topic, self._on_pmu, ms.qos_stream(), raw=True)
         self.last_step = -1
         self.last_msg = None
@@ -245,6 +246,7 @@ class DSENode:
                 meas = ms.decode_pmu(msg)
         except ms.SchemaError as e:
             self.n_rejected += 1
+            self.node_ctx.record_received(self.in_topic, self._array_cls, msg)
             self.node.get_logger().warning(f"rejected frame on {self.in_topic}: {e}")
             self._event("rejected", topic=self.in_topic, reason=str(e), count=self.n_rejected)
             return

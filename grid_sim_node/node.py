@@ -92,16 +92,17 @@ class SimNode:
         self.relay = np.zeros(n, dtype=bool)
         self.relay[[g - 1 for g in tg]] = True
         q = ms.qos_stream()
-        self.pmu_pub = [node.create_publisher(Float64MultiArray, ms.pmu_topic(g), q) for g in range(1, n + 1)]
-        self.true_pub = {i: node.create_publisher(Float64MultiArray, ms.true_state_topic(i + 1), q)
+        self.pmu_pub = [ctx.publisher(node, Float64MultiArray, ms.pmu_topic(g), q) for g in range(1, n + 1)]
+        self.true_pub = {i: ctx.publisher(node, Float64MultiArray, ms.true_state_topic(i + 1), q)
                          for i in range(n) if self.relay[i]}
         self._true_rows = [pl.row[s] for s in ms.SIXTH_STATES]
-        self.bus_pub = node.create_publisher(Float64MultiArray, ms.BUS_PHASORS_TOPIC, q)
-        self.state_pub = node.create_publisher(Float64MultiArray, ms.PLANT_STATE_TOPIC, q)
-        self.applied_pub = node.create_publisher(Float64MultiArray, ms.APPLIED_TOPIC, q)
-        self.stats_pub = node.create_publisher(Float64MultiArray, ms.STEP_STATS_TOPIC, q)
-        self.clock_pub = node.create_publisher(Clock, ms.CLOCK_TOPIC, ms.qos_stream(10))
-        self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.bus_pub = ctx.publisher(node, Float64MultiArray, ms.BUS_PHASORS_TOPIC, q)
+        self.state_pub = ctx.publisher(node, Float64MultiArray, ms.PLANT_STATE_TOPIC, q)
+        self.applied_pub = ctx.publisher(node, Float64MultiArray, ms.APPLIED_TOPIC, q)
+        self.stats_pub = ctx.publisher(node, Float64MultiArray, ms.STEP_STATS_TOPIC, q)
+        self.clock_pub = ctx.publisher(node, Clock, ms.CLOCK_TOPIC, ms.qos_stream(10))
+        self.events = ctx.publisher(node, String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.node_ctx, self._array_cls = ctx, Float64MultiArray
         # raw subscriptions: the CDR bytes are decoded by msgs_schema (fast path, same checks)
         self.subs = [node.create_subscription(Float64MultiArray, ms.excitation_topic(g),
                                               lambda m, i=g - 1: self._on_cmd(i, m), q, raw=True)
@@ -145,6 +146,7 @@ class SimNode:
             cmd = ms.decode_command(msg)
         except ms.SchemaError as e:
             self.n_rejected += 1
+            self.node_ctx.record_received(topic, self._array_cls, msg)
             self.node.get_logger().warning(f"rejected command on {topic}: {e}")
             self.event("rejected", topic=topic, reason=str(e), count=self.n_rejected)
             return
@@ -247,7 +249,7 @@ class SimNode:
         need = self.cfg.get("expected_subscribers") or {}
         need_pmu = need.get("pmu") or [1 if self.relay[i] else int(self.cfg["expected_pmu_subscribers"])
                                        for i in range(self.n)]
-        need_true = need.get("true_state") or [2] * self.n
+        need_true = need.get("true_state") or [1] * self.n
         while time.monotonic() < deadline and not self.sched.stop_requested:
             executor.spin_once(timeout_sec=0.05)
             if (self.started and all(p.get_subscription_count() >= need_pmu[i] for i, p in enumerate(self.pmu_pub))

@@ -60,9 +60,10 @@ class ControllerNode:
             raise SystemExit(f"controller node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
         self.ctx = load_context(path)
         self.law = make_law(self.law_name, self.ctx)      # a bad start-up value is an error
-        self.pub = node.create_publisher(Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
-        self.type_pub = node.create_publisher(String, ms.controller_type_topic(self.gen), ms.qos_latched())
-        self.events = node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.pub = ctx.publisher(node, Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
+        self.type_pub = ctx.publisher(node, String, ms.controller_type_topic(self.gen), ms.qos_latched())
+        self.events = ctx.publisher(node, String, ms.EVENTS_TOPIC, ms.qos_events())
+        self.node_ctx, self._array_cls = ctx, Float64MultiArray
         # raw subscription: serialized bytes decoded by msgs_schema (same checks, no message objects)
         self.sub_est = node.create_subscription(Float64MultiArray, ms.estimate_topic(self.gen), self._on_est,
                                                 ms.qos_stream(), raw=True)
@@ -122,6 +123,7 @@ class ControllerNode:
         try:
             est, meas = ms.decode_estimate(msg)
         except ms.SchemaError as e:
+            self.node_ctx.record_received(ms.estimate_topic(self.gen), self._array_cls, msg)
             return self._reject("state_estimate", ms.estimate_topic(self.gen), e)
         k = est.step
         if k <= self.last_step:

@@ -43,6 +43,8 @@ def _bag_dir(path: Path) -> Path:
         return path.parent
     if (path / "bag").is_dir():
         return path / "bag"
+    if (path / "parts").is_dir():             # a run whose parts were never merged (a killed launcher)
+        return path / "parts"
     return path
 
 
@@ -62,7 +64,11 @@ def _plain_reader(bag: Path):
 def iter_raw(bag: Path):
     """(topic, msgtype, timestamp, raw CDR bytes) in timestamp order: through the plain rosbags reader,
     or, for a bag it cannot open (see the module docstring), through the tolerant scan."""
+    from lyapgrid.bag_parts import is_parts, iter_parts
     from lyapgrid.bag_repair import RepairError, iter_raw_tolerant
+    if is_parts(bag):
+        yield from iter_parts(bag)
+        return
     r = _plain_reader(bag)
     if r is not None:
         try:

@@ -38,7 +38,9 @@ def bag_dir(path) -> Path:
     p = Path(path)
     if p.is_file():
         p = p.parent
-    return p / "bag" if (p / "bag").is_dir() else p
+    if (p / "bag").is_dir():
+        return p / "bag"
+    return p / "parts" if (p / "parts").is_dir() else p      # parts never merged (lyapgrid.bag_parts)
 
 
 def _storage_file(bag: Path):
@@ -102,6 +104,16 @@ def inspect(path) -> BagState:
     bag = bag_dir(path)
     if not bag.is_dir():
         raise RepairError(f"{path}: no such bag folder")
+    from lyapgrid.bag_parts import is_parts, part_dirs
+    if is_parts(bag):                          # the processes' parts, never merged (a killed launcher)
+        ps = part_dirs(bag)
+        if not ps:
+            raise RepairError(f"{bag}: no bag parts in it")
+        st0 = inspect(ps[0])
+        meta = read_metadata(ps[0]) or {}
+        status = (meta.get("custom_data") or {}).get(STATUS_KEY, st0.status)
+        return BagState(bag, st0.storage, None, False, status, False,
+                        f"{len(ps)} bag parts never merged into one bag (the launcher did not finish)")
     storage, f = _storage_file(bag)
     if f is None:
         raise RepairError(f"{bag}: no .mcap or .db3 file: not a rosbag2 bag")
@@ -292,6 +304,9 @@ def repair(path, force: bool = False) -> dict:
     report = {"bag": str(st.bag), "storage": st.storage, "was": st.problem or "complete", "repaired": False}
     if not st.needs_repair and not force:
         return report
+    from lyapgrid.bag_parts import is_parts
+    if is_parts(st.bag):
+        return _repair_parts(st, report)
     sc = scan(st.bag)
     old_meta = read_metadata(st.bag) or {}
     custom = dict(old_meta.get("custom_data") or {})
@@ -340,6 +355,25 @@ def repair(path, force: bool = False) -> dict:
     shutil.rmtree(work, ignore_errors=True)
     report.update(repaired=True, messages=n, dropped_bytes=sc.dropped_bytes, skipped_topics=skipped,
                   status=custom[STATUS_KEY], note=sc.note)
+    return report
+
+
+def _repair_parts(st: BagState, report: dict) -> dict:
+    """Repair the parts that need it, then merge them into the run's bag (``RUN/bag``)."""
+    from lyapgrid.bag_parts import merge, part_dirs
+    ps = part_dirs(st.bag)
+    fixed = []
+    for d in ps:
+        if inspect(d).needs_repair:
+            repair(d)
+            fixed.append(d.name)
+    custom = dict((read_metadata(ps[0]) or {}).get("custom_data") or {})
+    if custom.get(STATUS_KEY) in (None, RECORDING, REPAIRED_STATUS, "part closed"):
+        custom[STATUS_KEY] = REPAIRED_STATUS
+    custom["lyapgrid.repair"] = json.dumps({"at_unix": time.time(), "was": st.problem, "parts_repaired": fixed})
+    n = merge(st.bag.parent, custom, st.storage or "mcap")
+    report.update(bag=str(st.bag.parent / "bag"), repaired=True, messages=n, dropped_bytes=0, skipped_topics=[],
+                  status=custom[STATUS_KEY], note=f"merged {len(ps)} parts ({len(fixed)} repaired first)")
     return report
 
 

@@ -31,6 +31,7 @@ class ProcessContext:
         self.nodes = nodes                   # the manifest's node entries (dicts)
         self._shared: dict = {}
         self._hooks: list = []
+        self.recorder = None                 # ros_runtime.recording.PartRecorder when the manifest records
 
     def shared(self, key, factory):
         """The process-wide object for ``key`` (``factory()`` the first time it is asked for)."""
@@ -61,6 +62,23 @@ class NodeContext:
     parameters: dict = field(default_factory=dict)
     context: object = None
     process: ProcessContext | None = None
+
+    def publisher(self, node, msg_cls, topic: str, qos):
+        """``node.create_publisher``; in a recording process, one that also writes what it publishes
+        into the process's bag part (:mod:`ros_runtime.recording`)."""
+        pub = node.create_publisher(msg_cls, topic, qos)
+        rec = self.process.recorder if self.process is not None else None
+        if rec is None:
+            return pub
+        from .recording import RecordingPublisher, msgtype_of
+        return RecordingPublisher(pub, rec, pub.topic_name, msgtype_of(msg_cls))
+
+    def record_received(self, topic: str, msg_cls, raw):
+        """Record a message this node received and rejected (no other process of ours holds it)."""
+        rec = self.process.recorder if self.process is not None else None
+        if rec is not None and isinstance(raw, (bytes, bytearray, memoryview)):
+            from .recording import msgtype_of
+            rec.put(topic, msgtype_of(msg_cls), raw)
 
     def overrides(self) -> list:
         from rclpy.parameter import Parameter
@@ -113,6 +131,10 @@ def _host(manifest: dict, argv=None) -> int:
     context = rclpy.get_default_context()
     executor = make_executor(context)
     proc = ProcessContext(manifest.get("process", "main"), manifest["nodes"])
+    rec_spec = manifest.get("record")
+    if rec_spec:
+        from .recording import PartRecorder
+        proc.recorder = PartRecorder(rec_spec["path"], storage=rec_spec.get("storage", "mcap"))
     nodes = []
     try:
         for spec in manifest["nodes"]:
@@ -137,6 +159,8 @@ def _host(manifest: dict, argv=None) -> int:
         ignore_signals()
         proc.run_shutdown_hooks()
         teardown(executor, nodes, context)
+        if proc.recorder is not None:
+            proc.recorder.close({"lyapgrid.part": proc.name, "lyapgrid.status": "part closed"})
     return 0
 
 

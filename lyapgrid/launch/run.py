@@ -34,6 +34,8 @@ from pathlib import Path
 import msgs_schema as ms
 from lyapgrid import code_version
 
+from lyapgrid.bag_parts import LAUNCHER_PART, merge, parts_dir
+
 from . import domain as D
 from . import procs as P
 from .description import DescriptionError, LaunchDescription, Settings
@@ -117,9 +119,9 @@ class Launch:
                        "governors": bool(sp.get("governors", True))},
                 mode=mode, command_timeout_s=float(timeout), retransmit_s=float(sp.get("retransmit_s", 0.25)),
                 deadline_frac=float(sp.get("deadline_frac", 0.9)), states=d.states(), true_state_gens=relay,
-                expected_subscribers={"pmu": [1 if g in relay else 2 for g in range(1, ms.N_GEN + 1)],
-                                      "true_state": [2] * ms.N_GEN},
-                expected_pmu_subscribers=1 if not est else 2, output_dir=str(self.run_dir),
+                expected_subscribers={"pmu": [0 if g in relay else 1 for g in range(1, ms.N_GEN + 1)],
+                                      "true_state": [1] * ms.N_GEN},
+                expected_pmu_subscribers=0 if not est else 1, output_dir=str(self.run_dir),
                 controllers=[d.node_of("controller", g).parameters.get("controller_type", "AVR")
                              for g in range(1, ms.N_GEN + 1)],
                 dse_models=[d.node_of("dse", g).parameters.get("model", "sixth") for g in range(1, ms.N_GEN + 1)],
@@ -166,7 +168,9 @@ class Launch:
                         "namespace": n.fqn.rsplit("/", 1)[0] or "/", "parameters": self.node_parameters(n, group)}
                        for n in nodes]
             path = rd / "config" / "processes" / f"{proc.name}.json"
-            path.write_text(json.dumps({"process": proc.name, "run_id": self.run_id, "nodes": entries}, indent=1))
+            rec = {"path": str(parts_dir(rd) / proc.name), "storage": self.desc.record.storage}
+            path.write_text(json.dumps({"process": proc.name, "run_id": self.run_id, "nodes": entries,
+                                        "record": rec}, indent=1))
             self.manifests[proc.name] = (path, [n.fqn for n in nodes])
         (rd / "config" / "launch.json").write_text(json.dumps({
             "run_id": self.run_id, "layout": self.desc.layout, "source": self.desc.source,
@@ -265,16 +269,21 @@ class Launch:
         self.executor.add_node(self.node)
         meta = self.metadata()
         self.meta_json = json.dumps(meta)
-        sink = BagWriter(self.run_dir / "bag", self.desc.record.storage)
+        from ros_runtime.recording import RecordingPublisher
+        sink = BagWriter(parts_dir(self.run_dir) / LAUNCHER_PART, self.desc.record.storage)
         sink.custom["lyapgrid.metadata"] = self.meta_json
+        sink.custom["lyapgrid.run_id"] = self.run_id
         self.recorder = rec = Recorder(self.node, sink)
-        for topic, typ in ms.all_topics().items():
-            rec.add(topic, typ)
+        rec.watch(ms.STEP_STATS_TOPIC, ms.ARRAY_TYPE)          # the node processes record these
+        rec.watch(ms.EVENTS_TOPIC, ms.STRING_TYPE)
         rec.add("/rosout", "rcl_interfaces/msg/Log")
         rec.add("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
-        self.ctl_pub = self.node.create_publisher(String, ms.RUN_CONTROL_TOPIC, ms.qos_latched())
-        self.meta_pub = self.node.create_publisher(String, ms.RUN_METADATA_TOPIC, ms.qos_latched())
-        self.events_pub = self.node.create_publisher(String, ms.EVENTS_TOPIC, ms.qos_events())
+
+        def pub(topic, qos):
+            return RecordingPublisher(self.node.create_publisher(String, topic, qos), rec, topic, ms.STRING_TYPE)
+        self.ctl_pub = pub(ms.RUN_CONTROL_TOPIC, ms.qos_latched())
+        self.meta_pub = pub(ms.RUN_METADATA_TOPIC, ms.qos_latched())
+        self.events_pub = pub(ms.EVENTS_TOPIC, ms.qos_events())
         self.meta_pub.publish(String(data=self.meta_json))
         self.t_spawn = time.perf_counter()
         self.start_children(env)
@@ -325,10 +334,10 @@ class Launch:
             return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
         relay = set(self.cfg["true_state_gens"])
         for g in range(1, ms.N_GEN + 1):
-            need = [(ms.pmu_topic(g), 1, 1 if g in relay else 2), (ms.estimate_topic(g), 1, 2),
-                    (ms.excitation_topic(g), 1, 2)]
+            need = [(ms.pmu_topic(g), 1, 0 if g in relay else 1), (ms.estimate_topic(g), 1, 1),
+                    (ms.excitation_topic(g), 1, 1)]
             if g in relay:
-                need.append((ms.true_state_topic(g), 1, 2))
+                need.append((ms.true_state_topic(g), 1, 1))
             for topic, npub, nsub in need:
                 if nd.count_publishers(topic) < npub or nd.count_subscribers(topic) < nsub:
                     return False, f"{topic} not connected"
@@ -471,11 +480,18 @@ class Launch:
             except Exception:
                 pass
         if self.recorder is not None:
+            custom = {"lyapgrid.metadata": self.meta_json, "lyapgrid.status": status, "lyapgrid.run_id": self.run_id}
             try:
-                self.recorder.close({"lyapgrid.metadata": self.meta_json, "lyapgrid.status": status,
-                                     "lyapgrid.run_id": self.run_id})
+                self.recorder.close(custom)
             except Exception as e:
                 self.log(f"bag close failed: {e}")
+            t0 = time.perf_counter()
+            try:                                  # the node processes' parts and the launcher's: one bag
+                self.n_recorded = merge(self.run_dir, custom, self.desc.record.storage)
+                self.timings["merge_s"] = time.perf_counter() - t0
+            except Exception as e:
+                self.log(f"merging the bag parts failed ({e}); they stay in {parts_dir(self.run_dir)}: "
+                         "run `lyapgrid bag repair` to merge them")
         if self.node is not None:
             import rclpy
             try:
@@ -557,7 +573,7 @@ class Launch:
              "mode": self.cfg["mode"], "processes": len(self.procs), **self.timings,
              "total_wall_s": time.perf_counter() - t_launch,
              "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "degraded": list(self.degraded),
-             "messages_recorded": self.recorder.n_messages if self.recorder else 0,
+             "messages_recorded": getattr(self, "n_recorded", 0),
              "shm_removed": removed, "shm_kept_in_use": getattr(self, "shm_kept", []), "sim": sim_summary}
         (self.run_dir / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
         return s
