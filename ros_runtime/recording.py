@@ -6,7 +6,7 @@ the nodes create their publishers through :meth:`ros_runtime.host.NodeContext.pu
 when the process manifest has a ``record`` entry, returns a :class:`RecordingPublisher`: it
 publishes as usual and hands the serialized bytes it already holds (the nodes publish bytes) to the
 process's :class:`PartRecorder`, whose thread writes them into the process's own bag part
-(``RUN/parts/NAME``, a :class:`lyapgrid.bag_writer.BagWriter`: durable, checkpointed every second).
+(``RUN/parts/NAME``, a :class:`ros_runtime.bag_writer.BagWriter`: durable, checkpointed every second).
 A node that rejects a received message records that message too (it is the only process that holds
 it: a foreign publisher's bad message reaches the bag as before).  The launcher merges the parts
 into the run's one bag at the end (:mod:`lyapgrid.bag_parts`).
@@ -30,7 +30,7 @@ class PartRecorder:
     ``close(custom)`` drains the queue and closes the part."""
 
     def __init__(self, path, storage: str = "mcap", checkpoint_s: float = 1.0):
-        from lyapgrid.bag_writer import BagWriter
+        from .bag_writer import BagWriter
         self.writer = BagWriter(path, storage=storage, checkpoint_s=checkpoint_s)
         self.checkpoint_s = checkpoint_s
         self.q: queue.SimpleQueue = queue.SimpleQueue()

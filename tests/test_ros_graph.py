@@ -283,8 +283,9 @@ def live_run(tmp_path_factory):
         pubs = {t: nd.create_publisher(Float64MultiArray, t, ms.qos_stream())
                 for t in (ms.pmu_topic(5), ms.estimate_topic(5), ms.excitation_topic(5), ms.true_state_topic(5))}
         t0 = time.monotonic()
-        # /g05/pmu: the recorder only in a true-state run (the controller takes V, I from its estimate)
-        while time.monotonic() - t0 < 2.0 and not all(p.get_subscription_count() >= (1 if t == ms.pmu_topic(5) else 2)
+        # /g05/pmu: no subscriber in a true-state run (the controller takes V, I from its estimate; no
+        # central recorder: the processes record what they publish and what they reject)
+        while time.monotonic() - t0 < 2.0 and not all(p.get_subscription_count() >= (0 if t == ms.pmu_topic(5) else 1)
                                                       for t, p in pubs.items()):
             ln.spin(0.02)
         pubs[ms.pmu_topic(5)].publish(bad_len)
@@ -348,9 +349,10 @@ def test_decentralized_subscriptions(live_run):
             assert ms.estimate_topic(g) in topics and ms.pmu_topic(g) not in topics
         assert not [t for t in topics if t.startswith("/grid")], f"{role} G{g} listens to grid-wide topics"
     ep = probe["endpoints"]
-    assert ep[ms.pmu_topic(3)] == ["/run/recorder"]
-    assert ep[ms.true_state_topic(3)] == sorted(["/g03/dse", "/run/recorder"])
-    assert ep[ms.estimate_topic(3)] == sorted(["/g03/controller", "/run/recorder"])
+    # no recorder subscribes: each process records what it publishes (ros_runtime/recording.py)
+    assert ep[ms.pmu_topic(3)] == []
+    assert ep[ms.true_state_topic(3)] == ["/g03/dse"]
+    assert ep[ms.estimate_topic(3)] == ["/g03/controller"]
 
 
 def _imports(f: Path) -> list:
@@ -478,9 +480,10 @@ def test_malformed_messages_rejected_and_counted(live_run):
     # every node kept running: G5 answered every step, no fallback anywhere
     assert np.array_equal(b.excitation(5)["step"], np.arange(300))
     assert summary["sim"]["n_fallback_events"] == 0
-    # the bag stays readable; the bad messages are in it and flagged by the reader
-    assert {t for t, _ in b.rejected} == {ms.pmu_topic(5), ms.estimate_topic(5), ms.excitation_topic(5),
-                                          ms.true_state_topic(5)}
+    # the bag stays readable; the bad messages a node received and rejected are in it (the node that
+    # rejected one recorded it) and flagged by the reader; the one on /g05/pmu, which no node takes
+    # in a true-state run, reached no process of ours and is not recorded
+    assert {t for t, _ in b.rejected} == {ms.estimate_topic(5), ms.excitation_topic(5), ms.true_state_topic(5)}
     assert len(b.plant_state()["step"]) == 300
 
 
@@ -587,7 +590,7 @@ def _wait_running(rd, p, min_steps=20, timeout=90):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert p.poll() is None, p.stderr.read()
-        if (rd / "bag" / "metadata.yaml").exists():
+        if (rd / "parts").is_dir() or (rd / "bag" / "metadata.yaml").exists():   # parts while it runs
             try:
                 b = read_bag(rd)
                 if len(b._rows.get(ms.PLANT_STATE_TOPIC, {})) >= min_steps:
@@ -656,8 +659,9 @@ def test_sigterm_to_launcher_shuts_everything_down(tmp_path):
 
 def test_sigkill_to_launcher_loses_nothing(tmp_path):
     """SIGKILL: the launcher can do nothing; its children die with it, the janitor removes their
-    shared-memory files and writes the summary, the bag opens with the plain rosbags reader (up to its
-    last checkpoint), and `lyapgrid bag repair` finishes it (MCAP summary, final metadata)."""
+    shared-memory files and writes the summary; the processes' bag parts (never merged) each open with
+    the plain rosbags reader (up to their last checkpoint), read_bag reads them as one, and `lyapgrid
+    bag repair` merges them into the run's bag (MCAP summary, final metadata)."""
     from mcap.reader import make_reader
     from rosbags.rosbag2 import Reader
     from lyapgrid.bag_reader import read_bag
@@ -680,9 +684,13 @@ def test_sigkill_to_launcher_loses_nothing(tmp_path):
         time.sleep(0.1)
     assert not alive(g["janitor_pid"])
     assert_clean(rd, p.watch)
-    # the plain reader opens what was left
-    with Reader(rd / "bag") as r:
-        n_plain = sum(1 for _ in r.messages())
+    # the plain reader opens each part that was left
+    parts = sorted(d for d in (rd / "parts").iterdir() if d.is_dir())
+    assert {d.name for d in parts} >= {"launcher", "sim"} and not (rd / "bag").exists()
+    n_plain = 0
+    for d in parts:
+        with Reader(d) as r:
+            n_plain += sum(1 for _ in r.messages())
     assert n_plain > 5000
     b0 = read_bag(rd)
     assert not b0.closed and b0.state.needs_repair and len(b0.plant_state()["step"]) >= 100

@@ -82,8 +82,9 @@ def main(argv=None) -> int:
     if not summary.exists():
         summary.write_text(json.dumps({
             "status": "launcher died", "run_dir": str(run_dir), "bag": str(run_dir / "bag"),
-            "note": "the launcher was killed; the bag holds everything up to its last checkpoint: "
-                    "run `lyapgrid bag repair` (or `lyapgrid analyse`) to finish it",
+            "note": "the launcher was killed; the processes' bag parts (parts/) hold everything up to "
+                    "their last checkpoint: run `lyapgrid bag repair` to merge them into one bag "
+                    "(`lyapgrid analyse` reads them as they are)",
             "shm_removed": removed, "shm_kept_in_use": kept, "janitor_s": time.time() - t0}, indent=1))
     return 0
 

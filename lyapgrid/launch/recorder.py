@@ -30,6 +30,7 @@ class Recorder:
         self.node, self.sink, self.qos_for = node, sink, qos_for
         self.ts = sink.ts
         self.conns, self.subs, self.counts = {}, {}, {}
+        self.recorded_here: set = set()        # topics whose subscription writes (the others are watched)
         self.last_step = -1
         self.last_t = 0.0
         self.finished = None
@@ -45,6 +46,7 @@ class Recorder:
         if topic in self.subs:
             return
         self._conn(topic, msgtype)
+        self.recorded_here.add(topic)
         self.subs[topic] = self.node.create_subscription(self._cls(msgtype), topic, lambda raw, t=topic: self._on(t, raw),
                                                          self.qos_for(topic), raw=True)
 
@@ -77,7 +79,7 @@ class Recorder:
     def _on(self, topic, raw):
         if self.closed:
             return
-        if topic in self.conns:
+        if topic in self.recorded_here:
             self.sink.write(self.conns[topic], time.time_ns(), raw)
             self.counts[topic] += 1
         self._interpret(topic, raw)
