@@ -104,7 +104,9 @@ def main(argv=None):
     ap.add_argument("--layouts", default="per-node,grouped")
     ap.add_argument("--states", default="true,estimated", help="comma list of true, estimated")
     ap.add_argument("--controller", default="PSS")
-    ap.add_argument("--realtime", action="store_true", help="also a real-time run (50 Hz exchange, per-node)")
+    ap.add_argument("--realtime", action="store_true", help="also a real-time run (see --realtime-layout, --realtime-dt)")
+    ap.add_argument("--realtime-layout", default="per-node")
+    ap.add_argument("--realtime-dt", default="0.02", help="exchange interval of the real-time run, s")
     ap.add_argument("--repo", default=str(REPO), help="code tree to launch (for before/after comparisons)")
     ap.add_argument("--launch-args", default="", help="extra lyapgrid launch options, e.g. '--no-dse-batch'")
     ap.add_argument("--json", action="store_true")
@@ -124,11 +126,11 @@ def main(argv=None):
                       f"CPU ms/step " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(cpu.items()))
                       + f" (total {r.get('cpu_ms_per_step_total', float('nan')):.2f})", flush=True)
     if a.realtime:
-        r = one_run(repo, "per-node", a.duration, "estimated", mode="realtime", controller=a.controller,
-                    extra=["--exchange-dt", "0.02"])
+        r = one_run(repo, a.realtime_layout, a.duration, "estimated", mode="realtime", controller=a.controller,
+                    extra=["--exchange-dt", a.realtime_dt])
         rows.append(r)
         if not a.json:
-            print(f"real time 50 Hz per-node estimated: late fraction {100 * (r['late_fraction'] or 0):.2f} %, "
+            print(f"real time {1 / float(a.realtime_dt):.0f} Hz {a.realtime_layout} estimated: late fraction {100 * (r['late_fraction'] or 0):.2f} %, "
                   f"{r['steps']} steps, {r['wall_per_sim_s'] or float('nan'):.3f} s/s, fallbacks "
                   f"{r['n_fallback_events']}, status {r['status']}", flush=True)
     if a.json:
