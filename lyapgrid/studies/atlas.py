@@ -386,7 +386,7 @@ def run(opts, progress):
         with session(**eng) as engine:
             if todo and not engine.inline_for(len(todo)):
                 engine.start(len(todo))          # a scheduler that cannot be reached fails here, before any line
-            progress(f"{len(cases)} cases ({len(faults)} faults x {len(laws)} laws x {len(seeds)} seeds)"
+            progress(f"{len(cases)} cases ({_n(len(faults), 'fault')} x {_n(len(laws), 'law')} x {_n(len(seeds), 'seed')})"
                      + (f", {len(cases) - len(todo)} already in {table.path}" if table is not None and stored else "")
                      + f"; computing {len(todo)} on {engine.describe(len(todo))}")
             try:
@@ -434,6 +434,10 @@ def _cct_cell(r):
     if math.isinf(r["bracket_hi_ms"]):
         return f"> {r['bracket_lo_ms']:g}"
     return f"< {r['bracket_hi_ms']:g}"
+
+
+def _n(k, word) -> str:
+    return f"{k} {word}{'s' if k != 1 else ''}"
 
 
 def _cct_text(r) -> str:
@@ -501,7 +505,8 @@ def render(res) -> str:
     rows = [[c, sm[c]["cases"], sm[c]["bracketed"], sm[c]["stable_to_bound"], sm[c]["unstable_at_lower"],
              _ms(sm[c]["median_ms"]), _ms(sm[c]["p10_ms"]), _ms(sm[c]["min_ms"]), sm[c]["worst"], _ms(sm[c]["max_ms"]),
              sm[c]["wtk_median"]] for c in laws]
-    txt = [f"{len(res['cases'])} cases on {len(res['buses'])} buses: {_settings_line(res)}; censored CCTs "
+    nb = len(res["buses"])
+    txt = [f"{len(res['cases'])} cases on {nb} bus{'es' if nb != 1 else ''}: {_settings_line(res)}; censored CCTs "
            "(no bracket) counted at their bound.", "", md_table(head, rows)]
     pb = per_bus(res)
     brow = []
