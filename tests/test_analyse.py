@@ -178,8 +178,13 @@ def test_killed_mcap_bag_is_repaired_and_scored(recorded, tmp_path):
     holds: the same metrics as the in-process run over the same samples."""
     from rosbags.rosbag2 import Reader
     from lyapgrid.bag_analysis import analyse
-    from lyapgrid.bag_repair import inspect
-    cut = _killed_mcap(recorded[0], tmp_path, 0.6)
+    from lyapgrid.bag_repair import inspect, scan
+    for frac in (0.6, 0.7, 0.8, 0.9):                  # a cut past the fault (t = 1 s) and before the end
+        cut = _killed_mcap(recorded[0], tmp_path / f"f{frac}", frac)
+        sc = scan(cut)                                 # (the chunks follow the wall clock: where depends on load)
+        ids = {c for c, (topic, _, _) in sc.connections.items() if topic == ms.PLANT_STATE_TOPIC}
+        if 120 <= sum(1 for c, _, _ in sc.messages if c in ids) < 250:
+            break
     st = inspect(cut)
     assert st.needs_repair and "footer" in st.problem and "provisional" in st.problem
     with pytest.raises(Exception):
@@ -191,7 +196,7 @@ def test_killed_mcap_bag_is_repaired_and_scored(recorded, tmp_path):
     assert "repaired" in r.stderr and "cut off" in r.stderr
     res = json.loads(r.stdout)
     assert res["repaired"]["repaired"] and res["repaired"]["dropped_bytes"] > 0
-    assert not res["complete"] and 50 <= res["steps"] < 250
+    assert not res["complete"] and 110 <= res["steps"] < 250
     ref, _ = _inprocess_metrics(res["steps"])
     for k in ("CE", "SD", "max_angle_from_coi_deg"):
         assert res["metrics"][k] == pytest.approx(ref[k], rel=1e-9), k
