@@ -44,11 +44,13 @@ def options(tmp_path, name, **kw):
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.closed_loop import controller_assignment
     ctrl = kw.pop("controller", "PSS")
-    # a 3 s AVR-fallback timeout (1 s by default): on this shared 2-core machine a step can stall for
-    # more than a second under load, and only the killed-controller test is about fallbacks (it sets 0.5 s)
+    # a 10 s AVR-fallback timeout (1 s by default) and 40 s for step 0 (10 s): on this shared 2-core
+    # machine, under load (load average 15-20), a step stalled for more than 3 s and the links between
+    # 17 processes took more than 10 s to match; only the killed-controller test is about fallbacks
     base = dict(scenario=load_scenario(kw.pop("scenario", "fault54")), duration=kw.pop("duration", 2.0),
                 controllers=controller_assignment(ctrl), record=str(tmp_path / name), states="true",
-                layout="grouped", quiet=True, connect_timeout_s=60.0, command_timeout_s=3.0)
+                layout="grouped", quiet=True, connect_timeout_s=60.0, command_timeout_s=10.0,
+                first_step_timeout_s=40.0)
     base.update(kw)
     return LaunchOptions(**base)
 
@@ -134,7 +136,7 @@ def test_lockstep_equals_inprocess(lockstep_runs, law):
     from lyapgrid.bag_reader import read_bag
     ln, summary = lockstep_runs[law]
     assert summary["status"] == "ok", summary["status"]
-    assert summary["sim"]["n_fallback_events"] == 0, f"a generator fell back to its AVR (a stall > 3 s?): {summary['sim']}"
+    assert summary["sim"]["n_fallback_events"] == 0, f"a generator fell back to its AVR (a stall > 10 s?): {summary['sim']}"
     assert summary["storage"] == "mcap" and (Path(summary["bag"]) / "bag.mcap").exists()
     b = read_bag(summary["run_dir"])
     assert b.finished and b.closed and b.metadata["states"] == "true" and b.metadata["seed"] == 0
@@ -168,7 +170,7 @@ def test_lockstep_with_estimators_equals_inprocess(tmp_path, layout):
     from lyapgrid.bag_reader import read_bag
     ln, summary = launch(options(tmp_path, "est", controller="LYPF2", duration=1.5, states="estimated", layout=layout))
     assert summary["status"] == "ok", summary["status"]
-    assert summary["sim"]["n_fallback_events"] == 0, f"a generator fell back to its AVR (a stall > 3 s?): {summary['sim']}"
+    assert summary["sim"]["n_fallback_events"] == 0, f"a generator fell back to its AVR (a stall > 10 s?): {summary['sim']}"
     b = read_bag(summary["run_dir"])
     started = [e for e in b.events_of("node_started") if e.get("role") == "dse"]
     assert len(started) == 16 and all(e["batched"] == (layout == "grouped") for e in started)

@@ -60,6 +60,7 @@ SIM_PARAMETERS = {
     "mode": ((str,), "lockstep or realtime"),
     "command_timeout_s": ((int, float, type(None)), "AVR fallback timeout, s (default 1.0 lock-step, 0.2 real time)"),
     "retransmit_s": ((int, float), "lock-step re-send interval, s"),
+    "first_step_timeout_s": ((int, float), "grace for step 0's commands while the links between nodes still match, s"),
     "deadline_frac": ((int, float), "real time: commands awaited this fraction of the interval"),
     "stop_on_loss_of_sync": ((bool,), "end the run when synchronism is lost"),
 }
@@ -240,7 +241,7 @@ class LaunchDescription:
         for k in ("tve_pct",):
             if k in sp and sp[k] < 0:
                 raise err(f"launch description: {sims[0].fqn}: {k} must be >= 0, got {sp[k]!r}")
-        for k in ("exchange_dt", "dt", "retransmit_s", "command_timeout_s"):
+        for k in ("exchange_dt", "dt", "retransmit_s", "command_timeout_s", "first_step_timeout_s"):
             if sp.get(k) is not None and not sp[k] > 0:
                 raise err(f"launch description: {sims[0].fqn}: {k} must be > 0, got {sp[k]!r}")
         laws = controller_names()

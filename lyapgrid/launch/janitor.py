@@ -37,12 +37,13 @@ def main(argv=None) -> int:
     print(json.dumps({"ready": True}), flush=True)
     import select
     pids, done, used = set(), False, set()
+    launcher = os.getppid()                              # sampled like the children (it maps their ports), never killed
     buf, last = b"", 0.0
     fd = sys.stdin.fileno()
     while True:                                          # every second: which shm files the run maps
         r, _, _ = select.select([fd], [], [], 1.0)
         if time.monotonic() - last > 1.0:
-            used |= mapped_by(pids)
+            used |= mapped_by(pids | {launcher})
             last = time.monotonic()
         if not r:
             continue

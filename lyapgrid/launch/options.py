@@ -26,6 +26,7 @@ class LaunchOptions:
     transport: str = "udp"           # udp (FASTDDS_BUILTIN_TRANSPORTS=UDPv4) or default (SHM + UDP)
     command_timeout_s: float | None = None
     retransmit_s: float = 0.25
+    first_step_timeout_s: float = 10.0  # step 0 waits at least this long (links between nodes still matching)
     connect_timeout_s: float = 60.0
     grace_s: float = 3.0
     wall_timeout_s: float | None = None
@@ -52,7 +53,8 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         scenario=o.scenario, duration=float(o.duration), seed=int(o.seed), tve_pct=float(o.tve_pct),
         exchange_dt=float(o.exchange_dt), dt=float(plant["dt"]), exciter=str(plant["exciter"]),
         governors=bool(plant["governors"]), mode=o.mode, command_timeout_s=o.command_timeout_s,
-        retransmit_s=float(o.retransmit_s), stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync)))
+        retransmit_s=float(o.retransmit_s), first_step_timeout_s=float(o.first_step_timeout_s),
+        stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync)))
     model = "true" if o.states == "true" else (o.model or "sixth")
     nodes = [sim]
     for g in range(1, ms.N_GEN + 1):

@@ -118,6 +118,7 @@ class Launch:
                 plant={"dt": float(sp.get("dt", 0.005)), "exciter": str(sp.get("exciter", "st1a")),
                        "governors": bool(sp.get("governors", True))},
                 mode=mode, command_timeout_s=float(timeout), retransmit_s=float(sp.get("retransmit_s", 0.25)),
+                first_step_timeout_s=float(sp.get("first_step_timeout_s", 10.0)),
                 deadline_frac=float(sp.get("deadline_frac", 0.9)), states=d.states(), true_state_gens=relay,
                 expected_subscribers={"pmu": [0 if g in relay else 1 for g in range(1, ms.N_GEN + 1)],
                                       "true_state": [1] * ms.N_GEN},
