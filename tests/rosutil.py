@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from lyapgrid.launch.procs import alive, group_members
-from lyapgrid.launch.shm import shm_in_use
+from lyapgrid.launch.shm import owner, shm_in_use
 
 
 class ShmWatch:
@@ -85,6 +85,8 @@ def assert_clean(run_dir: Path, watch: ShmWatch):
         ours -= set(json.loads((run_dir / "launch_summary.json").read_text()).get("shm_kept_in_use", []))
     except (OSError, ValueError):
         pass
-    stale = ours - shm_in_use(exclude=(os.getpid(),)) if ours else set()
+    used = shm_in_use(exclude=(os.getpid(),)) if ours else set()
+    # a companion (X_el, sem.X_mutex) whose file X a live process maps is in use too (lyapgrid.launch.shm.owner)
+    stale = {n for n in ours if n not in used and owner(n) not in used}
     assert not stale, (f"Fast DDS shared-memory files left: {sorted(stale)[:5]} ({len(stale)} of {len(names)} used; "
                        f"existed before the run: {sorted(stale & watch.before)[:5]})")
