@@ -134,7 +134,8 @@ def _host(manifest: dict, argv=None) -> int:
     rec_spec = manifest.get("record")
     if rec_spec:
         from .recording import PartRecorder
-        proc.recorder = PartRecorder(rec_spec["path"], storage=rec_spec.get("storage", "mcap"))
+        # parts are internal to a run and always MCAP (the merge writes the run's bag in its storage)
+        proc.recorder = PartRecorder(rec_spec["path"], storage="mcap")
     nodes = []
     try:
         for spec in manifest["nodes"]:
