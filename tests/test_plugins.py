@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from .plugin_util import BAD_PACKAGE, BROKEN_PACKAGE, PY, REPO, env_with, on_path
+from lyap_controller_node.contain import MAX_KEPT_ERRORS
 
 
 def _cli(args, *sites, timeout=600):
@@ -139,7 +140,11 @@ def test_misbehaving_plugin_law_falls_back_to_the_avr(bad_site, name, what, capf
     assert errs[0]["package"] == BAD_PACKAGE and errs[0]["n_errors"] == 30, errs
     assert what in errs[0]["first"] and f"plugin law {name} ({BAD_PACKAGE} 0.0.1) on G05" in errs[0]["first"]
     law = loop.laws[4]
-    assert law.last_fallback_reason == law.errors[-1][1]
+    # the reason of the last failed step (a SLOW step's reason holds its own measured time, so it is not the
+    # kept first-MAX_KEPT_ERRORS list's last entry)
+    assert law.last_fallback_reason.startswith(f"plugin law {name} ({BAD_PACKAGE} 0.0.1) on G05")
+    assert what in law.last_fallback_reason
+    assert [s for s, _ in law.errors] == sorted(s for s, _ in law.errors) and len(law.errors) == min(30, MAX_KEPT_ERRORS)
     if law.state_names:
         assert np.array_equal(law.get_state(), [0.0])
     err = capfd.readouterr().err.strip().splitlines()
