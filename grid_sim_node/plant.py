@@ -10,7 +10,11 @@ Inputs held constant over an exchange interval (zero-order hold, set by the cont
     LYPF1 replace the AVR); its ST1A transducer state keeps running so the AVR can take over;
   * ``tm_dist``    additive mechanical-torque disturbance (scenario Tm step, NOTES 2.2 [choice C6]).
 
-Integration: classical fixed-step RK4 (see ``integrate``).  The fastest plant eigenvalues are
+Equations: the device families of ``machine_models`` (Model 2.2 with its stator/network interface,
+ST1A, TGOV1, PSS), called per machine from one compiled pass (``_plant_rhs``) around the network
+solution; ``rhs_reference`` is an independent numpy transcription of the same notes, kept to test it.
+
+Integration: classical fixed-step RK4 (see ``integrate``), compiled per step (``_rk4``).  The fastest plant eigenvalues are
 about -100 1/s (ST1A transducer, Tr = 0.01 s) and the subtransient modes (-20 ... -60 1/s), so
 RK4's real-axis limit |lambda h| < 2.78 allows h = 10 ms; the default h = 5 ms keeps |lambda h| <= 0.5
 for accuracy (step-halving results in docs/simulator.md and tests/test_simulator.py).
@@ -22,11 +26,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from machine_models import OMEGA_S, ST1AParams, TGOV1Params, field_current, init_sixth_order, stack
+from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, stack
 from machine_models._jit import njit
-from machine_models.exciter import (ceiling, clamp, regulator, st1a_ceiling, st1a_direct_efd, st1a_efd, st1a_va_rhs,
-                                    va_rate)
-from machine_models.params import MachineParams, pick
+from machine_models.exciter import NATURAL, ceiling, st1a, st1a_coefficients
+from machine_models.governor import tgov1, tgov1_coefficients
+from machine_models.params import MachineParams
+from machine_models.pss import pss, pss_coefficients
+from machine_models.sixth_order import coefficients, emf, ifd, norton, rotor, sixth_order, stator
 
 from .data import GridData
 from .network import Network, Topology
@@ -101,38 +107,27 @@ class Plant:
         # every numeric exciter field as a per-machine array (a scalar applies to all 16)
         self.ex = replace(ex, **{f: np.broadcast_to(np.asarray(getattr(ex, f), float), (self.n,)).copy()
                                  for f in ("KA", "TR", "VRMAX", "VRMIN", "KC", "VIMAX", "VIMIN", "TA", "VAMAX", "VAMIN")})
-        # the exciter kernel runs whenever Efd is not affine in the state (limits, PSS output limits, VA lag)
-        self._exciter_kernel = ex.model != "ideal" or config.pss_limits or self.regulator_lag
-        self._has_kc = bool(np.any(self.ex.KC != 0))
         # Conventional PSS (B.2)-(B.6): an analog device in each excitation system, continuous and
         # fed by the rotor slip.  Data: TF set on G1..G12; G13..G16 (no TF data) get the G1-G8 set
         # so that they can be switched on as a variant.  On/off per machine via ``pss_on``.
         default_pss = grid.pss[1]
         self.pss = stack([grid.pss.get(g, default_pss) for g in range(1, self.n + 1)])
         self.pss_has_data = np.array([g in grid.pss for g in range(1, self.n + 1)])
-        self._pss_lead = ((self.pss.T11 - self.pss.T12) / self.pss.T12, (self.pss.T21 - self.pss.T22) / self.pss.T22)
         self.z_gen = p.ra + 1j * p.xd2          # system base
         self.y_gen = 1.0 / self.z_gen
-        # Coefficients precomputed once (the RHS is the hot path).
-        self._c = dict(
-            Kd1=np.asarray(p.Kd1), Kd2=np.asarray(p.Kd2), Kq1=np.asarray(p.Kq1), Kq2=np.asarray(p.Kq2),
-            inv2H=1.0 / (2.0 * p.H), D=np.asarray(p.D),
-            aEd=(p.xq - p.xq1) / p.Tq10, bEd=p.Kq2 / (p.xq1 - p.xl), cEd=1.0 / p.Tq10,
-            aEq=(p.xd - p.xd1) / p.Td10, bEq=p.Kd2 / (p.xd1 - p.xl), cEq=1.0 / p.Td10,
-            a1d=(p.xd1 - p.xl), c1d=1.0 / p.Td20, a2q=(p.xq1 - p.xl), c2q=1.0 / p.Tq20,
-            ra=np.asarray(p.ra, float), invTR=1.0 / np.asarray(self.ex.TR, float))
-        self._has_ra = bool(np.any(self._c["ra"] != 0))
-        self._zeros, self._ones = np.zeros(self.n), np.ones(self.n)
-        self._nocmd = np.zeros((3, self.n))
-        # per-machine coefficients of the compiled RHS: Kd1, Kd2, Kq1, Kq2, ra, Re/Im y_gen, and the field
-        # current's xd - x'd, x'd - xl (the ceiling's KC Ifd term), row of E'dc (-1: none)
-        yg = np.asarray(self.y_gen, complex)
-        self._mc = np.ascontiguousarray(np.vstack((
-            self._c["Kd1"], self._c["Kd2"], self._c["Kq1"], self._c["Kq2"], self._c["ra"], yg.real, yg.imag,
-            p.xd - p.xd1, p.xd1 - p.xl, np.full(self.n, float(self.row.get("Edc", -1))))), dtype=float)
+        # the coefficient vectors of the device families, one row per machine (machine_models)
+        self._C6 = coefficients(p)
+        self._CX = st1a_coefficients(self.ex)
+        self._CP = pss_coefficients(self.pss, limits=config.pss_limits)
+        # rows of the optional and of the control states in X (-1: absent), and the governor switch
+        r = self.row
+        self._rows = np.array([r.get("Edc", -1), r["Vr"], r.get("Va", -1), r["Tm"], r["Psv"], r["ps1"], r["ps2"],
+                               r["ps3"], int(config.governors)], dtype=np.int64)
         self._natural = np.full(self.n, NATURAL, dtype=np.int64)
-        self._mode = self._natural                 # clamp branches frozen during a step (integrate)
-        self._kout = np.zeros((3, self.n))         # kernel side outputs: natural branch, VA - upper, VA - lower
+        self._kout = np.zeros((3, self.n))         # st1a side outputs: natural branch, VA - upper, VA - lower
+        self._kend = np.zeros((3, self.n))
+        self._work = np.zeros((4, self.n), dtype=np.complex128)
+        self._stages = np.zeros((5,) + (len(rows), self.n))
         self.initialize(pf)
 
     # ------------------------------------------------------------------ initialization
@@ -169,16 +164,14 @@ class Plant:
         rating = np.maximum(self.Te0 / 0.9, p.mva_base / 100.0)
         self.gov = TGOV1Params(R=self.cfg.governor_droop / rating, TSV=self.cfg.governor_tsv,
                                TCH=self.cfg.governor_tch)
+        self._CG = tgov1_coefficients(self.gov)
         self.vss = np.zeros(self.n)
         self.pss_on = np.zeros(self.n, dtype=bool)
-        self._pss_gain = np.zeros(self.n)
         self.efd_direct = np.zeros(self.n, dtype=bool)
-        self._any_pss = False
         self.efd_cmd = self.Efd0.copy()
         self.tm_dist = np.zeros(self.n)
         self.X0 = X.copy()
         self._sol = self.net.solution(self.topology)
-        self._build_linear()
 
     # ------------------------------------------------------------------ topology
     def set_topology(self, topo: Topology):
@@ -190,245 +183,155 @@ class Plant:
         self.set_topology(self.topology)
 
     # ------------------------------------------------------------------ algebra
+    def outputs(self, X=None, held=None):
+        """The algebraic outputs at state X with the held inputs, in one compiled pass (``_plant_outputs``):
+        dict of V, I (terminal phasors, network frame), Id, Iq, Te, E (E'' in the network frame), efd and
+        the exciter's (efd_lo, efd_hi) (+/-inf for the ideal model)."""
+        X = self.X if X is None else X
+        U = self._held() if held is None else held
+        n = self.n
+        cplx = np.empty((3, n), dtype=np.complex128)
+        real = np.empty((6, n))
+        _plant_outputs(X, self._sol.Zgg, self._C6, self._CX, self._CP, self._rows, U, cplx, real)
+        if self.ex.model == "ideal":
+            real[4], real[5] = -np.inf, np.inf
+        return dict(V=cplx[0], I=cplx[1], E=cplx[2], Id=real[0], Iq=real[1], Te=real[2], efd=real[3],
+                    efd_lo=real[4], efd_hi=real[5])
+
     def algebraic(self, X):
         """Network solution at state X: terminal V and I (network frame), Id, Iq, Te, E''."""
-        c = self._c
-        ejd = np.exp(1j * X[0])
-        Eqpp = c["Kd1"] * X[3] + c["Kd2"] * X[4]
-        Edpp = c["Kq1"] * X[2] - c["Kq2"] * X[5]
-        if self.dummy_coil:
-            Edpp = Edpp + X[self.row["Edc"]]
-        E = (Eqpp + 1j * Edpp) * ejd
-        IN = self.y_gen * E
-        V = self._sol.Zgg @ IN
-        I = IN - V * self.y_gen
-        Ir = I * ejd.conj()
-        Te = (V * I.conj()).real
-        if self._has_ra:
-            Te = Te + c["ra"] * (I.real**2 + I.imag**2)
-        return V, I, Ir.imag, Ir.real, Te, E
-
-    def pss_signals(self, X):
-        """PSS internal signals (p1, p2, p3) and output Vss for slip input (zero where off)."""
-        pp, r = self.pss, self.row
-        a1, a2 = self._pss_lead
-        p1 = self._pss_gain * X[1] - X[r["ps1"]]
-        p2 = p1 - X[r["ps2"]]
-        y1 = p1 + a1 * p2
-        p3 = y1 - X[r["ps3"]]
-        out = y1 + a2 * p3
-        if self.cfg.pss_limits:
-            out = np.clip(out, pp.Vs_min, pp.Vs_max)
-        out = np.where(self.pss_on, out, 0.0)
-        return p1, p2, p3, out
+        o = self.outputs(X)
+        return o["V"], o["I"], o["Id"], o["Iq"], o["Te"], o["E"]
 
     def pss_output(self, X):
-        """Vss of the analog PSS at state X (zero where off): the closed form of pss_signals' output."""
-        r, k = self.row, self._pss_out
-        out = k[0] * X[1] - k[1] * X[r["ps1"]] - k[2] * X[r["ps2"]] - k[3] * X[r["ps3"]]
-        if self.cfg.pss_limits:
-            out = np.clip(out, self.pss.Vs_min, self.pss.Vs_max)
-        return out
+        """Vss of the analog PSS at state X (zero where off): ``machine_models.pss.pss`` per machine."""
+        return np.array([pss(self._CP[g], X[1, g], *X[self._rows[5]:self._rows[7] + 1, g])[3] if self.pss_on[g]
+                         else 0.0 for g in range(self.n)])
 
     def efd(self, X, V=None, Id=None):
         """Field voltage at state X: the ST1A (with Vss and the PSS) or the direct command, through the
-        exciter's limits (machine_models/exciter.py).  ``V``, ``Id``: the network solution at X if known."""
-        if not self._exciter_kernel:
-            return self._field_voltage(X, None, None)[0]
-        if V is None:
-            V, _, Id = self.algebraic(X)[:3]
-        return self._field_voltage(X, np.abs(V), Id)[0]
+        exciter's limits (machine_models/exciter.py).  (``V``, ``Id``: accepted for compatibility; the
+        compiled pass forms them itself.)"""
+        return self.outputs(X)["efd"]
 
     def efd_ceiling(self, X, V=None, Id=None):
         """(lower, upper) field voltage each exciter can deliver at state X (+/-inf for the ideal model)."""
-        if self.ex.model == "ideal":
-            return np.full(self.n, -np.inf), np.full(self.n, np.inf)
-        if V is None:
-            V, _, Id = self.algebraic(X)[:3]
-        Ifd = field_current(self.p, X[3], X[4], Id) if self._has_kc else self._zeros
-        return st1a_ceiling(self.ex, np.abs(V), Ifd)
+        o = self.outputs(X)
+        return o["efd_lo"], o["efd_hi"]
 
-    def _field_voltage(self, X, Vt, Id, cmd=None):
-        """(Efd, Efd as the folded matrix assumes it, dVA/dt) per machine: the exciter kernel.
-        ``cmd``: the held commands as packed by ``_commands`` (once per RK4 step)."""
-        if Vt is None:
-            Vt = self._ones
-        Ifd = field_current(self.p, X[3], X[4], Id) if (self._has_kc and Id is not None) else self._zeros
-        return _excitation_kernel(X, Vt, Ifd, self._exc_par, self._commands() if cmd is None else cmd, self._exc_idx,
-                                  None, self._natural, self._kout)
-
-    def _commands(self):
-        """The held excitation commands packed for the kernel: rows (direct mask, efd_cmd, vss)."""
-        return np.stack((self._efd_direct.astype(float), self.efd_cmd, self.vss))
-
-    def _build_exciter_kernel(self):
-        """Pack the exciter parameters and the PSS output coefficients for ``_excitation_kernel``
-        (rebuilt with the PSS switches): one float matrix and one index vector instead of 30 arguments,
-        because numba's call cost grows with the number of arguments."""
-        ex, k, pp, r = self.ex, self._pss_out, self.pss, self.row
-        self._exc_par = np.ascontiguousarray(np.vstack((
-            self.Vref, k[0], k[1], k[2], k[3], pp.Vs_min, pp.Vs_max, ex.KA, ex.VIMAX, ex.VIMIN, ex.VAMAX,
-            ex.VAMIN, ex.VRMAX, ex.VRMIN, ex.KC, ex.TA, self._c["cEq"])), dtype=float)
-        self._exc_idx = np.array([r["Vr"], r.get("Va", -1), r["ps1"], r["ps2"], r["ps3"], int(self.cfg.pss_limits),
-                                  int(ex.model != "ideal"), int(bool(ex.limit_direct))], dtype=np.int64)
-
-    # Input channels of the linear part: U = [Id, Iq, Te, Vt, Efd] (see _build_linear).
-    _U = ("Id", "Iq", "Te", "Vt", "efd")
-
-    def _build_linear(self):
-        """Per-machine matrices A_g with dx_g/dt = A_g [x_g; u_g] (+ Tm step, + Pc/T_SV).
-
-        Everything in the plant ODE except the network solution and Efd is linear in the states
-        and in u = (Id, Iq, Te, Vt, Efd): (A2)-(A6*), (A7), the ST1A transducer, TGOV1 and the PSS.
-        Evaluating it as one batched matrix product is what makes the RHS cheap; the matrices
-        are rebuilt when the PSS is switched.  ``rhs_reference`` keeps the term-by-term form."""
-        c, r, n = self._c, self.row, self.n
-        R = len(self.state_rows)
-        u = {k: R + j for j, k in enumerate(self._U)}
-        A = np.zeros((n, R, R + len(self._U)))
-        A[:, 0, 1] = OMEGA_S
-        A[:, 1, 1] = -c["D"] * c["inv2H"]
-        A[:, 1, r["Tm"]] = c["inv2H"]
-        A[:, 1, u["Te"]] = -c["inv2H"]
-        A[:, 2, 2] = -c["cEd"] - c["aEd"] * c["bEd"]
-        A[:, 2, 5] = -c["aEd"] * c["bEd"]
-        A[:, 2, u["Iq"]] = -c["aEd"] * c["Kq1"]
-        A[:, 3, 3] = -c["cEq"] - c["aEq"] * c["bEq"]
-        A[:, 3, 4] = c["aEq"] * c["bEq"]
-        A[:, 3, u["Id"]] = c["aEq"] * c["Kd1"]
-        A[:, 3, u["efd"]] = c["cEq"]
-        A[:, 4, 3] = c["c1d"]
-        A[:, 4, 4] = -c["c1d"]
-        A[:, 4, u["Id"]] = c["a1d"] * c["c1d"]
-        A[:, 5, 2] = -c["c2q"]
-        A[:, 5, 5] = -c["c2q"]
-        A[:, 5, u["Iq"]] = c["a2q"] * c["c2q"]
-        if self.dummy_coil:
-            p = self.p
-            A[:, r["Edc"], r["Edc"]] = -1.0 / p.Tc
-            A[:, r["Edc"], u["Iq"]] = (p.xd2 - p.xq2) / p.Tc
-        A[:, r["Vr"], r["Vr"]] = -c["invTR"]
-        A[:, r["Vr"], u["Vt"]] = c["invTR"]
-        if self.cfg.governors:
-            A[:, r["Tm"], r["Tm"]] = -1.0 / self.gov.TCH
-            A[:, r["Tm"], r["Psv"]] = 1.0 / self.gov.TCH
-            A[:, r["Psv"], r["Psv"]] = -1.0 / self.gov.TSV
-            A[:, r["Psv"], 1] = -1.0 / (self.gov.R * self.gov.TSV)
-        # PSS (B.2)-(B.6); rows are zero (states frozen) where the PSS is off.
-        pp = self.pss
-        a1 = self._pss_lead[0]
-        on = self.pss_on.astype(float)
-        K = pp.K * on
-        i1, i2, i3 = r["ps1"], r["ps2"], r["ps3"]
-        A[:, i1, 1] = K / pp.Tw
-        A[:, i1, i1] = -on / pp.Tw
-        A[:, i2, 1] = K / pp.T12
-        A[:, i2, i1] = -on / pp.T12
-        A[:, i2, i2] = -on / pp.T12
-        A[:, i3, 1] = (1 + a1) * K / pp.T22
-        A[:, i3, i1] = -(1 + a1) * on / pp.T22
-        A[:, i3, i2] = -a1 * on / pp.T22
-        A[:, i3, i3] = -on / pp.T22
-        self._A = A
-        a2 = self._pss_lead[1]
-        self._pss_out = ((1 + a2) * (1 + a1) * K, (1 + a2) * (1 + a1) * on, (1 + a2) * a1 * on, a2 * on)
-        self._build_exciter_kernel()
-        self._build_folded()
-
-    def _build_folded(self):
-        """A with the field voltage folded in as if it were affine in the state:
-        Efd = where(efd_direct, efd_cmd, KA (Vref + vss + pss_out(X) - Vr)), its state part in the E'q
-        row's columns and its held part in ``_held``.  Where the exciter's limits (or the PSS output limit,
-        or a regulator lag) make Efd differ, ``rhs`` adds cEq (Efd - Efd_affine) from the exciter kernel,
-        so the result is exact either way; rebuilt when the PSS or the direct-Efd mask switch."""
-        A, r, R = self._A, self.row, len(self.state_rows)
-        Af = A[:, :, :R + 4].copy()                      # drop the efd input column
-        ce = A[:, r["Eq"], R + 4]                        # cEq: Efd enters the E'q row only
-        KA = self.ex.KA * (~self._efd_direct)
-        k = self._pss_out
-        Af[:, r["Eq"], r["Vr"]] -= ce * KA
-        Af[:, r["Eq"], r["omega"]] += ce * KA * k[0]
-        Af[:, r["Eq"], r["ps1"]] -= ce * KA * k[1]
-        Af[:, r["Eq"], r["ps2"]] -= ce * KA * k[2]
-        Af[:, r["Eq"], r["ps3"]] -= ce * KA * k[3]
-        self._Af, self._ce = Af, ce
+    # Held inputs, rows of ``_held()``: direct-Efd mask, efd_cmd, vss, Vref, Tm disturbance, governor set point,
+    # PSS switch (machine_models' device functions take them per machine).
+    _U = ("direct", "efd_cmd", "vss", "Vref", "tm_dist", "Pc", "pss_on")
 
     def _held(self):
-        """The held inputs' part of dX/dt for the folded A (rows x machines): cEq times the constant part
-        of Efd, the Tm disturbance and the governor set point; and the commands packed for the exciter
-        kernel (None when it does not run)."""
-        b = np.zeros((len(self.state_rows), self.n))
-        b[self.row["Eq"]] = self._ce * np.where(self.efd_direct, self.efd_cmd, self.ex.KA * (self.Vref + self.vss))
-        b[1] = self.tm_dist * self._c["inv2H"]
-        if self.cfg.governors:
-            b[self.row["Psv"]] = self.Pc / self.gov.TSV
-        return b, (self._commands() if self._exciter_kernel else None)
+        """The held inputs packed for the compiled passes (rows ``_U``), formed once per RK4 step."""
+        U = np.empty((7, self.n))
+        U[0] = self._efd_direct
+        U[1] = self.efd_cmd
+        U[2] = self.vss
+        U[3] = self.Vref
+        U[4] = self.tm_dist
+        U[5] = self.Pc
+        U[6] = self.pss_on
+        return U
 
     def rhs(self, X, held=None):
-        """dX/dt at state X with the held inputs (same equations as machine_models.sixth_order_rhs).
-
-        ``held``: ``_held()`` computed once for the RK4 step (the inputs are constant over it).
-        One compiled pass (``_plant_rhs``): the network solution, the folded linear part and the exciter
-        kernel; ``rhs_reference`` is the term-by-term numpy form it is tested against."""
-        if held is None:
-            held = self._held()
-        b, cmd = held
+        """dX/dt at state X with the held inputs (``held``: ``_held()`` computed once for the RK4 step):
+        one compiled pass, ``_plant_rhs`` (network solution, then machine_models' device functions per
+        machine); ``rhs_reference`` is the independent numpy form it is tested against."""
+        U = self._held() if held is None else held
         dX = np.empty_like(X)
-        _plant_rhs(X, self._sol.Zgg, self._mc, self._Af, b, self._exc_par, cmd if cmd is not None else self._nocmd,
-                   self._exc_idx, self._mode, self._kout, self._exciter_kernel, dX)
+        _plant_rhs(X, self._sol.Zgg, self._C6, self._CX, self._CP, self._CG, self._rows, U, self._natural, self._work,
+                   dX, self._kout)
         return dX
 
     def rhs_reference(self, X):
-        """Term-by-term RHS (slow); kept to test the batched form against."""
-        c = self._c
-        r = self.row
-        V, I, Id, Iq, Te, _ = self.algebraic(X)
-        omega, Ed, Eq, psi1d, psi2q = X[1], X[2], X[3], X[4], X[5]
+        """Term-by-term RHS in plain numpy, written from NOTES 1.1, 2.1-2.3 and 3.1 and the 421.5 chain of
+        docs/models.md with the data as ``MachineParams``, ``ST1AParams``, ``PSSParams`` hold them, without
+        any function of ``machine_models``: the independent, readable check of ``rhs``
+        (tests/test_simulator.py, tests/test_single_source.py).  Slow; never used by a run."""
+        p, r, ex, pp = self.p, self.row, self.ex, self.pss
+        delta, omega, Ed, Eq, psi1d, psi2q = X[:6]
         Vr, Tm, Psv = X[r["Vr"]], X[r["Tm"]], X[r["Psv"]]
-        pss = self.pss_signals(X) if self._any_pss else None
-        # Efd from machine_models' readable ST1A functions (not the plant's kernel): an independent path
+        Edc = X[r["Edc"]] if self.dummy_coil else 0.0
+        Kd1, Kd2 = (p.xd2 - p.xl) / (p.xd1 - p.xl), (p.xd1 - p.xd2) / (p.xd1 - p.xl)
+        Kq1, Kq2 = (p.xq2 - p.xl) / (p.xq1 - p.xl), (p.xq1 - p.xq2) / (p.xq1 - p.xl)
+        # network: Norton sources E''/(Ra + j x''d), V = Zgg I_N, stator current (E'' - V)/(Ra + j x''d)
+        E = (Kd1 * Eq + Kd2 * psi1d + 1j * (Kq1 * Ed - Kq2 * psi2q + Edc)) * np.exp(1j * delta)
+        z = p.ra + 1j * p.xd2
+        V = self._sol.Zgg @ (E / z)
+        I = (E - V) / z
+        Ir = I * np.exp(-1j * delta)
+        Id, Iq = Ir.imag, Ir.real
+        Te = np.real(V * np.conj(I)) + p.ra * np.abs(I) ** 2
         Vt = np.abs(V)
-        Ifd = field_current(self.p, Eq, psi1d, Id)
-        vss = self.vss + (pss[3] if pss is not None else 0.0)
-        Va = X[r["Va"]] if self.regulator_lag else None
-        efd = np.where(self.efd_direct, st1a_direct_efd(self.ex, self.efd_cmd, Vt, Ifd),
-                       st1a_efd(self.ex, self.Vref, vss, Vr, Vt, Ifd, Va))
+        # PSS: washout and two lead-lags on the slip
+        on = self.pss_on
+        p1 = pp.K * omega - X[r["ps1"]]
+        p2 = p1 - X[r["ps2"]]
+        y1 = p1 + (pp.T11 - pp.T12) / pp.T12 * p2
+        p3 = y1 - X[r["ps3"]]
+        vs = y1 + (pp.T21 - pp.T22) / pp.T22 * p3
+        if self.cfg.pss_limits:
+            vs = np.clip(vs, pp.Vs_min, pp.Vs_max)
+        vs = np.where(on, vs, 0.0)
+        # ST1A: regulator (or its lag state), direct command, output ceiling Vt VRMIN .. Vt VRMAX - KC Ifd
+        Ifd = Eq - (p.xd - p.xd1) * (Kd1 * Id + Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))
+        u = self.Vref + self.vss + vs - Vr
+        limited = ex.model != "ideal"
+        ui = np.clip(u, ex.VIMIN, ex.VIMAX) if limited else u
+        dVa = None
+        if self.regulator_lag:
+            Va = X[r["Va"]]
+            va = Va
+            dVa = (ex.KA * ui - Va) / ex.TA
+            if limited:
+                dVa = np.where(((Va >= ex.VAMAX) & (dVa > 0)) | ((Va <= ex.VAMIN) & (dVa < 0)), 0.0, dVa)
+            dVa = np.where(self.efd_direct, 0.0, dVa)
+        else:
+            va = np.clip(ex.KA * ui, ex.VAMIN, ex.VAMAX) if limited else ex.KA * u
+        va = np.where(self.efd_direct, self.efd_cmd, va)
+        efd = va
+        if limited:
+            cl = ~self.efd_direct | bool(ex.limit_direct)
+            efd = np.where(cl, np.clip(va, Vt * ex.VRMIN, Vt * ex.VRMAX - ex.KC * Ifd), va)
         dX = np.zeros_like(X)
         dX[0] = OMEGA_S * omega
-        dX[1] = (Tm + self.tm_dist - Te - c["D"] * omega) * c["inv2H"]
-        dX[2] = -Ed * c["cEd"] - c["aEd"] * (c["Kq1"] * Iq + c["bEd"] * (psi2q + Ed))
-        dX[3] = (efd - Eq) * c["cEq"] + c["aEq"] * (c["Kd1"] * Id + c["bEq"] * (psi1d - Eq))
-        dX[4] = (Eq + c["a1d"] * Id - psi1d) * c["c1d"]
-        dX[5] = (-Ed + c["a2q"] * Iq - psi2q) * c["c2q"]
+        dX[1] = (Tm + self.tm_dist - Te - p.D * omega) / (2.0 * p.H)
+        dX[2] = (-Ed - (p.xq - p.xq1) * (Kq1 * Iq + Kq2 * (psi2q + Ed) / (p.xq1 - p.xl))) / p.Tq10
+        dX[3] = (efd - Eq + (p.xd - p.xd1) * (Kd1 * Id + Kd2 * (psi1d - Eq) / (p.xd1 - p.xl))) / p.Td10
+        dX[4] = (Eq + (p.xd1 - p.xl) * Id - psi1d) / p.Td20
+        dX[5] = (-Ed + (p.xq1 - p.xl) * Iq - psi2q) / p.Tq20
         if self.dummy_coil:
-            p = self.p
-            dX[r["Edc"]] = ((p.xd2 - p.xq2) * Iq - X[r["Edc"]]) / p.Tc
-        dX[r["Vr"]] = (np.abs(V) - Vr) * c["invTR"]
-        if self.regulator_lag:
-            dX[r["Va"]] = [0.0 if self.efd_direct[i] else
-                           st1a_va_rhs(pick(self.ex, i), self.Vref[i], vss[i] if np.ndim(vss) else vss, Vr[i], Va[i])
-                           for i in range(self.n)]
+            dX[r["Edc"]] = ((p.xd2 - p.xq2) * Iq - Edc) / p.Tc
+        dX[r["Vr"]] = (Vt - Vr) / ex.TR
+        if dVa is not None:
+            dX[r["Va"]] = dVa
         if self.cfg.governors:
             dX[r["Tm"]] = (Psv - Tm) / self.gov.TCH
             dX[r["Psv"]] = (self.Pc - omega / self.gov.R - Psv) / self.gov.TSV
-        if pss is not None:
-            p1, p2, p3, _ = pss
-            on = self.pss_on
-            dX[r["ps1"]] = np.where(on, p1 / self.pss.Tw, 0.0)
-            dX[r["ps2"]] = np.where(on, p2 / self.pss.T12, 0.0)
-            dX[r["ps3"]] = np.where(on, p3 / self.pss.T22, 0.0)
+        dX[r["ps1"]] = np.where(on, p1 / pp.Tw, 0.0)
+        dX[r["ps2"]] = np.where(on, p2 / pp.T12, 0.0)
+        dX[r["ps3"]] = np.where(on, p3 / pp.T22, 0.0)
         return dX
 
-    def _rk4(self, X, h, held, k1=None):
-        k1 = self.rhs(X, held) if k1 is None else k1
-        k2 = self.rhs(X + 0.5 * h * k1, held)
-        k3 = self.rhs(X + 0.5 * h * k2, held)
-        k4 = self.rhs(X + h * k3, held)
-        return X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    def _step(self, X, h, U, mode, k1=None, k1_mode=1, end=False):
+        """One compiled RK4 step of length h from X (``_rk4``): stages with the clamp branches ``mode``;
+        ``k1`` given (``k1_mode`` 0), or evaluated with ``mode`` (1), or with the natural branches which are
+        then frozen into ``mode`` (2); ``end``: the natural branches and switching functions at the new
+        state go to ``self._kend``.  Returns the new state (``self._kout`` holds the first stage's side
+        outputs)."""
+        S = self._stages
+        if k1 is not None:
+            S[0] = k1
+            k1_mode = 0
+        Xn = np.empty_like(X)
+        _rk4(X, h, self._sol.Zgg, self._C6, self._CX, self._CP, self._CG, self._rows, U, mode, k1_mode, end,
+             self._work, S, Xn, self._kout, self._kend)
+        return Xn
 
     def _clamp_state(self, X, held):
         """Natural clamp branch per machine and the switching functions (VA - upper, VA - lower) at X."""
-        self._mode = self._natural
         self.rhs(X, held)
         k = self._kout
         return k[0].astype(np.int64), k[1].copy(), k[2].copy()
@@ -444,40 +347,43 @@ class Plant:
         right-hand side, and the result converges at fourth order through the crossings."""
         X = self.X
         held = self._held()
-        if not self._exciter_kernel or self.ex.model == "ideal":
-            self.X = self._rk4(X, h, held)
+        if self.ex.model == "ideal":
+            self.X = self._step(X, h, held, self._natural)
             self.t += h
             return
-        try:
-            self._mode = self._natural
-            k1 = self.rhs(X, held)                 # at the start the frozen branches are the natural ones
-            k = self._kout
-            mode, g_hi, g_lo = k[0].astype(np.int64), k[1].copy(), k[2].copy()
-            left = h
-            for _ in range(4 * self.n + 4):          # at most a few crossings per step
-                self._mode = mode
-                Xn = self._rk4(X, left, held, k1)
-                nat, n_hi, n_lo = self._clamp_state(Xn, held)
-                changed = np.nonzero(nat != mode)[0]
-                if len(changed) == 0:
-                    X = Xn
-                    break
-                theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
-                self._mode = mode
-                X = self._rk4(X, theta * left, held, k1)
-                left -= theta * left
-                mode = mode.copy()
-                mode[i] = new
-                _, g_hi, g_lo = self._clamp_state(X, held)
-                k1 = None                             # the next piece starts on the switched branch
-                if left <= 1e-12:
-                    break
-        finally:
-            self._mode = self._natural
+        mode = self._natural.copy()
+        Xn = self._step(X, h, held, mode, k1_mode=2, end=True)   # k1 on the natural branches, frozen for the step
+        nat = self._kend[0].astype(np.int64)
+        changed = np.nonzero(nat != mode)[0]
+        if len(changed) == 0:
+            self.X = Xn
+            self.t += h
+            return
+        k1 = self._stages[0].copy()
+        g_hi, g_lo = self._kout[1].copy(), self._kout[2].copy()
+        n_hi, n_lo = self._kend[1].copy(), self._kend[2].copy()
+        left = h
+        for _ in range(4 * self.n + 4):          # at most a few crossings per step
+            theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
+            X = self._step(X, theta * left, held, mode, k1)
+            left -= theta * left
+            mode = mode.copy()
+            mode[i] = new
+            _, g_hi, g_lo = self._clamp_state(X, held)
+            if left <= 1e-12:
+                break
+            # the next piece starts on the switched branch
+            Xn = self._step(X, left, held, mode, k1_mode=1, end=True)
+            k1 = self._stages[0].copy()
+            nat, n_hi, n_lo = self._kend[0].astype(np.int64), self._kend[1].copy(), self._kend[2].copy()
+            changed = np.nonzero(nat != mode)[0]
+            if len(changed) == 0:
+                X = Xn
+                break
         self.X = X
         self.t += h
 
-    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, k1=None):
+    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
         """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
         best = (1.0, int(changed[0]), int(nat[changed[0]]))
         for i in changed:
@@ -492,10 +398,8 @@ class Plant:
             th = min(max(ga / (ga - gb), 0.0), 1.0)
             tol = 1e-7 * max(1.0, abs(g0), abs(g1))
             for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the frozen-branch flow
-                self._mode = mode
-                Xt = self._rk4(X, th * left, held)
-                _, t_hi, t_lo = self._clamp_state(Xt, held)
-                gt = t_hi[i] if use_hi else t_lo[i]
+                self._step(X, th * left, held, mode, k1_mode=1, end=True)
+                gt = self._kend[1, i] if use_hi else self._kend[2, i]
                 if abs(gt) < tol:
                     break
                 if (gt > 0) == (ga > 0):
@@ -532,9 +436,6 @@ class Plant:
     def set_pss(self, on):
         """Switch the analog PSS of each machine on/off (its states keep their values)."""
         self.pss_on = np.asarray(on, dtype=bool).copy()
-        self._pss_gain = np.where(self.pss_on, self.pss.K, 0.0)
-        self._any_pss = bool(self.pss_on.any())
-        self._build_linear()
 
     @property
     def efd_direct(self) -> np.ndarray:
@@ -543,14 +444,9 @@ class Plant:
 
     @efd_direct.setter
     def efd_direct(self, mask):
-        # the folded RHS matrix depends on the mask: rebuilt here, once per change, not checked per RK4 step
         m = np.array(mask, dtype=bool).reshape(self.n)
         m.setflags(write=False)
-        changed = not np.array_equal(m, getattr(self, "_efd_direct", None))
         self._efd_direct = m
-        self._any_direct = bool(m.any())
-        if changed and hasattr(self, "_A"):
-            self._build_folded()
 
     def set_excitation(self, vss=None, efd_direct=None, efd_cmd=None, pss_on=None):
         """Apply the controllers' commands (held until the next call)."""
@@ -564,107 +460,116 @@ class Plant:
             self.efd_cmd = np.asarray(efd_cmd, dtype=float).copy()
 
 
+# ---------------------------------------------------------------------------------------- compiled passes
+# Held-input rows (Plant._U) and the entries of Plant._rows.
+U_DIRECT, U_EFD, U_VSS, U_VREF, U_TMD, U_PC, U_PSS = range(7)
+R_EDC, R_VR, R_VA, R_TM, R_PSV, R_PS1, R_PS2, R_PS3, R_GOV = range(9)
+
+
 @njit
-def _plant_rhs(X, Zgg, mc, Af, b, par, cmd, idx, mode, kout, exciter, dX):
-    """dX/dt of the 16 plants on the network, into ``dX``: the subtransient EMFs and Norton currents, the
-    network solution V = Zgg I_N, the stator currents in each rotor frame, Te, then the folded linear
-    part (``Plant._build_folded``: (A2)-(A6*), ST1A transducer, TGOV1, PSS) and, with ``exciter``, the
-    exciter kernel's correction.  The same equations as ``Plant.algebraic`` + ``Plant.rhs_reference``."""
-    R, n = X.shape
-    iEdc = int(mc[9, 0])
-    IN = np.empty(n, dtype=np.complex128)
-    ejd = np.empty(n, dtype=np.complex128)
+def _network(X, Zgg, C6, rows, work):
+    """The network interface: per machine e^{j delta} (work[0]) and E'' (work[1], ``emf``), the Norton
+    currents (``norton``) and the terminal voltages V = Zgg I_N (work[3]); NOTES 3.1."""
+    n = X.shape[1]
+    iEdc = rows[R_EDC]
     for g in range(n):
-        c, s_ = math.cos(X[0, g]), math.sin(X[0, g])
-        ejd[g] = complex(c, s_)
-        Eqpp = mc[0, g] * X[3, g] + mc[1, g] * X[4, g]
-        Edpp = mc[2, g] * X[2, g] - mc[3, g] * X[5, g]
-        if iEdc >= 0:
-            Edpp += X[iEdc, g]
-        IN[g] = complex(mc[5, g], mc[6, g]) * complex(Eqpp, Edpp) * ejd[g]
-    Vt = np.empty(n)
-    Id = np.empty(n)
-    Ifd = np.zeros(n)
+        ejd = rotor(X[0, g])
+        E = emf(C6[g], ejd, X[2, g], X[3, g], X[4, g], X[5, g], X[iEdc, g] if iEdc >= 0 else 0.0)
+        work[0, g], work[1, g], work[2, g] = ejd, E, norton(C6[g], E)
     for g in range(n):
         V = 0j
         for k in range(n):
-            V += Zgg[g, k] * IN[k]
-        I = IN[g] - V * complex(mc[5, g], mc[6, g])
-        Ir = I * ejd[g].conjugate()
-        id_, iq = Ir.imag, Ir.real
-        Te = (V * I.conjugate()).real + mc[4, g] * (I.real * I.real + I.imag * I.imag)
-        vt = abs(V)
-        Vt[g], Id[g] = vt, id_
-        for r in range(R):
-            acc = b[r, g] + Af[g, r, R] * id_ + Af[g, r, R + 1] * iq + Af[g, r, R + 2] * Te + Af[g, r, R + 3] * vt
-            for k in range(R):
-                acc += Af[g, r, k] * X[k, g]
-            dX[r, g] = acc
-        # X_ad I_fd (machine_models.sixth_order.field_current), for the KC term of the ceiling
-        Ifd[g] = X[3, g] - mc[7, g] * (mc[0, g] * id_ + mc[1, g] * (X[4, g] - X[3, g]) / mc[8, g])
-    if exciter:
-        _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX, mode, kout)
-
-
-NATURAL = 2   # mode value: decide the clamp from the state (no freezing)
+            V += Zgg[g, k] * work[2, k]
+        work[3, g] = V
 
 
 @njit
-def _excitation_kernel(X, Vt, Ifd, par, cmd, idx, dX, mode, out):
-    """Per machine: the field voltage through the ST1A and its limits (machine_models.exciter's cores),
-    the affine value the folded RHS matrix assumes, and dVA/dt (TA > 0).  One compiled pass for all
-    machines.  ``par`` rows: Vref, PSS output coefficients k0..k3, Vs_min, Vs_max, KA, VIMAX, VIMIN,
-    VAMAX, VAMIN, VRMAX, VRMIN, KC, TA, cEq; ``cmd`` rows: direct mask, efd_cmd, vss; ``idx``: rows of Vr,
-    Va (-1: none), ps1..ps3 in X, then the flags pss_limits, limited (421.5 model), limit_direct.
+def _machine(X, g, C6, CX, CP, rows, U, mode, work):
+    """One machine's algebraic outputs: (Id, Iq, I, Te, Vt, Efd and the st1a outputs, the PSS's
+    derivatives) from ``stator``, ``ifd``, ``pss`` and ``st1a`` (machine_models) at the network solution."""
+    c = C6[g]
+    Id, Iq, I, Te = stator(c, work[0, g], work[1, g], work[3, g])
+    vt = abs(work[3, g])
+    if U[U_PSS, g] != 0.0:
+        dp1, dp2, dp3, vpss = pss(CP[g], X[1, g], X[rows[R_PS1], g], X[rows[R_PS2], g], X[rows[R_PS3], g])
+    else:
+        dp1, dp2, dp3, vpss = 0.0, 0.0, 0.0, 0.0
+    iVa = rows[R_VA]
+    ex = st1a(CX[g], X[rows[R_VR], g], X[iVa, g] if iVa >= 0 else 0.0, vt, ifd(c, X[3, g], X[4, g], Id),
+              U[U_VREF, g] + U[U_VSS, g] + vpss, U[U_DIRECT, g] != 0.0, U[U_EFD, g], mode[g])
+    return Id, Iq, I, Te, vt, ex, dp1, dp2, dp3
 
-    ``mode`` per machine: NATURAL (clamp as the state says), or the output clamp's branch frozen for an
-    integration step (-1 at Vt VRMIN, 0 inside, +1 at the upper ceiling), which keeps the ODE smooth
-    inside the step so that ``Plant.integrate`` can locate the crossing (``out`` receives, per machine,
-    the natural branch and the switching functions VA - upper and VA - lower).
-    With ``dX`` (the folded RHS) the kernel adds cEq (Efd - Efd_affine) to its E'q row and sets dVA/dt
-    in place (the RHS path); without it, it only returns the three arrays."""
-    iVr, iVa, ips1, ips2, ips3 = idx[0], idx[1], idx[2], idx[3], idx[4]
-    pss_lim, limited, limit_direct = idx[5] != 0, idx[6] != 0, idx[7] != 0
-    n = Vt.shape[0]
-    e = np.empty(n)
-    e_aff = np.empty(n)
-    dVa = np.zeros(n)
-    for i in range(n):
-        Vref, KA = par[0, i], par[7, i]
-        lo, hi = ceiling(Vt[i], Ifd[i], par[12, i], par[13, i], par[14, i])
-        if cmd[0, i] != 0.0:                      # a direct field-voltage command
-            va = cmd[1, i]
-            e_aff[i] = va
-            clamped = limited and limit_direct
+
+@njit
+def _plant_rhs(X, Zgg, C6, CX, CP, CG, rows, U, mode, work, dX, kout):
+    """dX/dt of the 16 plants on the network, into ``dX``: the network solution (``_network``), then per
+    machine the device functions of machine_models: ``stator`` (A9*), ``pss`` (B.2)-(B.6), ``st1a``
+    (A15)-(A16) with the 421.5 limits, ``sixth_order`` (A2)-(A7), ``tgov1`` (A17)-(A18).  ``mode``: the
+    clamp branch per machine (NATURAL or frozen, see ``Plant.integrate``); ``kout`` receives the natural
+    branch and the switching functions VA - upper, VA - lower per machine."""
+    _network(X, Zgg, C6, rows, work)
+    iEdc, iVa, iTm, iPsv = rows[R_EDC], rows[R_VA], rows[R_TM], rows[R_PSV]
+    for g in range(X.shape[1]):
+        Id, Iq, I, Te, vt, ex, dp1, dp2, dp3 = _machine(X, g, C6, CX, CP, rows, U, mode, work)
+        efd, va, dVr, dVa, nat, g_hi, g_lo = ex
+        kout[0, g], kout[1, g], kout[2, g] = nat, g_hi, g_lo
+        d = sixth_order(C6[g], X[1, g], X[2, g], X[3, g], X[4, g], X[5, g], X[iEdc, g] if iEdc >= 0 else 0.0,
+                        Id, Iq, efd, X[iTm, g] + U[U_TMD, g], Te)
+        for k in range(6):
+            dX[k, g] = d[k]
+        if iEdc >= 0:
+            dX[iEdc, g] = d[6]
+        dX[rows[R_VR], g] = dVr
+        if iVa >= 0:
+            dX[iVa, g] = dVa
+        if rows[R_GOV] != 0:
+            dX[iTm, g], dX[iPsv, g] = tgov1(CG[g], X[1, g], X[iTm, g], X[iPsv, g], U[U_PC, g])
         else:
-            pss = par[1, i] * X[1, i] - par[2, i] * X[ips1, i] - par[3, i] * X[ips2, i] - par[4, i] * X[ips3, i]
-            e_aff[i] = KA * (Vref + cmd[2, i] + pss - X[iVr, i])
-            if pss_lim:
-                pss = clamp(pss, par[5, i], par[6, i])
-            u = Vref + cmd[2, i] + pss - X[iVr, i]
-            if iVa >= 0:
-                va = X[iVa, i]
-                if limited:
-                    dVa[i] = va_rate(u, va, KA, par[8, i], par[9, i], par[10, i], par[11, i], par[15, i])
-                else:
-                    dVa[i] = (KA * u - va) / par[15, i]
-            elif limited:
-                va = regulator(u, KA, par[8, i], par[9, i], par[10, i], par[11, i])
-            else:
-                va = KA * u
-            clamped = limited
-        if not clamped:
-            e[i] = va
-            continue
-        nat = 1 if va > hi else (-1 if va < lo else 0)
-        m = nat if mode[i] == 2 else mode[i]
-        e[i] = hi if m == 1 else (lo if m == -1 else va)
-        out[0, i] = nat
-        out[1, i] = va - hi
-        out[2, i] = va - lo
-    if dX is not None:
-        for i in range(n):
-            dX[3, i] += par[16, i] * (e[i] - e_aff[i])
-            if iVa >= 0:
-                dX[iVa, i] = dVa[i]
-    return e, e_aff, dVa
+            dX[iTm, g], dX[iPsv, g] = 0.0, 0.0
+        dX[rows[R_PS1], g], dX[rows[R_PS2], g], dX[rows[R_PS3], g] = dp1, dp2, dp3
+
+
+@njit
+def _plant_outputs(X, Zgg, C6, CX, CP, rows, U, cplx, real):
+    """The algebraic outputs at X (``Plant.outputs``): cplx rows V, I, E''; real rows Id, Iq, Te, Efd and
+    the ceiling (Vt VRMIN, Vt VRMAX - KC Ifd)."""
+    n = X.shape[1]
+    work = np.empty((4, n), dtype=np.complex128)
+    mode = np.full(n, NATURAL, dtype=np.int64)
+    _network(X, Zgg, C6, rows, work)
+    for g in range(n):
+        Id, Iq, I, Te, vt, ex, _, _, _ = _machine(X, g, C6, CX, CP, rows, U, mode, work)
+        cplx[0, g], cplx[1, g], cplx[2, g] = work[3, g], I, work[1, g]
+        real[0, g], real[1, g], real[2, g], real[3, g] = Id, Iq, Te, ex[0]
+        c = CX[g]
+        lo, hi = ceiling(vt, ifd(C6[g], X[3, g], X[4, g], Id), c[2], c[3], c[4])
+        real[4, g], real[5, g] = lo, hi
+
+
+@njit
+def _rk4(X, h, Zgg, C6, CX, CP, CG, rows, U, mode, k1_mode, end, work, S, Xn, kout, kend):
+    """One classical RK4 step of the plant, stages in S[0..3] (S[4]: the stage state).  k1: given in S[0]
+    (``k1_mode`` 0), evaluated with ``mode`` (1), or with the natural branches, which are then written
+    into ``mode`` and held for the other stages (2).  ``end``: the natural branches at Xn go to ``kend``."""
+    R, n = X.shape
+    if k1_mode == 2:
+        nat = np.full(n, NATURAL, dtype=np.int64)
+        _plant_rhs(X, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
+        for g in range(n):
+            mode[g] = int(kout[0, g])
+    elif k1_mode == 1:
+        _plant_rhs(X, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[0], kout)
+    Y = S[4]
+    for j in range(1, 4):
+        a = 0.5 * h if j < 3 else h
+        for r in range(R):
+            for g in range(n):
+                Y[r, g] = X[r, g] + a * S[j - 1, r, g]
+        _plant_rhs(Y, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[j], kend)
+    h6 = h / 6.0
+    for r in range(R):
+        for g in range(n):
+            Xn[r, g] = X[r, g] + h6 * (S[0, r, g] + 2.0 * S[1, r, g] + 2.0 * S[2, r, g] + S[3, r, g])
+    if end:
+        nat = np.full(n, NATURAL, dtype=np.int64)
+        _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[4], kend)

@@ -78,14 +78,14 @@ class Trajectory:
 
     def append(self, sim: "Simulation"):
         pl = sim.plant
-        V, I, Id, Iq, Te, E = pl.algebraic(pl.X)
-        Vbus = pl._sol.Zbg @ (pl.y_gen * E)
+        o = pl.outputs()
+        V, I = o["V"], o["I"]
+        Vbus = pl._sol.Zbg @ (pl.y_gen * o["E"])
         self.t.append(pl.t)
         self.X.append(pl.X.reshape(-1).copy())
-        self.efd.append(pl.efd(pl.X, V, Id))
-        lo, hi = pl.efd_ceiling(pl.X, V, Id)
-        self.efd_lo.append(lo)
-        self.efd_hi.append(hi)
+        self.efd.append(o["efd"])
+        self.efd_lo.append(o["efd_lo"])
+        self.efd_hi.append(o["efd_hi"])
         self.Vbus.append(Vbus)
         self.Pe.append((V * np.conj(I)).real)
         self.vss.append(pl.vss.copy())

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from machine_models import MachineParams, PSSParams, ST1AParams, field_current, init_sixth_order, st1a_ceiling
-from machine_models.sixth_order import scalar_coefficients
+from machine_models import MachineParams, PSSParams, ST1AParams, init_sixth_order, st1a_ceiling
+from machine_models.sixth_order import coefficients, ifd, scalar_coefficients
 from machine_models.signals import LocalCommand, LocalEstimate, LocalMeasurement
 
 from .conditioning import Conditioner, as_signal_config
@@ -66,8 +66,14 @@ class LocalContext:
 
     @property
     def k(self) -> dict:
-        """The machine's Model 2.2 coefficients as Python floats (``machine_models.sixth_order.scalar_coefficients``)."""
+        """The machine's data as Python floats (``machine_models.sixth_order.scalar_coefficients``)."""
         return self._cached("_k", lambda: scalar_coefficients(self.machine))
+
+    @property
+    def c6(self) -> np.ndarray:
+        """The machine's Model 2.2 coefficient vector (``machine_models.sixth_order.coefficients``): what the
+        laws pass to machine_models' compiled equations."""
+        return self._cached("_c6", lambda: coefficients(self.machine))
 
 
 def rotor_frame(X: complex, delta: float):
@@ -164,7 +170,7 @@ class ExcitationLaw:
             x = est.x
             if Id is None:
                 Id = rotor_frame(meas.I, float(x[0]))[1]
-            Ifd = float(field_current(self.ctx.machine, float(x[3]), float(x[4]), Id))
+            Ifd = float(ifd(self.ctx.c6, float(x[3]), float(x[4]), float(Id)))
         lo, hi = st1a_ceiling(ex, abs(meas.V), Ifd)
         return float(lo), float(hi)
 

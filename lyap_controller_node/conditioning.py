@@ -41,7 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from machine_models.signals import LocalEstimate, LocalMeasurement
-from machine_models.sixth_order import scalar_coefficients
+from machine_models.sixth_order import coefficients
+
+from . import kernels
 
 VOLTAGE_SOURCES = ("pmu", "estimate")
 SPEED_SOURCES = ("estimate", "power")
@@ -90,14 +92,13 @@ def as_signal_config(signals) -> SignalConfig:
     raise TypeError(f"signals must be a SignalConfig, a dict, a voltage source name or None, got {signals!r}")
 
 
-def model_voltage(p, x, I, k=None) -> complex:
+def model_voltage(p, x, I, c=None) -> complex:
     """V_hat = E''(x) - (Ra + j x''d) I: the terminal phasor of the local model at the estimate
-    (the same arithmetic as ``machine_models.emf_network``, in scalar complex form).  ``k``: the
-    machine's ``scalar_coefficients``, precomputed (a law calls this every step: ``ctx.k``)."""
-    k = scalar_coefficients(p) if k is None else k
+    (``kernels.model_voltage``: machine_models' ``emf`` and ``terminal_voltage``).  ``c``: the machine's
+    Model 2.2 coefficient vector, precomputed (a law calls this every step: ``ctx.c6``)."""
+    c = coefficients(p) if c is None else c
     d, _, Ed, Eq, psi1d, psi2q = x.tolist() if isinstance(x, np.ndarray) else x
-    E = complex(k["Kd1"] * Eq + k["Kd2"] * psi1d, k["Kq1"] * Ed - k["Kq2"] * psi2q) * complex(math.cos(d), math.sin(d))
-    return E - k["zs"] * I
+    return kernels.model_voltage(c, d, Ed, Eq, psi1d, psi2q, complex(I))
 
 
 class Conditioner:
@@ -134,7 +135,7 @@ class Conditioner:
 
     def voltage(self, meas, est, I):
         if self.cfg.voltage == "estimate":
-            return model_voltage(self.ctx.machine, est.x, I, self.ctx.k)
+            return model_voltage(self.ctx.machine, est.x, I, self.ctx.c6)
         return meas.V
 
     def apply(self, z, meas: LocalMeasurement, est: LocalEstimate):

@@ -7,17 +7,20 @@ Design model: IEEE Model 2.2 (machine_models.sixth_order, NOTES 1.1) with the st
 
     dVt/dt = S1 + S2 Efd,     S2 = Kd1 Vq/(Vt T'd0)
     S1 = [Vd (Kq1 dE'd - Kq2 dpsi2q - x''q dIq) + Vq (Kd2 dpsi1d + x''d dId + Kd1 F_q)]/Vt
-    F_q = dE'q/dt without its Efd term   (machine_models.field_voltage_free_dEq)
+    F_q = dE'q/dt without its Efd term   (Model 2.2 with Efd = 0)
     Efd = (v - S1)/S2,   v = -17 dPe + 18 dw - 65 dVt   (same v as LYP1)
 
 dE'd, dpsi1d, dpsi2q and F_q are analytic (A3*), (A5), (A6*), (A4) at the estimate with Id, Iq
-from the measured current rotated by delta_hat; dId, dIq from the approximate derivative filter.
+from the measured current rotated by delta_hat (``kernels.flux_rates``: machine_models' ``sixth_order``
+with Efd = 0); dId, dIq from the approximate derivative filter.
 At the equilibrium Efd = -T'd0 F_q = E'q - (xd - x'd) Id = Efd0 exactly: no base-case shift.
 """
 from __future__ import annotations
 
 from machine_models import OMEGA_S
+from machine_models.sixth_order import KD1, KD2, KQ1, KQ2, XD2, XQ2
 
+from . import kernels
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
 from .filters import DERIV_N, deriv_step
@@ -41,6 +44,9 @@ class LYPF1Law(ExcitationLaw):
         super().__init__(ctx, limits, signals)
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
+        c = self._c = ctx.c6
+        self._K = (float(c[KQ1]), float(c[KQ2]), float(c[KD1]), float(c[KD2]))
+        self._xq2, self._xd2, self._Td10 = float(c[XQ2]), float(c[XD2]), ctx.k["Td10"]
         self.last = {}
 
     # the same derivative-filter initial state and the same virtual input v as LYP1 (paper eqs. 1 and 11)
@@ -50,26 +56,22 @@ class LYPF1Law(ExcitationLaw):
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
-        c, z, Ts = self.ctx.k, self._z, self.ctx.Ts
+        c, z, Ts = self._c, self._z, self.ctx.Ts
         delta, _, Ed, Eq, psi1d, psi2q = est.x.tolist()
         V, I = meas.V, meas.I
         Vq, Vd = rotor_frame(V, delta)
         Iq, Id = rotor_frame(I, delta)
         z[0], dId = deriv_step(float(z[0]), Id, self.N, Ts)
         z[1], dIq = deriv_step(float(z[1]), Iq, self.N, Ts)
-        # analytic state derivatives (A3*), (A5), (A6*) and F_q of (A4) at the estimate (the equations of
-        # sixth_order_rhs and field_voltage_free_dEq, with the coefficients as floats)
-        Kq1, Kq2, Kd1, Kd2 = c["Kq1"], c["Kq2"], c["Kd1"], c["Kd2"]
-        dEd = (-Ed - c["aEd"] * (Kq1 * Iq + c["bEd"] * (psi2q + Ed))) * c["iTq10"]
-        dpsi1d = (Eq + c["a1d"] * Id - psi1d) * c["iTd20"]
-        dpsi2q = (-Ed + c["a2q"] * Iq - psi2q) * c["iTq20"]
-        Fq = (-Eq + c["aEq"] * (Kd1 * Id + c["bEq"] * (psi1d - Eq))) * c["iTd10"]
+        # analytic state derivatives (A3*), (A5), (A6*) and F_q of (A4) at the estimate
+        dEd, Fq, dpsi1d, dpsi2q = kernels.flux_rates(c, Ed, Eq, psi1d, psi2q, Id, Iq)
+        Kq1, Kq2, Kd1, Kd2 = self._K
         Vt = abs(V)
         v = self.virtual_input(meas, est)
-        dVd = Kq1 * dEd - Kq2 * dpsi2q - c["xq2"] * dIq
+        dVd = Kq1 * dEd - Kq2 * dpsi2q - self._xq2 * dIq
         Vqg = max(Vq, self.vq_min)
-        Td10 = c["Td10"]
-        efd = (Td10 / Kd1) * ((Vt * v - Vd * dVd) / Vqg - Kd2 * dpsi1d - c["xd2"] * dId) - Td10 * Fq
+        Td10 = self._Td10
+        efd = (Td10 / Kd1) * ((Vt * v - Vd * dVd) / Vqg - Kd2 * dpsi1d - self._xd2 * dId) - Td10 * Fq
         self.anti_windup_step(meas, est, efd, Kd1 * Vqg / (Vt * Td10), Id)           # S2 = Kd1 Vq/(Vt T'd0)
         self.last = dict(v=v, dId=dId, dIq=dIq, Vq=Vq, Vd=Vd, efd=efd, Fq=Fq)
         return efd

@@ -37,8 +37,13 @@ import math
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from machine_models import OMEGA_S, wrap_angle
+from dataclasses import replace
 
+from machine_models import OMEGA_S, wrap_angle
+from machine_models.exciter import st1a_coefficients
+from machine_models.sixth_order import emf, rotor
+
+from . import kernels
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw
 from .filters import lag_coefficient, lag_step, washout_step
@@ -102,7 +107,10 @@ class LYPF2Law(ExcitationLaw):
         self.x0 = np.array([eq["delta"], 0.0, eq["Ed"], eq["Eq"], eq["psi1d"], eq["psi2q"], ctx.Vt0])
         self._x0l = self.x0.tolist()
         self._Vt0, self._Vref, self._Ts = float(ctx.Vt0), float(ctx.Vref), float(ctx.Ts)
-        self._k = dict(ctx.k, iTR=1.0 / float(ex.TR))
+        self._c = ctx.c6                                            # Model 2.2 coefficients (machine_models)
+        self._cx = st1a_coefficients(replace(ex, model="ideal", TA=0.0))   # f's exciter: KA (Vref + Vss - Vr)
+        self._F = np.empty(NX)
+        self._gnew = np.empty(NM)
         self._rho_k = float((p.xd - p.xd1) * p.Kd1 / (p.xd2 * self.KA))
         self.Tm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self._lag_a = lag_coefficient(self.TR, ctx.Ts)
@@ -131,33 +139,12 @@ class LYPF2Law(ExcitationLaw):
 
     # ------------------------------------------------------------------ model
     def f_model(self, xt, V, Tm=None):
-        """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary.
-
-        Scalar arithmetic (the machine's coefficients as Python floats, ``machine_models.sixth_order.scalar_coefficients``): this runs
-        once per control step, where numpy's per-call overhead on 7-vectors would dominate."""
-        c = self._k
-        x0 = self._x0l
-        delta = x0[0] + xt[0]
-        Ed, Eq, psi1d, psi2q = x0[2] + xt[2], x0[3] + xt[3], x0[4] + xt[4], x0[5] + xt[5]
-        Vr = x0[6] + xt[6]
-        V = complex(V)
-        ejd = complex(math.cos(delta), math.sin(delta))
-        E = complex(c["Kd1"] * Eq + c["Kd2"] * psi1d, c["Kq1"] * Ed - c["Kq2"] * psi2q) * ejd
-        I = (E - V) / c["zs"]                         # (E'' - V)/(Ra + j x''d)
-        Ir = I * ejd.conjugate()
-        Id, Iq = Ir.imag, Ir.real
-        Te = (V * I.conjugate()).real + c["ra"] * (I.real * I.real + I.imag * I.imag)
-        Tm = self.Tm0 if Tm is None else Tm
-        w_pu = xt[1] / self.wscale
-        efd = self.KA * (self._Vref - Vr)
-        return np.array((
-            OMEGA_S * w_pu,
-            self.wscale * (Tm - Te - c["D"] * w_pu) * c["inv2H"],
-            (-Ed - c["aEd"] * (c["Kq1"] * Iq + c["bEd"] * (psi2q + Ed))) * c["iTq10"],
-            (efd - Eq + c["aEq"] * (c["Kd1"] * Id + c["bEq"] * (psi1d - Eq))) * c["iTd10"],
-            (Eq + c["a1d"] * Id - psi1d) * c["iTd20"],
-            (-Ed + c["a2q"] * Iq - psi2q) * c["iTq20"],
-            (abs(V) - Vr) * c["iTR"]))
+        """f(x~): local Model 2.2 + ST1A transducer, Vss = 0, terminal phasor V as boundary
+        (``kernels.f_model``: machine_models' equations at x0 + x~)."""
+        F = np.empty(NX)
+        kernels.f_model(self._c, self._cx, self.x0, np.asarray(xt, dtype=float), complex(V),
+                        float(self.Tm0 if Tm is None else Tm), self._Vref, self.wscale, F)
+        return F
 
     def design_voltage(self, xt):
         """Terminal phasor of the design model: held at V0, or behind x_ext from a fixed source."""
@@ -168,8 +155,8 @@ class LYPF2Law(ExcitationLaw):
         xe = self.design_x_ext
         Eb = ctx.V0 - 1j * xe * ctx.I0
         x = self.x0 + xt
-        Epp = (p.Kd1 * x[3] + p.Kd2 * x[4] + 1j * (p.Kq1 * x[2] - p.Kq2 * x[5])) * np.exp(1j * x[0])
-        I = (Epp - Eb) / (p.ra + 1j * (p.xd2 + xe))
+        Epp = emf(self._c, rotor(x[0]), x[2], x[3], x[4], x[5], 0.0)
+        I = (Epp - Eb) / (p.ra + 1j * (p.xd2 + xe))     # E'' behind x''d + x_ext to the source Eb
         return Eb + 1j * xe * I
 
     def local_jacobian(self, ctx, h=1e-6):
@@ -226,28 +213,31 @@ class LYPF2Law(ExcitationLaw):
         """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20));
         ``mu``: mu'(x~, gamma) when the caller has it already.  ``ceil``: the exciter's (lower, upper)
         field-voltage bounds; the model's field voltage KA (Vref - Vr + mu') is then clamped as the
-        plant's is (the saturation-consistent critic, docs/controllers.md "Under the ceiling")."""
+        plant's is (the saturation-consistent critic, docs/controllers.md "Under the ceiling").
+        Returns (e, varrho, mu)."""
+        xt = np.asarray(xt, dtype=float)
+        gamma = np.asarray(gamma, dtype=float)
         if mu is None:
             mu = self.mu_prime(xt, gamma)
-        F = self.f_model(xt, V, Tm)
-        if ceil is None:
-            F[3] += self.g4 * mu
-        else:
-            free = self.KA * (self._Vref - (self._x0l[6] + xt[6]))
-            F[3] += (min(max(free + self.KA * mu, ceil[0]), ceil[1]) - free) * self._k["iTd10"]
-        r = basis_rate(xt, F)
-        return float(r @ gamma + xt @ xt + mu * mu), r, mu
+        r = np.empty(NM)
+        lo, hi = (0.0, 0.0) if ceil is None else (float(ceil[0]), float(ceil[1]))
+        e = kernels.critic_residual(self._c, self._cx, self.x0, xt, complex(V), float(self.Tm0 if Tm is None else Tm),
+                                    self._Vref, self.wscale, gamma, float(mu), self.g4, lo, hi, ceil is not None, r)
+        return float(e), r, mu
 
     def adapt_step(self, gamma, xt, V, Tm=None, dt=None, mu=None, ceil=None):
-        """One Euler step of (B.1); returns (new gamma, residual e)."""
+        """One Euler step of (B.1) with the norm projection [choice]; returns (new gamma, residual e)."""
         dt = self.ctx.Ts if dt is None else dt
-        e, r, _ = self.hjb_residual(xt, V, gamma, Tm, mu, ceil)
-        den = (float(r @ r) + self.alpha2) ** 2
-        g = gamma - (dt * self.alpha1 * e / den) * r
-        nrm = math.sqrt(float(g @ g))
-        if nrm > self.gamma_max:          # projection onto ||gamma|| <= gamma_max [choice]
-            g *= self.gamma_max / nrm
-        return g, e
+        xt = np.asarray(xt, dtype=float)
+        gamma = np.asarray(gamma, dtype=float)
+        if mu is None:
+            mu = self.mu_prime(xt, gamma)
+        lo, hi = (0.0, 0.0) if ceil is None else (float(ceil[0]), float(ceil[1]))
+        g = np.empty(NM)
+        e = kernels.critic_step(self._c, self._cx, self.x0, xt, complex(V), float(self.Tm0 if Tm is None else Tm),
+                                self._Vref, self.wscale, gamma, float(mu), self.g4, lo, hi, ceil is not None,
+                                float(dt), self.alpha1, self.alpha2, self.gamma_max, g)
+        return g, float(e)
 
     # ------------------------------------------------------------------ law
     def compute(self, meas, est):

@@ -241,7 +241,11 @@ def test_cli_powerflow_and_simulate_json(tmp_path):
         assert (tmp_path / "run" / f).stat().st_size > 1000
 
 
-def test_batched_rhs_equals_term_by_term_equations(grid, pf):
+def test_compiled_rhs_equals_independent_reference(grid, pf):
+    """The plant's compiled RHS (machine_models' device functions per machine) against ``rhs_reference``,
+    the independent numpy transcription of the notes, with PSS switches, direct-Efd commands and every
+    exciter variant."""
+    from machine_models.pss import pss_output
     pl = Plant(grid, pf)
     rng = np.random.default_rng(1)
     for on in (np.zeros(16, bool), np.arange(16) < 12, np.arange(16) % 3 == 0):
@@ -251,14 +255,15 @@ def test_batched_rhs_equals_term_by_term_equations(grid, pf):
                           efd_cmd=rng.normal(size=16) + 2)
         X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
         assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
-        assert np.max(np.abs(pl.pss_output(X) - np.where(on, pl.pss_signals(X)[3], 0.0))) < 1e-12
-    # the direct-Efd mask assigned as an attribute (not through set_excitation): the folded matrix follows it
+        r = pl.row
+        ref_vss = pss_output(pl.pss, X[1], X[r["ps1"]], X[r["ps2"]], X[r["ps3"]])
+        assert np.max(np.abs(pl.pss_output(X) - np.where(on, ref_vss, 0.0))) < 1e-12
+    # the direct-Efd mask assigned as an attribute (not through set_excitation): the RHS follows it
     pl.efd_direct = np.arange(16) % 5 == 1
     X = pl.X0 + rng.normal(size=pl.X.shape) * 0.01
     assert np.max(np.abs(pl.rhs(X) - pl.rhs_reference(X))) < 1e-11
-    # with the 421.5 limits, the PSS output limits or a regulator lag, Efd is not affine in the state: the
-    # exciter kernel corrects the folded matrix; the reference forms Efd with machine_models.exciter's
-    # readable functions.  Commands large enough that some machines sit at a ceiling, some not.
+    # with the 421.5 limits, the PSS output limits or a regulator lag; the reference forms Efd with its own
+    # numpy clips.  Commands large enough that some machines sit at a ceiling, some not.
     from dataclasses import replace
     from grid_sim_node.plant import PlantConfig, exciter_params
     for cfg in (PlantConfig(), PlantConfig(exciter=exciter_params("st1a-path")), PlantConfig(pss_limits=True),

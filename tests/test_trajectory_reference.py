@@ -10,7 +10,11 @@ default exciter (ST1A with IEEE 421.5 ceilings), PMU 0.1 % TVE, seed 0, and one 
 AVR, PSS, LYP1, LYP2, LYPF1, LYPF2, with true states and with estimated states (a UKF per generator),
 plus two exciter variants (the regulator lag TA > 0 with a KC term, and the paper's ideal exciter).
 Stored every 10th exchange frame (0.1 s): the plant state (every row), the field voltages and, with
-estimated states, the estimates.  Tolerance 1e-10 (absolute; rotor angles compared modulo 2 pi).
+estimated states, the estimates.  Tolerance 1e-10, absolute, on every state in its own unit (estimated
+rotor angles modulo 2 pi); the two outputs of the exciter's regulator, Efd and the lag state VA, are KA
+(= 200) times a voltage (Vref + Vss - Vr), so they are held to KA x 1e-10: a rounding difference of 1e-13
+pu in the transducer state Vr (the size the equations reach after the fault when summed in another
+order) is 2e-11 pu of Efd (measured up to 1.2e-10 pu of VA with the regulator lag).
 """
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ REF = Path(__file__).parent / "reference" / "trajectories" / "fault54.npz"
 DURATION = 2.0
 EVERY = 10                      # frames between stored samples
 TOL = 1e-10
+KA = 200.0                      # the ST1A gain of every run (ST1AParams default)
 LAWS = ("AVR", "PSS", "LYP1", "LYP2", "LYPF1", "LYPF2")
 # name: (law, states, exciter variant)
 RUNS = {f"{law}-{st}": (law, st, "st1a") for law in LAWS for st in ("true", "estimated")}
@@ -85,6 +90,18 @@ def make_reference():
     print(f"wrote {REF} ({REF.stat().st_size / 1024:.0f} kB)", file=sys.stderr)
 
 
+def _row_names(n):
+    """The plant's state names (Plant.state_names) for a state vector of length n (with or without VA)."""
+    from grid_sim_node.plant import PlantConfig
+    from grid_sim_node.simulation import Simulation
+    from grid_sim_node.scenario import load_scenario
+    for variant in ("st1a", "lag-kc"):
+        names = Simulation(load_scenario("none"), config=_config(variant)).plant.state_names
+        if len(names) == n:
+            return np.char.array(names)
+    raise ValueError(n)
+
+
 @pytest.fixture(scope="module")
 def stored():
     with np.load(REF) as z:
@@ -100,8 +117,13 @@ def test_trajectory_equals_stored_reference(stored, name):
         d = np.abs(v - ref)           # plant angles are not wrapped: compared as they are
         if k == "X_est":   # estimated angles are wrapped to [-pi, pi)
             d[:, :, 0] = np.abs((v[:, :, 0] - ref[:, :, 0] + np.pi) % (2 * np.pi) - np.pi)
+        tol = np.full(d.shape[1:], TOL)
+        if k == "efd":
+            tol[:] = KA * TOL
+        if k == "X":
+            tol[_row_names(len(tol)).startswith("Va_")] = KA * TOL
         assert np.all(np.isfinite(v)), (name, k)
-        assert d.max() < TOL, (name, k, float(d.max()))
+        assert np.all(d <= tol), (name, k, float(d.max()), float((d / tol).max()))
 
 
 def test_reference_runs_exercise_the_ceiling(stored):

@@ -1,0 +1,98 @@
+"""Compiled cores of the laws that use the machine's model equations (numba, cached; plain Python
+without numba).  No equation of the machine is written here: each function calls the device functions
+of ``machine_models`` (docs/equations.md) and adds only the law's own algebra.
+
+* ``model_voltage``: the conditioning's V_hat = E''(x_hat) - (Ra + j x''d) I (``emf``,
+  ``terminal_voltage``; docs/controllers.md "Noise").
+* ``flux_rates``: LYPF1's dE'd, F_q (dE'q/dt without its Efd term), dpsi1d, dpsi2q at the estimate
+  (``sixth_order`` with Efd = 0; NOTES 4.3).
+* ``f_model``: LYPF2's design model f(x~), Model 2.2 + ST1A transducer with Vss = 0 and the terminal
+  phasor as boundary (``emf``, ``stator``, ``st1a`` of the ideal exciter, ``sixth_order``; NOTES 4.4).
+* ``critic_step``: one Euler step of LYPF2's critic update (B.1) around ``f_model``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from machine_models._jit import njit
+from machine_models.exciter import NATURAL, X_KA, st1a
+from machine_models.sixth_order import I_TD10, emf, rotor, sixth_order, stator, terminal_voltage
+
+NX = 7
+IU, JU = np.triu_indices(NX)          # the 28 monomials x_i x_j, i <= j (row-major upper triangle)
+
+
+@njit
+def model_voltage(c, delta, Ed, Eq, psi1d, psi2q, I):
+    """Terminal phasor of the local Model 2.2 at the estimate for the measured current: (A9*)."""
+    return terminal_voltage(c, emf(c, rotor(delta), Ed, Eq, psi1d, psi2q, 0.0), I)
+
+
+@njit
+def flux_rates(c, Ed, Eq, psi1d, psi2q, Id, Iq):
+    """(dE'd/dt, F_q, dpsi1d/dt, dpsi2q/dt) of Model 2.2 at the estimate with the given currents, where
+    F_q = dE'q/dt without its Efd term (Model 2.2 with Efd = 0)."""
+    d = sixth_order(c, 0.0, Ed, Eq, psi1d, psi2q, 0.0, Id, Iq, 0.0, 0.0, 0.0)
+    return d[2], d[3], d[4], d[5]
+
+
+@njit
+def f_model(c, cx, x0, xt, V, Tm, Vref, wscale, out):
+    """LYPF2's f(x~) into ``out`` (7): x = x0 + x~ = (delta, w, E'd, E'q, psi1d, psi2q, Vr), the speed entry
+    in units of ``wscale`` pu; the ST1A ``cx`` (ideal: Efd = KA (Vref - Vr)) with Vss = 0; boundary V."""
+    delta = x0[0] + xt[0]
+    Ed, Eq, psi1d, psi2q = x0[2] + xt[2], x0[3] + xt[3], x0[4] + xt[4], x0[5] + xt[5]
+    Vr = x0[6] + xt[6]
+    ejd = rotor(delta)
+    Id, Iq, _, Te = stator(c, ejd, emf(c, ejd, Ed, Eq, psi1d, psi2q, 0.0), V)
+    w = xt[1] / wscale
+    efd, _, dVr, _, _, _, _ = st1a(cx, Vr, 0.0, abs(V), 0.0, Vref, False, 0.0, NATURAL)
+    d = sixth_order(c, w, Ed, Eq, psi1d, psi2q, 0.0, Id, Iq, efd, Tm, Te)
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = d[0], wscale * d[1], d[2], d[3], d[4], d[5], dVr
+    return efd
+
+
+@njit
+def critic_residual(c, cx, x0, xt, V, Tm, Vref, wscale, gamma, mu, g4, lo, hi, clamped, r):
+    """The HJB residual e = varrho'gamma + x~'x~ + mu'^2 at x~ (NOTES 4.4) with varrho = dM/dx~ (f + g mu')
+    into ``r`` (28); ``clamped``: the model's field voltage KA (Vref - Vr + mu') is clamped to [lo, hi]
+    (docs/controllers.md, "Under the ceiling")."""
+    F = np.empty(NX)
+    free = f_model(c, cx, x0, xt, V, Tm, Vref, wscale, F)
+    if clamped:
+        F[3] += (min(max(free + cx[X_KA] * mu, lo), hi) - free) * c[I_TD10]
+    else:
+        F[3] += g4 * mu
+    e = 0.0
+    for k in range(IU.shape[0]):
+        i, j = IU[k], JU[k]
+        r[k] = xt[i] * F[j] + xt[j] * F[i]
+        e += r[k] * gamma[k]
+    for i in range(NX):
+        e += xt[i] * xt[i]
+    return e + mu * mu
+
+
+@njit
+def critic_step(c, cx, x0, xt, V, Tm, Vref, wscale, gamma, mu, g4, lo, hi, clamped, dt, alpha1, alpha2,
+                gamma_max, out):
+    """One Euler step of (B.1), gamma' = -alpha1 varrho e/(varrho'varrho + alpha2)^2, into ``out``, then the
+    projection onto ||gamma|| <= gamma_max; returns e."""
+    r = np.empty(IU.shape[0])
+    e = critic_residual(c, cx, x0, xt, V, Tm, Vref, wscale, gamma, mu, g4, lo, hi, clamped, r)
+    rr = 0.0
+    for k in range(r.shape[0]):
+        rr += r[k] * r[k]
+    den = (rr + alpha2) ** 2
+    s = dt * alpha1 * e / den
+    nrm = 0.0
+    for k in range(r.shape[0]):
+        out[k] = gamma[k] - s * r[k]
+        nrm += out[k] * out[k]
+    nrm = math.sqrt(nrm)
+    if nrm > gamma_max:
+        for k in range(r.shape[0]):
+            out[k] *= gamma_max / nrm
+    return e
