@@ -547,8 +547,9 @@ def test_signal_config_and_conditioner_filters(ctx9):
     assert c.state_names == ("cV_re", "cV_im", "cI_re", "cI_im", "c_w")
     assert np.allclose(c.z0, [ctx9.V0.real, ctx9.V0.imag, ctx9.I0.real, ctx9.I0.imag, 0.0])
     z = c.z0.copy()
-    m, e = c.apply(z, _meas(ctx9), _est(ctx9))                  # equilibrium in, equilibrium out
-    assert m.V == ctx9.V0 and m.I == ctx9.I0 and e.x[1] == 0.0
+    m, e = c.apply(z, _meas(ctx9), _est(ctx9))                  # equilibrium in, equilibrium out (a x + (1 - a) x
+    assert abs(m.V - ctx9.V0) <= 2e-16 * abs(ctx9.V0)             # is x to the last bit or one unit off)
+    assert abs(m.I - ctx9.I0) <= 2e-16 * abs(ctx9.I0) and e.x[1] == 0.0
     x = _est(ctx9).x.copy()
     x[1] = 1e-3                                                  # speed step: first-order lag at 10 rad/s
     ws = []

@@ -509,7 +509,7 @@ def test_closed_loop_filters_know_the_pmu_tve():
 
 @pytest.mark.parametrize("model", ["sixth", "third"])
 def test_bank_general_path_with_armature_resistance(fault54_frames, model):
-    """Members with Ra != 0 (the general batched right-hand side and measurement function)."""
+    """Members with Ra != 0 (the Ra terms of machine_models' stator functions in the bank's kernels)."""
     from dataclasses import replace
     from dse_node import UKFBank
     ctx, frames = fault54_frames
@@ -519,7 +519,7 @@ def test_bank_general_path_with_armature_resistance(fault54_frames, model):
                                model=model, tuning=DSETuning(tve_pct=1.0), V0=ctx[i].V0, I0=ctx[i].I0, Ts=0.01)
                 for j, i in enumerate(gens)]
     ref, bank = build(), UKFBank(build())
-    assert not bank.batch.fast
+    assert np.all(bank.batch.C[:, 4 if model == "sixth" else 0] > 0)       # Ra of every member
     for k, t, V, I, e in frames[:150]:
         r = np.array([f.update(LocalMeasurement(k, t, complex(V[i]), complex(I[i])), efd=float(e[i])).x
                       for f, i in zip(ref, gens)])
