@@ -30,9 +30,9 @@ from collections import deque
 import numpy as np
 from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
-from machine_models import wrap_angle
 from machine_models.signals import LocalEstimate
 
+from . import kernels
 from .process_models import make_batch
 
 log = logging.getLogger("dse_node")
@@ -149,7 +149,6 @@ class UKFBank:
         self.points = f0.points                   # filterpy object: weights only (same for every member)
         self.Wm = np.array(self.points.Wm, dtype=float)
         self.Wc = np.array(self.points.Wc, dtype=float)
-        self.Wc_col = self.Wc[:, None]
         if self.Wc.shape != (2 * n + 1,):
             raise ValueError("the bank supports the 2n+1-point sigma sets (Julier, Merwe)")
         if isinstance(self.points, MerweScaledSigmaPoints):
@@ -193,8 +192,8 @@ class UKFBank:
         t_set = {f.t_last for f in filters}
         self._t_common = t_set.pop() if len(t_set) == 1 and None not in t_set else None
         self._true = np.ones(G, dtype=bool)
-        self._adj = np.array([3, 1, 2, 0])
         self._true.setflags(write=False)
+        self._ones = np.ones(G, dtype=np.bool_)
         # the cycle's prediction step: ``_predict`` unless a one-member owner routes it through its own
         # ``predict`` (LocalUKF); same signature and result
         self.predict_hook = None
@@ -259,80 +258,36 @@ class UKFBank:
 
     def _sigma(self):
         """Sigma points, state-major (n, G, m), of (x, P) for every member (filterpy's scheme: centre,
-        then x + U[k], then x - U[k], U the upper Cholesky factor of c P); a member whose c P has no
-        Cholesky factor gets its covariance reset to P0 (counted and logged)."""
-        A = self.c * self.P
-        try:
-            L = np.linalg.cholesky(A)
-        except np.linalg.LinAlgError:
-            # find the members without a factor, reset them to P0, factor the whole stack again (so
-            # that no member's numbers depend on how the others were computed)
-            for i in range(self.G):
-                try:
-                    np.linalg.cholesky(A[i])
-                except np.linalg.LinAlgError:
-                    t = self.t_last[i] if self.t_known[i] else 0.0
-                    self._repair(i, int(self.n_steps[i]), t or 0.0, "Cholesky failed in sigma-point generation")
-            L = np.linalg.cholesky(self.c * self.P)
-        return self._points(self.x, L)
-
-    def _points(self, x, L):
-        """Sigma points (n, G, m) around means x (G, n) from the lower Cholesky factors L of c P."""
-        n = self.n
-        Ut = L.transpose(1, 0, 2)                 # [j, g, k] = U[g, k, j] (U = L^T, filterpy's U[k] rows)
-        S = np.empty((n, x.shape[0], self.m))
-        xt = x.T
-        S[:, :, 0] = xt
-        xt = xt[:, :, None]
-        np.add(xt, Ut, out=S[:, :, 1:n + 1])
-        np.subtract(xt, Ut, out=S[:, :, n + 1:])
+        then x + U[k], then x - U[k], U the upper Cholesky factor of c P; ``kernels.sigma_points``); a
+        member whose c P has no Cholesky factor gets its covariance reset to P0 (counted and logged)."""
+        S = np.empty((self.n, self.G, self.m))
+        ok = np.empty(self.G, dtype=np.bool_)
+        kernels.sigma_points(self.x, self.P, self.c, S, ok)
+        if not ok.all():
+            for i in np.flatnonzero(~ok):
+                t = self.t_last[i] if self.t_known[i] else 0.0
+                self._repair(i, int(self.n_steps[i]), t or 0.0, "Cholesky failed in sigma-point generation")
+            kernels.sigma_points(self.x, self.P, self.c, S, ok)
         return S
 
     def _redraw(self, S, x_pred, dx, P_pred):
         """``tuning.redraw``: fresh sigma points of the predicted (x, P) (Q included) for the update, as the
         additive-noise UKF (and filterpy's ``UnscentedKalmanFilter`` 2.0) does, instead of the propagated
         ones.  A member whose predicted c P has no Cholesky factor keeps its propagated points."""
-        A = self.c * P_pred
-        try:
-            L = np.linalg.cholesky(A)
-            ok = None
-        except np.linalg.LinAlgError:
-            ok = np.zeros(self.G, dtype=bool)
-            L = np.zeros_like(A)
-            for i in range(self.G):
-                try:
-                    L[i] = np.linalg.cholesky(A[i])
-                    ok[i] = True
-                except np.linalg.LinAlgError:
-                    pass
-        Sn = self._points(x_pred, L)
+        Sn, ok = S.copy(), np.empty(self.G, dtype=np.bool_)
+        kernels.sigma_points(x_pred, P_pred, self.c, Sn, ok)
         dn = Sn - x_pred.T[:, :, None]
-        if ok is None:
-            return Sn, dn
-        return np.where(ok[None, :, None], Sn, S), np.where(ok[None, :, None], dn, dx)
-
-    def _ut_state(self, S, noise=None):
-        """Batched filterpy ``unscented_transform`` of state-major sigma points S (n, g, m):
-        mean (g, n), residuals (n, g, m), covariance (g, n, n) (+ noise)."""
-        x = np.matmul(S, self.Wm).T
-        dx = S - x.T[:, :, None]
-        P = np.matmul(dx.transpose(1, 0, 2), (dx * self.Wc).transpose(1, 2, 0))
-        if noise is not None:
-            P += noise
-        return x, dx, P
+        return Sn, np.where(ok[None, :, None], dn, dx)
 
     def _predict(self, S0, dt, Vh, eh):
-        """Propagated sigma points (n, G, m), x (G, n), residuals, P (G, n, n) of every member over dt.
-
-        Always the whole stack: a member's numbers must not depend on which other members are computed
-        with it (the SIMD kernels split an array into vector blocks and a scalar tail by its length)."""
-        if dt > 0:
-            nsub = max(self.tuning.substeps, int(math.ceil(self.tuning.substeps * dt / self.Ts - 1e-9)))
-            S = self.batch.propagate(S0, Vh.real[:, None], Vh.imag[:, None], eh[:, None], dt, nsub)
-            Q = self.Q * (dt / self.Ts)
-        else:
-            S, Q = S0, None
-        x, dx, P = self._ut_state(S, Q)
+        """Propagated sigma points (n, G, m), x (G, n), residuals, P (G, n, n) of every member over dt
+        (``kernels.predict``: RK4 of the process model and the unscented transform, + Q dt/Ts)."""
+        S, dx = np.empty_like(S0), np.empty_like(S0)
+        x, P = np.empty((self.G, self.n)), np.empty((self.G, self.n, self.n))
+        nsub = max(self.tuning.substeps, int(math.ceil(self.tuning.substeps * dt / self.Ts - 1e-9))) if dt > 0 else 1
+        kernels.predict(self.batch.kind, self.batch.C, S0, np.ascontiguousarray(Vh, dtype=complex),
+                        np.ascontiguousarray(eh, dtype=float), float(dt), nsub, self.Wm, self.Wc, self.Q,
+                        float(dt / self.Ts) if dt > 0 else 0.0, S, x, dx, P)
         return S, x, dx, P
 
     # ---------------------------------------------------------------- filter
@@ -423,32 +378,16 @@ class UKFBank:
                 Vm, Im = V, I
             else:
                 Vm, Im = np.where(finite, V, 0j), np.where(finite, I, 0j)
-            Z = self.batch.h(S, Vm.real[:, None], Vm.imag[:, None])          # (G, m, 2)
-            r = self.z_var * (np.abs(Im) ** 2 + (np.abs(Vm) / self.x_meas) ** 2)
-            r = np.maximum(r, self.r_floor2)
-            z_pred = np.matmul(self.Wm, Z)
-            dz = Z - z_pred[:, None, :]
-            Pz = np.matmul(dz.transpose(0, 2, 1), self.Wc_col * dz)
-            Pz[:, 0, 0] += r
-            Pz[:, 1, 1] += r
-            y = np.ascontiguousarray(Im).view(float).reshape(G, 2) - z_pred    # [Re I, Im I] - z_pred
-            a, d = Pz[:, 0, 0], Pz[:, 1, 1]
-            b = 0.5 * (Pz[:, 0, 1] + Pz[:, 1, 0])
-            det = a * d - b * b
-            all_ok = det.min() > 0 and a.min() > 0
-            okinv = self._true if all_ok else (det > 0) & (a > 0)
-            num = Pz.reshape(G, 4)[:, self._adj]      # [d, ., ., a]
-            nb = -b
-            num[:, 1] = nb
-            num[:, 2] = nb
+            xu, Pu, nis = np.empty_like(x_pred), np.empty_like(P_pred), np.zeros(G)
+            okinv = np.empty(G, dtype=np.bool_)
+            updm = self._ones if upd is self._true else np.asarray(upd, dtype=np.bool_)
+            all_ok = kernels.innovate(self.batch.kind, self.batch.C, S, dx, x_pred, P_pred, self.Wm, self.Wc,
+                                      np.ascontiguousarray(Vm), np.ascontiguousarray(Im), self.z_var, self.x_meas,
+                                      self.r_floor2, updm, xu, Pu, nis, okinv)
             if all_ok:
-                num /= det[:, None]
+                okinv = self._true
             else:
-                np.divide(num, det[:, None], out=num, where=okinv[:, None])
-            Pinv = num.reshape(G, 2, 2)
-            nis = np.matmul(np.matmul(y[:, None, :], Pinv), y[:, :, None])[:, 0, 0]      # y Pz^-1 y
-            if not all_ok:
-                nis = np.where(okinv, nis, np.inf)
+                okinv = okinv | ~updm
             self.last_nis = nis if upd is finite and all_finite else np.where(upd, nis, self.last_nis)
             over = nis > self.gate
             if all_ok and not over.any():
@@ -486,12 +425,6 @@ class UKFBank:
                     self.consecutive_rejects.fill(0)
                 else:
                     self.consecutive_rejects[accepted] = 0
-                Pxz = np.matmul((dx * self.Wc).transpose(1, 0, 2), dz)         # (G, n, 2)
-                K = np.matmul(Pxz, Pinv)
-                xu = np.matmul(K, y[:, :, None])[:, :, 0]
-                xu += x_pred
-                Pu = np.matmul(np.matmul(K, Pz), K.transpose(0, 2, 1))
-                np.subtract(P_pred, Pu, out=Pu)
                 if all_acc or accepted.all():
                     x_pred, P_pred = xu, Pu
                 else:
@@ -499,19 +432,19 @@ class UKFBank:
                     P_pred = np.where(accepted[:, None, None], Pu, P_pred)
         # wrap, non-finite state, covariance health
         x = x_pred
-        x[:, self.i_delta] = wrap_angle(x[:, self.i_delta])
-        if not math.isfinite(x.sum()):
+        P = np.empty_like(P_pred)
+        x_ok, P_ok = kernels.finalize(x, P_pred, self.i_delta, P)
+        if not x_ok:
             badx = ~np.isfinite(x.sum(axis=1))
             for i in np.flatnonzero(badx):
                 self._log(i, step, t, "non-finite state: reset to the last good estimate", logging.WARNING)
             x[badx] = self._x_good[badx]
-            P_pred[badx] = self.P0[badx]
+            P[badx] = self.P0[badx]
             self.n_cov_repairs += badx
+            P_ok = math.isfinite(P.sum()) and np.minimum(P[:, 0, 0], P[:, 1, 1]).min() > 0.0
         self.x = x
         self._x_good = x.copy()
-        P = P_pred + P_pred.transpose(0, 2, 1)
-        P *= 0.5
-        if not (math.isfinite(P.sum()) and np.minimum(P[:, 0, 0], P[:, 1, 1]).min() > 0.0):
+        if not P_ok:
             badP = ~np.isfinite(P.sum(axis=(1, 2))) | (P[:, 0, 0] <= 0.0) | (P[:, 1, 1] <= 0.0)
             for i in np.flatnonzero(badP):
                 self.n_cov_repairs[i] += 1

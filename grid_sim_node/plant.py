@@ -113,6 +113,8 @@ class Plant:
         default_pss = grid.pss[1]
         self.pss = stack([grid.pss.get(g, default_pss) for g in range(1, self.n + 1)])
         self.pss_has_data = np.array([g in grid.pss for g in range(1, self.n + 1)])
+        M = 2.0 * np.asarray(p.H, dtype=float)
+        self._coi_w = M / M.sum()               # centre-of-inertia weights
         self.z_gen = p.ra + 1j * p.xd2          # system base
         self.y_gen = 1.0 / self.z_gen
         # the coefficient vectors of the device families, one row per machine (machine_models)
@@ -383,6 +385,26 @@ class Plant:
         self.X = X
         self.t += h
 
+    def integrate_steps(self, h: float, count: int):
+        """``count`` RK4 steps of length h with the inputs held, as ``count`` calls of :meth:`integrate`:
+        one compiled call (``_rk4_steps``) while no machine changes its clamp branch within a step (the
+        natural branches at each step's end are the next step's first stage, as ``integrate`` computes
+        them); a step in which one does is handed to :meth:`integrate` (the crossing location), and the
+        compiled steps resume after it."""
+        held = self._held()
+        left = int(count)
+        while left > 0:
+            Xn = np.empty_like(self.X)
+            done = _rk4_steps(self.X, h, left, self.ex.model != "ideal", self._sol.Zgg, self._C6, self._CX,
+                              self._CP, self._CG, self._rows, held, self._work, self._stages, Xn, self._kout,
+                              self._kend)
+            self.X = Xn
+            self.t += h * done
+            left -= done
+            if left > 0:              # a clamp branch changes within the next step: locate the crossing
+                self.integrate(h)
+                left -= 1
+
     def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
         """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
         best = (1.0, int(changed[0]), int(nat[changed[0]]))
@@ -423,8 +445,8 @@ class Plant:
     def coi(self, X=None):
         """Centre-of-inertia angle (rad) and speed (pu), weights M_i = 2H_i on the system base."""
         X = self.X if X is None else X
-        M = 2.0 * self.p.H
-        return float(M @ X[0] / M.sum()), float(M @ X[1] / M.sum())
+        w = self._coi_w
+        return float(w @ X[0]), float(w @ X[1])
 
     def flat_state(self):
         return self.X.reshape(-1).copy()
@@ -573,3 +595,50 @@ def _rk4(X, h, Zgg, C6, CX, CP, CG, rows, U, mode, k1_mode, end, work, S, Xn, ko
     if end:
         nat = np.full(n, NATURAL, dtype=np.int64)
         _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[4], kend)
+
+
+@njit
+def _rk4_steps(X, h, count, limited, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, kout, kend):
+    """Up to ``count`` RK4 steps from X into Xn, each as ``Plant.integrate`` takes it when no clamp branch
+    changes: the first stage on the natural branches, frozen for the step, the natural branches at its
+    end.  That end evaluation is the next step's first stage (same state, inputs, branches).  Stops before
+    a step that ends with some machine on another branch (``limited``: the 421.5 model; Xn then holds the
+    state before that step); returns the number of steps taken."""
+    R, n = X.shape
+    mode = np.empty(n, dtype=np.int64)
+    nat = np.full(n, NATURAL, dtype=np.int64)
+    for r in range(R):
+        for g in range(n):
+            Xn[r, g] = X[r, g]
+    Xs = np.empty_like(X)
+    _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
+    h6 = h / 6.0
+    for step in range(count):
+        for g in range(n):
+            mode[g] = int(kout[0, g])
+        Y = S[4]
+        for j in range(1, 4):
+            a = 0.5 * h if j < 3 else h
+            for r in range(R):
+                for g in range(n):
+                    Y[r, g] = Xn[r, g] + a * S[j - 1, r, g]
+            _plant_rhs(Y, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[j], kend)
+        for r in range(R):
+            for g in range(n):
+                Xs[r, g] = Xn[r, g] + h6 * (S[0, r, g] + 2.0 * S[1, r, g] + 2.0 * S[2, r, g] + S[3, r, g])
+        if not limited and step == count - 1:
+            for r in range(R):
+                for g in range(n):
+                    Xn[r, g] = Xs[r, g]
+            return count
+        _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kend)   # next k1, branches at the end
+        if limited:
+            for g in range(n):
+                if int(kend[0, g]) != mode[g]:
+                    return step
+        for r in range(R):
+            for g in range(n):
+                Xn[r, g] = Xs[r, g]
+        for g in range(n):
+            kout[0, g], kout[1, g], kout[2, g] = kend[0, g], kend[1, g], kend[2, g]
+    return count

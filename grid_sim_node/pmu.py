@@ -42,6 +42,11 @@ class PMU:
 
     def measure(self, step, t, V, I) -> PMUFrame:
         n = len(V)
-        Vm = V * (1.0 + self.noise(n))
-        Im = I * (1.0 + self.noise(n))
+        s = self.tve_pct / 100.0 / 3.0
+        if s == 0.0:
+            Vm, Im = V.copy(), I.copy()
+        else:   # the V draw then the I draw of ``noise``, in one call (the same numbers in the same order)
+            z = self.rng.normal(0.0, s, size=(4, n))
+            Vm = V * (1.0 + (z[0] + 1j * z[1]))
+            Im = I * (1.0 + (z[2] + 1j * z[3]))
         return PMUFrame(step=step, t=t, V=Vm, I=Im, V_true=V.copy(), I_true=I.copy())

@@ -231,6 +231,11 @@ class Simulation:
         t_end = (self.k + 1) * self.T
         h = self.T / self.n_sub
         self._fire_due(pl.t)
+        if not (self.events and self.events[0].time < t_end - 1e-12) and self.n_sub * h <= t_end - pl.t + 1e-12:
+            pl.integrate_steps(h, self.n_sub)          # no event inside: the sub-steps in one compiled call
+            if abs(pl.t - t_end) < 1e-12:
+                pl.t = t_end
+            self._fire_due(pl.t)                       # events at the interval's end (as after the last sub-step)
         while pl.t < t_end - 1e-12:
             nxt = t_end
             if self.events and self.events[0].time < t_end - 1e-12:
@@ -248,9 +253,8 @@ class Simulation:
     def _check_sync(self):
         pl = self.plant
         d = pl.X[0]
-        dcoi, _ = pl.coi()
-        sep = float(np.max(np.abs(d - dcoi)))
-        if not np.all(np.isfinite(pl.X)):
+        sep = float(np.max(np.abs(d - pl._coi_w @ d)))
+        if not math.isfinite(pl.X.sum()):
             sep = np.inf
         self.max_angle_sep_deg = max(self.max_angle_sep_deg, math.degrees(sep))
         if sep > math.pi and self.lost_sync_time is None:
