@@ -317,27 +317,6 @@ class Plant:
         dX[r["ps3"]] = np.where(on, p3 / pp.T22, 0.0)
         return dX
 
-    def _step(self, X, h, U, mode, k1=None, k1_mode=1, end=False):
-        """One compiled RK4 step of length h from X (``_rk4``): stages with the clamp branches ``mode``;
-        ``k1`` given (``k1_mode`` 0), or evaluated with ``mode`` (1), or with the natural branches which are
-        then frozen into ``mode`` (2); ``end``: the natural branches and switching functions at the new
-        state go to ``self._kend``.  Returns the new state (``self._kout`` holds the first stage's side
-        outputs)."""
-        S = self._stages
-        if k1 is not None:
-            S[0] = k1
-            k1_mode = 0
-        Xn = np.empty_like(X)
-        _rk4(X, h, self._sol.Zgg, self._C6, self._CX, self._CP, self._CG, self._rows, U, mode, k1_mode, end,
-             self._work, S, Xn, self._kout, self._kend)
-        return Xn
-
-    def _clamp_state(self, X, held):
-        """Natural clamp branch per machine and the switching functions (VA - upper, VA - lower) at X."""
-        self.rhs(X, held)
-        k = self._kout
-        return k[0].astype(np.int64), k[1].copy(), k[2].copy()
-
     def integrate(self, h: float):
         """One classical RK4 step of length h with the inputs held.
 
@@ -346,94 +325,19 @@ class Plant:
         clamp branches are frozen for the step; if the step ends with a machine on another branch, the
         crossing instant is located on that machine's switching function (secant), the step is taken to
         it, the branch switched, and the rest of the step integrated: every RK4 stage then sees a smooth
-        right-hand side, and the result converges at fourth order through the crossings."""
-        X = self.X
-        held = self._held()
-        if self.ex.model == "ideal":
-            self.X = self._step(X, h, held, self._natural)
-            self.t += h
-            return
-        mode = self._natural.copy()
-        Xn = self._step(X, h, held, mode, k1_mode=2, end=True)   # k1 on the natural branches, frozen for the step
-        nat = self._kend[0].astype(np.int64)
-        changed = np.nonzero(nat != mode)[0]
-        if len(changed) == 0:
-            self.X = Xn
-            self.t += h
-            return
-        k1 = self._stages[0].copy()
-        g_hi, g_lo = self._kout[1].copy(), self._kout[2].copy()
-        n_hi, n_lo = self._kend[1].copy(), self._kend[2].copy()
-        left = h
-        for _ in range(4 * self.n + 4):          # at most a few crossings per step
-            theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
-            X = self._step(X, theta * left, held, mode, k1)
-            left -= theta * left
-            mode = mode.copy()
-            mode[i] = new
-            _, g_hi, g_lo = self._clamp_state(X, held)
-            if left <= 1e-12:
-                break
-            # the next piece starts on the switched branch
-            Xn = self._step(X, left, held, mode, k1_mode=1, end=True)
-            k1 = self._stages[0].copy()
-            nat, n_hi, n_lo = self._kend[0].astype(np.int64), self._kend[1].copy(), self._kend[2].copy()
-            changed = np.nonzero(nat != mode)[0]
-            if len(changed) == 0:
-                X = Xn
-                break
-        self.X = X
-        self.t += h
+        right-hand side, and the result converges at fourth order through the crossings.  Compiled:
+        ``_rk4_steps`` and ``_crossing_step``."""
+        self.integrate_steps(h, 1)
 
     def integrate_steps(self, h: float, count: int):
-        """``count`` RK4 steps of length h with the inputs held, as ``count`` calls of :meth:`integrate`:
-        one compiled call (``_rk4_steps``) while no machine changes its clamp branch within a step (the
-        natural branches at each step's end are the next step's first stage, as ``integrate`` computes
-        them); a step in which one does is handed to :meth:`integrate` (the crossing location), and the
-        compiled steps resume after it."""
-        held = self._held()
-        left = int(count)
-        while left > 0:
-            Xn = np.empty_like(self.X)
-            done = _rk4_steps(self.X, h, left, self.ex.model != "ideal", self._sol.Zgg, self._C6, self._CX,
-                              self._CP, self._CG, self._rows, held, self._work, self._stages, Xn, self._kout,
-                              self._kend)
-            self.X = Xn
-            self.t += h * done
-            left -= done
-            if left > 0:              # a clamp branch changes within the next step: locate the crossing
-                self.integrate(h)
-                left -= 1
-
-    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
-        """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
-        best = (1.0, int(changed[0]), int(nat[changed[0]]))
-        for i in changed:
-            m, nm = int(mode[i]), int(nat[i])
-            # the switching function that changed sign: leaving or reaching the upper or the lower ceiling
-            use_hi = m == 1 or nm == 1
-            g0, g1 = (g_hi[i], n_hi[i]) if use_hi else (g_lo[i], n_lo[i])
-            new = 0 if m != 0 else nm
-            if g0 == g1:
-                continue
-            a, b, ga, gb = 0.0, 1.0, g0, g1
-            th = min(max(ga / (ga - gb), 0.0), 1.0)
-            tol = 1e-7 * max(1.0, abs(g0), abs(g1))
-            for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the frozen-branch flow
-                self._step(X, th * left, held, mode, k1_mode=1, end=True)
-                gt = self._kend[1, i] if use_hi else self._kend[2, i]
-                if abs(gt) < tol:
-                    break
-                if (gt > 0) == (ga > 0):
-                    a, ga = th, gt
-                    gb *= 0.5
-                else:
-                    b, gb = th, gt
-                    ga *= 0.5
-                th = min(max(a + (b - a) * ga / (ga - gb), a), b)
-            if th < best[0]:
-                best = (th, int(i), new)
-        return best
+        """``count`` steps of :meth:`integrate` (the same arithmetic) in one compiled call: the natural
+        branches at each step's end are the next step's first stage, as ``integrate`` computes them."""
+        Xn = np.empty_like(self.X)
+        _rk4_steps(self.X, float(h), int(count), self.ex.model != "ideal", self.SECANT_ITERATIONS, self._sol.Zgg,
+                   self._C6, self._CX, self._CP, self._CG, self._rows, self._held(), self._work, self._stages, Xn,
+                   self._kout, self._kend)
+        self.X = Xn
+        self.t += h * count
 
     # ------------------------------------------------------------------ observations
     def bus_voltages(self, X=None):
@@ -505,7 +409,7 @@ def _network(X, Zgg, C6, rows, work):
         work[3, g] = V
 
 
-@njit
+@njit(inline="always")
 def _machine(X, g, C6, CX, CP, rows, U, mode, work):
     """One machine's algebraic outputs: (Id, Iq, I, Te, Vt, Efd and the st1a outputs, the PSS's
     derivatives) from ``stator``, ``ifd``, ``pss`` and ``st1a`` (machine_models) at the network solution."""
@@ -598,18 +502,86 @@ def _rk4(X, h, Zgg, C6, CX, CP, CG, rows, U, mode, k1_mode, end, work, S, Xn, ko
 
 
 @njit
-def _rk4_steps(X, h, count, limited, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, kout, kend):
-    """Up to ``count`` RK4 steps from X into Xn, each as ``Plant.integrate`` takes it when no clamp branch
-    changes: the first stage on the natural branches, frozen for the step, the natural branches at its
-    end.  That end evaluation is the next step's first stage (same state, inputs, branches).  Stops before
-    a step that ends with some machine on another branch (``limited``: the 421.5 model; Xn then holds the
-    state before that step); returns the number of steps taken."""
+def _first_crossing(X, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX, CP, CG, rows, U, work,
+                    S, Xt, kout, kend):
+    """Earliest crossing among the ``changed`` machines within the step of length ``left`` from X on the
+    frozen branches ``mode``: (fraction of ``left``, machine, its new branch).  Per machine, the switching
+    function that changed sign (leaving or reaching the upper or the lower ceiling) is followed by an
+    Illinois-style secant on the frozen-branch flow (``iters`` refinements after the first estimate)."""
+    best_th, best_i, best_new = 1.0, changed[0], nat[changed[0]]
+    for i in changed:
+        m, nm = mode[i], nat[i]
+        use_hi = m == 1 or nm == 1
+        g0, g1 = (g_hi[i], n_hi[i]) if use_hi else (g_lo[i], n_lo[i])
+        new = 0 if m != 0 else nm
+        if g0 == g1:
+            continue
+        a, b, ga, gb = 0.0, 1.0, g0, g1
+        th = min(max(ga / (ga - gb), 0.0), 1.0)
+        tol = 1e-7 * max(1.0, abs(g0), abs(g1))
+        for _ in range(iters):
+            _rk4(X, th * left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xt, kout, kend)
+            gt = kend[1, i] if use_hi else kend[2, i]
+            if abs(gt) < tol:
+                break
+            if (gt > 0) == (ga > 0):
+                a, ga = th, gt
+                gb *= 0.5
+            else:
+                b, gb = th, gt
+                ga *= 0.5
+            th = min(max(a + (b - a) * ga / (ga - gb), a), b)
+        if th < best_th:
+            best_th, best_i, best_new = th, i, new
+    return best_th, best_i, best_new
+
+
+@njit
+def _crossing_step(X, h, mode, k1, nat, g_hi, g_lo, n_hi, n_lo, iters, Zgg, C6, CX, CP, CG, rows, U, work, S,
+                   Xout, kout, kend):
+    """The rest of ``Plant.integrate``'s step of length h from X when a branch changed within it (``mode``:
+    the frozen branches, ``k1`` the first stage on them, g_*/n_* the switching functions at the start and
+    at the end, ``nat`` the branches at the end): to the earliest crossing, switch, continue; into Xout."""
+    R, n = X.shape
+    Xc = X.copy()
+    Xt = np.empty_like(X)
+    left = h
+    for _ in range(4 * n + 4):          # at most a few crossings per step
+        changed = np.nonzero(nat != mode)[0]
+        theta, i, new = _first_crossing(Xc, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX,
+                                        CP, CG, rows, U, work, S, Xt, kout, kend)
+        S[0] = k1
+        _rk4(Xc, theta * left, Zgg, C6, CX, CP, CG, rows, U, mode, 0, False, work, S, Xt, kout, kend)
+        Xc[:, :] = Xt
+        left -= theta * left
+        mode[i] = new
+        nat0 = np.full(n, NATURAL, dtype=np.int64)
+        _plant_rhs(Xc, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
+        g_hi[:], g_lo[:] = kout[1], kout[2]
+        if left <= 1e-12:
+            break
+        # the next piece starts on the switched branch
+        _rk4(Xc, left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xt, kout, kend)
+        k1[:, :] = S[0]
+        for g in range(n):
+            nat[g] = int(kend[0, g])
+        n_hi[:], n_lo[:] = kend[1], kend[2]
+        if np.all(nat == mode):
+            Xc[:, :] = Xt
+            break
+    Xout[:, :] = Xc
+
+
+@njit
+def _rk4_steps(X, h, count, limited, iters, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, kout, kend):
+    """``count`` steps of ``Plant.integrate`` from X into Xn: the first stage on the natural branches,
+    frozen for the step, the natural branches at its end (which is the next step's first stage: same
+    state, inputs, branches).  A step that ends with some machine on another branch (``limited``: the
+    421.5 model) is finished by ``_crossing_step``."""
     R, n = X.shape
     mode = np.empty(n, dtype=np.int64)
     nat = np.full(n, NATURAL, dtype=np.int64)
-    for r in range(R):
-        for g in range(n):
-            Xn[r, g] = X[r, g]
+    Xn[:, :] = X
     Xs = np.empty_like(X)
     _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
     h6 = h / 6.0
@@ -627,18 +599,21 @@ def _rk4_steps(X, h, count, limited, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, 
             for g in range(n):
                 Xs[r, g] = Xn[r, g] + h6 * (S[0, r, g] + 2.0 * S[1, r, g] + 2.0 * S[2, r, g] + S[3, r, g])
         if not limited and step == count - 1:
-            for r in range(R):
-                for g in range(n):
-                    Xn[r, g] = Xs[r, g]
-            return count
-        _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kend)   # next k1, branches at the end
+            Xn[:, :] = Xs
+            return
+        k1 = S[0].copy()
+        g_hi, g_lo = kout[1].copy(), kout[2].copy()
+        _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kend)   # the branches at the end
         if limited:
+            endnat = np.empty(n, dtype=np.int64)
             for g in range(n):
-                if int(kend[0, g]) != mode[g]:
-                    return step
-        for r in range(R):
-            for g in range(n):
-                Xn[r, g] = Xs[r, g]
-        for g in range(n):
-            kout[0, g], kout[1, g], kout[2, g] = kend[0, g], kend[1, g], kend[2, g]
-    return count
+                endnat[g] = int(kend[0, g])
+            if not np.all(endnat == mode):
+                _crossing_step(Xn, h, mode, k1, endnat, g_hi, g_lo, kend[1].copy(), kend[2].copy(), iters, Zgg, C6,
+                               CX, CP, CG, rows, U, work, S, Xs, kout, kend)
+                Xn[:, :] = Xs
+                if step < count - 1:       # the next step's first stage at the new state
+                    _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
+                continue
+        Xn[:, :] = Xs
+        kout[:, :] = kend
