@@ -39,23 +39,20 @@ from scipy.linalg import solve_continuous_are
 
 from dataclasses import replace
 
-from machine_models import OMEGA_S, wrap_angle
+from machine_models import OMEGA_S
 from machine_models.exciter import st1a_coefficients
 from machine_models.sixth_order import emf, rotor
 
 from . import kernels
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw
-from .filters import lag_coefficient, lag_step, washout_step
+from .filters import lag_coefficient
 
 NX = 7
 IU, JU = np.triu_indices(NX)
 NM = len(IU)  # 28
 X_NAMES = ("ddelta", "dw", "dEd", "dEq", "dpsi1d", "dpsi2q", "dVr")
 GAMMA_NAMES = tuple(f"gamma_m{i + 1}{j + 1}" for i, j in zip(IU, JU))
-# row 3 (dE'q) of P as gamma entries: P[3, j] = w_j gamma[k(3, j)], w = 1 on the diagonal, 1/2 off it
-_ROW3 = np.array([int(np.flatnonzero((IU == min(3, j)) & (JU == max(3, j)))[0]) for j in range(NX)])
-_ROW3_W = np.where(np.arange(NX) == 3, 1.0, 0.5)
 
 
 def gamma_to_P(gamma):
@@ -109,8 +106,9 @@ class LYPF2Law(ExcitationLaw):
         self._Vt0, self._Vref, self._Ts = float(ctx.Vt0), float(ctx.Vref), float(ctx.Ts)
         self._c = ctx.c6                                            # Model 2.2 coefficients (machine_models)
         self._cx = st1a_coefficients(replace(ex, model="ideal", TA=0.0))   # f's exciter: KA (Vref + Vss - Vr)
-        self._F = np.empty(NX)
-        self._gnew = np.empty(NM)
+        self._kp = None                              # parameters of kernels.lypf2_step (built on first use)
+        self._ceil = np.zeros(3)
+        self._out = np.zeros(5)
         self._rho_k = float((p.xd - p.xd1) * p.Kd1 / (p.xd2 * self.KA))
         self.Tm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self._lag_a = lag_coefficient(self.TR, ctx.Ts)
@@ -207,7 +205,7 @@ class LYPF2Law(ExcitationLaw):
 
     def mu_prime(self, xt, gamma):
         """-g4 P[3] x~ with P[3, j] read straight from gamma (P_33 = gamma_33, P_3j = gamma_3j / 2)."""
-        return -self.g4 * float((gamma[_ROW3] * _ROW3_W) @ xt)
+        return float(kernels.mu_prime(np.asarray(gamma, dtype=float), np.asarray(xt, dtype=float), self.g4))
 
     def hjb_residual(self, xt, V, gamma, Tm=None, mu=None, ceil=None):
         """e = varrho'gamma + Q + mu'R mu' at x~ (the residual of (18)/(21) with mu' of (20));
@@ -240,40 +238,38 @@ class LYPF2Law(ExcitationLaw):
         return g, float(e)
 
     # ------------------------------------------------------------------ law
+    def _law_parameters(self):
+        """The parameter vector of ``kernels.lypf2_step`` (rebuilt when the law freezes or unfreezes)."""
+        kp = np.zeros(17)
+        kp[kernels.K_LAG], kp[kernels.K_THETA0] = self._lag_a, self.theta0
+        kp[kernels.K_TERMINAL] = float(self.angle_ref == "terminal")
+        kp[kernels.K_WSCALE], kp[kernels.K_G4], kp[kernels.K_RHO] = self.wscale, self.g4, self._rho_k
+        kp[kernels.K_VT0], kp[kernels.K_VREF], kp[kernels.K_KA] = self._Vt0, self._Vref, self.KA
+        kp[kernels.K_TW], kp[kernels.K_TS], kp[kernels.K_FROZEN] = self.Tw, self._Ts, float(self.frozen)
+        kp[kernels.K_AW] = {"off": kernels.AW_OFF, "model": kernels.AW_MODEL, "freeze": kernels.AW_FREEZE}[self.anti_windup]
+        kp[kernels.K_ALPHA1], kp[kernels.K_ALPHA2], kp[kernels.K_GMAX] = self.alpha1, self.alpha2, self.gamma_max
+        kp[kernels.K_TM0] = self.Tm0
+        return kp
+
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)
-        z = self._z
-        Vt = abs(meas.V)
-        vr = z[0] = lag_step(float(z[0]), Vt, self._lag_a)
-        x = est.x.tolist()
-        d1 = x[0] - self._x0l[0]
-        Vm = meas.V
-        if self.angle_ref == "terminal":      # load angle: (delta - theta) - (delta0 - theta0)
-            d1 -= cmath.phase(meas.V) - self.theta0
-            Vm = Vt * complex(math.cos(self.theta0), math.sin(self.theta0))  # same delta - theta
-        d1 = wrap_angle(d1)   # an angle difference: the estimate's delta is wrapped, the plant's is not
-        x0 = self._x0l
-        xt = np.array((d1, self.wscale * x[1], x[2] - x0[2], x[3] - x0[3], x[4] - x0[4], x[5] - x0[5],
-                       vr - x0[6]))
-        gamma = self._gamma_fixed if self.frozen else z[2:2 + NM]      # read only below
-        Tm = est.Tm if (self.use_tm_estimate and est.Tm is not None) else None
-        mu1 = self.mu_prime(xt, gamma)
-        mu2 = -self.rho(x[0], meas.V) * (Vt - self._Vt0)
-        z[1], vss = washout_step(z[1], mu1 + mu2, self.Tw, self._Ts)
-        e = None
+        kp = self._kp
+        if kp is None or kp[kernels.K_FROZEN] != float(self.frozen):
+            kp = self._kp = self._law_parameters()
+        ceil = self._ceil
+        ceil[0] = 0.0
         # The critic learns from the HJB residual of a model whose field voltage is KA (Vref + Vss - Vr);
         # while the exciter sits at its ceiling that model is wrong and the residual says nothing about
         # gamma: adaptation is halted (docs/controllers.md, "Under the ceiling").
-        saturated = False
-        ceil = None
         if self.anti_windup != "off" and not self.frozen:
-            ceil = self.field_ceiling(meas, est)
-            if ceil is not None:
-                demand = self.KA * (self._Vref + vss - vr)
-                saturated = not (ceil[0] <= demand <= ceil[1])
-        if not self.frozen and not (saturated and self.anti_windup == "freeze"):
-            gnew, e = self.adapt_step(gamma, xt, Vm, Tm, self._Ts, mu1,
-                                      ceil if (saturated and self.anti_windup == "model") else None)
-            z[2:2 + NM] = gnew
-        self.last = dict(mu1=mu1, mu2=mu2, vss=vss, hjb=e, xt=xt, saturated=saturated)
+            c = self.field_ceiling(meas, est)
+            if c is not None:
+                ceil[0], ceil[1], ceil[2] = 1.0, c[0], c[1]
+        Tm = est.Tm if (self.use_tm_estimate and est.Tm is not None) else self.Tm0
+        xt, out = np.empty(NX), self._out
+        vss = kernels.lypf2_step(self._c, self._cx, self.x0, est.x, complex(meas.V), float(Tm), self._z,
+                                 self._gamma_fixed, kp, ceil, xt, out)
+        e = out[3]
+        self.last = dict(mu1=out[0], mu2=out[1], vss=vss, hjb=None if math.isnan(e) else e, xt=xt,
+                         saturated=bool(out[4]))
         return vss
