@@ -195,7 +195,7 @@ class UKFBank:
         self._true.setflags(write=False)
         self._ones = np.ones(G, dtype=np.bool_)
         # the cycle's prediction step: ``_predict`` unless a one-member owner routes it through its own
-        # ``predict`` (LocalUKF); same signature and result
+        # ``predict`` (LocalUKF); same signature (S0, dt, Vh, eh, members mask) and result
         self.predict_hook = None
 
     def __len__(self):
@@ -279,15 +279,17 @@ class UKFBank:
         dn = Sn - x_pred.T[:, :, None]
         return Sn, np.where(ok[None, :, None], dn, dx)
 
-    def _predict(self, S0, dt, Vh, eh):
-        """Propagated sigma points (n, G, m), x (G, n), residuals, P (G, n, n) of every member over dt
-        (``kernels.predict``: RK4 of the process model and the unscented transform, + Q dt/Ts)."""
+    def _predict(self, S0, dt, Vh, eh, members=None):
+        """Propagated sigma points (n, G, m), x (G, n), residuals, P (G, n, n) over dt (``kernels.predict``:
+        RK4 of the process model and the unscented transform, + Q dt/Ts), of every member or of those
+        in the mask ``members`` (the other rows are then undefined).  Each member's numbers come from its
+        own rows only, whichever others are computed with it."""
         S, dx = np.empty_like(S0), np.empty_like(S0)
         x, P = np.empty((self.G, self.n)), np.empty((self.G, self.n, self.n))
         nsub = max(self.tuning.substeps, int(math.ceil(self.tuning.substeps * dt / self.Ts - 1e-9))) if dt > 0 else 1
         kernels.predict(self.batch.kind, self.batch.C, S0, np.ascontiguousarray(Vh, dtype=complex),
                         np.ascontiguousarray(eh, dtype=float), float(dt), nsub, self.Wm, self.Wc, self.Q,
-                        float(dt / self.Ts) if dt > 0 else 0.0, S, x, dx, P)
+                        float(dt / self.Ts) if dt > 0 else 0.0, self._ones if members is None else members, S, x, dx, P)
         return S, x, dx, P
 
     # ---------------------------------------------------------------- filter
@@ -364,10 +366,9 @@ class UKFBank:
             x_pred = np.empty((G, n))
             P_pred = np.empty((G, n, n))
             for d in np.unique(dt):
-                # always the full stack (rows taken afterwards): a member's numbers never depend on
-                # which other members share its interval (SIMD/tail splits depend on array length)
-                idx = np.flatnonzero(dt == d)
-                Sd, xd, dxd, Pd = predict(S0, float(d), Vh, eh)
+                sel = dt == d
+                idx = np.flatnonzero(sel)
+                Sd, xd, dxd, Pd = predict(S0, float(d), Vh, eh, sel)
                 S[:, idx], x_pred[idx], dx[:, idx], P_pred[idx] = Sd[:, idx], xd[idx], dxd[:, idx], Pd[idx]
         # update through the propagated sigma points (or, tuning.redraw, fresh ones of the prediction)
         upd = finite if (tun.update_first or vk_all) else finite & self.V_known
@@ -406,9 +407,9 @@ class UKFBank:
                     if redo.any():
                         Vr_ = np.where(redo, self.V_last, Vh)
                         for dd in np.unique(dt[redo]):
-                            # full stack again, rows taken afterwards (see above)
-                            idx = np.flatnonzero(redo & (dt == dd))
-                            _, xr_, _, Pr_ = predict(S0, float(dd), Vr_, eh)
+                            sel = redo & (dt == dd)         # only the members concerned
+                            idx = np.flatnonzero(sel)
+                            _, xr_, _, Pr_ = predict(S0, float(dd), Vr_, eh, sel)
                             x_pred[idx], P_pred[idx] = xr_[idx], Pr_[idx]
                     for i in np.flatnonzero(reject):
                         self._log(i, step, t, f"frame rejected by the innovation gate (NIS {nis[i]:.1f} > "

@@ -19,7 +19,7 @@ import numpy as np
 
 from machine_models._jit import njit
 
-from .process_models import _current, propagate
+from .process_models import _current, _load, propagate
 
 
 @njit
@@ -67,13 +67,15 @@ def sigma_points(x, P, c, S, ok):
 
 
 @njit
-def unscented(S, Wm, Wc, Q, q, x, dx, P):
+def unscented(S, Wm, Wc, Q, q, active, x, dx, P):
     """Mean x (G, n), residuals dx (n, G, m) and covariance P (G, n, n) of the points S, plus q Q.
     Every sum runs over the points in their order; the point loop is outermost so that the n(n+1)/2
     sums of a member advance together (independent additions, not one long chain)."""
     n, G, m = S.shape
     acc = np.empty((n, n))
     for g in range(G):
+        if not active[g]:
+            continue
         for i in range(n):
             x[g, i] = 0.0
         for j in range(m):
@@ -98,14 +100,14 @@ def unscented(S, Wm, Wc, Q, q, x, dx, P):
 
 
 @njit
-def predict(kind, C, S0, V, Efd, dt, substeps, Wm, Wc, Q, q, S, x, dx, P):
-    """Propagated points S (RK4 over dt with V, Efd held; S0 itself if dt <= 0), their mean x, residuals
-    dx and covariance P + q Q (q = dt/Ts, 0 if dt <= 0)."""
+def predict(kind, C, S0, V, Efd, dt, substeps, Wm, Wc, Q, q, active, S, x, dx, P):
+    """For the members with ``active``: propagated points S (RK4 over dt with V, Efd held; S0 itself if
+    dt <= 0), their mean x, residuals dx and covariance P + q Q (q = dt/Ts, 0 if dt <= 0)."""
     if dt > 0:
-        propagate(kind, S0, V, Efd, C, dt, substeps, S)
+        propagate(kind, S0, V, Efd, C, dt, substeps, active, S)
     else:
         S[...] = S0
-    unscented(S, Wm, Wc, Q, q, x, dx, P)
+    unscented(S, Wm, Wc, Q, q, active, x, dx, P)
 
 
 @njit
@@ -118,7 +120,6 @@ def innovate(kind, C, S, dx, x_pred, P_pred, Wm, Wc, V, I, z_var, x_meas, r_floo
     n, G, m = S.shape
     all_ok = True
     Z = np.empty((m, 2))
-    xs = np.empty(n)
     K = np.empty((n, 2))
     for g in range(G):
         if not upd[g]:
@@ -126,9 +127,7 @@ def innovate(kind, C, S, dx, x_pred, P_pred, Wm, Wc, V, I, z_var, x_meas, r_floo
         z0 = 0.0
         z1 = 0.0
         for j in range(m):
-            for i in range(n):
-                xs[i] = S[i, g, j]
-            Ij = _current(kind, C[g], xs, V[g])
+            Ij = _current(kind, C[g], _load(S, g, j), V[g])
             Z[j, 0], Z[j, 1] = Ij.real, Ij.imag
             z0 += Wm[j] * Ij.real
             z1 += Wm[j] * Ij.imag

@@ -34,25 +34,39 @@ SIXTH, THIRD = 0, 1          # ``kind`` of the compiled kernels
 
 
 # ------------------------------------------------------------------------------------------------ kernels
+# One state vector travels as a 7-tuple of numbers (the third-order model uses its first four entries):
+# the compiled code then keeps it in registers, not in an array.
 @njit
-def _rates(kind, c, x, V, Efd, dx):
-    """dx/dt of one state vector x of the process model ``kind`` with V and Efd held, into dx."""
+def _load(X, g, j):
+    """The state of sigma point j of generator g as a 7-tuple (zeros beyond the model's n states)."""
+    n = X.shape[0]
+    return (X[0, g, j], X[1, g, j], X[2, g, j], X[3, g, j], X[4, g, j] if n > 4 else 0.0,
+            X[5, g, j] if n > 5 else 0.0, X[6, g, j] if n > 6 else 0.0)
+
+
+@njit
+def _f(kind, c, x, V, Efd):
+    """dx/dt of one state x (7-tuple) of the process model ``kind`` with V and Efd held."""
     ejd = rotor(x[0])
     if kind == SIXTH:
         Id, Iq, _, Te = stator(c, ejd, emf(c, ejd, x[2], x[3], x[4], x[5], 0.0), V)
         d = sixth_order(c, x[1], x[2], x[3], x[4], x[5], 0.0, Id, Iq, Efd, x[6], Te)
-        for k in range(6):
-            dx[k] = d[k]
-        dx[6] = 0.0                      # Tm: random walk (its noise is in Q)
-    else:
-        Id, Iq, _, Te = stator3(c, ejd, x[2], V)
-        d = third_order(c, x[1], x[2], Id, Efd, x[3], Te)
-        dx[0], dx[1], dx[2], dx[3] = d[0], d[1], d[2], 0.0
+        return (d[0], d[1], d[2], d[3], d[4], d[5], 0.0)     # Tm: random walk (its noise is in Q)
+    Id, Iq, _, Te = stator3(c, ejd, x[2], V)
+    d = third_order(c, x[1], x[2], Id, Efd, x[3], Te)
+    return (d[0], d[1], d[2], 0.0, 0.0, 0.0, 0.0)
+
+
+@njit
+def _axpy(x, a, k):
+    """x + a k for 7-tuples."""
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3], x[4] + a * k[4], x[5] + a * k[5],
+            x[6] + a * k[6])
 
 
 @njit
 def _current(kind, c, x, V):
-    """The stator current into the network (the measurement) of one state vector."""
+    """The stator current into the network (the measurement) of one state x (7-tuple)."""
     ejd = rotor(x[0])
     if kind == SIXTH:
         return stator(c, ejd, emf(c, ejd, x[2], x[3], x[4], x[5], 0.0), V)[2]
@@ -63,46 +77,40 @@ def _current(kind, c, x, V):
 def rates(kind, X, V, Efd, C, out):
     """dX/dt for X (n, G, m): generator g's sigma points with its coefficients C[g] and inputs V[g], Efd[g]."""
     n, G, m = X.shape
-    x = np.empty(n)
-    dx = np.empty(n)
     for g in range(G):
         for j in range(m):
+            d = _f(kind, C[g], _load(X, g, j), V[g], Efd[g])
             for i in range(n):
-                x[i] = X[i, g, j]
-            _rates(kind, C[g], x, V[g], Efd[g], dx)
-            for i in range(n):
-                out[i, g, j] = dx[i]
+                out[i, g, j] = d[i]
 
 
 @njit
-def propagate(kind, X, V, Efd, C, dt, substeps, out):
-    """Classical RK4 over ``dt`` in ``substeps`` equal steps, V and Efd held, for every generator and sigma
-    point of X (n, G, m) into ``out``.  Generator g uses only its own C[g], V[g], Efd[g]."""
+def propagate(kind, X, V, Efd, C, dt, substeps, active, out):
+    """Classical RK4 over ``dt`` in ``substeps`` equal steps, V and Efd held, for every generator with
+    ``active[g]`` and every sigma point of X (n, G, m) into ``out``.  Generator g uses only its own C[g],
+    V[g], Efd[g]."""
     n, G, m = X.shape
     h = dt / substeps
     h2 = 0.5 * h
     h6 = h / 6.0
-    x = np.empty(n)
-    y = np.empty(n)
-    k = np.empty((4, n))
     for g in range(G):
+        if not active[g]:
+            continue
         c, V_, E_ = C[g], V[g], Efd[g]
         for j in range(m):
-            for i in range(n):
-                x[i] = X[i, g, j]
+            x = _load(X, g, j)
             for _ in range(substeps):
-                _rates(kind, c, x, V_, E_, k[0])
-                for i in range(n):
-                    y[i] = x[i] + h2 * k[0, i]
-                _rates(kind, c, y, V_, E_, k[1])
-                for i in range(n):
-                    y[i] = x[i] + h2 * k[1, i]
-                _rates(kind, c, y, V_, E_, k[2])
-                for i in range(n):
-                    y[i] = x[i] + h * k[2, i]
-                _rates(kind, c, y, V_, E_, k[3])
-                for i in range(n):
-                    x[i] = x[i] + h6 * (k[0, i] + 2.0 * (k[1, i] + k[2, i]) + k[3, i])
+                k1 = _f(kind, c, x, V_, E_)
+                k2 = _f(kind, c, _axpy(x, h2, k1), V_, E_)
+                k3 = _f(kind, c, _axpy(x, h2, k2), V_, E_)
+                k4 = _f(kind, c, _axpy(x, h, k3), V_, E_)
+                x = (x[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+                     x[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+                     x[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+                     x[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+                     x[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+                     x[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+                     x[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]))
             for i in range(n):
                 out[i, g, j] = x[i]
 
@@ -111,12 +119,9 @@ def propagate(kind, X, V, Efd, C, dt, substeps, out):
 def measure(kind, X, V, C, Z):
     """[Re I, Im I] of every sigma point of X (n, G, m) into Z (G, m, 2)."""
     n, G, m = X.shape
-    x = np.empty(n)
     for g in range(G):
         for j in range(m):
-            for i in range(n):
-                x[i] = X[i, g, j]
-            I = _current(kind, C[g], x, V[g])
+            I = _current(kind, C[g], _load(X, g, j), V[g])
             Z[g, j, 0], Z[g, j, 1] = I.real, I.imag
 
 
@@ -133,6 +138,9 @@ def rk4(f, X, inputs, dt, substeps):
         k4 = f(X + h * k3, *inputs)
         X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
     return X
+
+
+_ALL = np.ones(1, dtype=np.bool_)
 
 
 def _inputs(G, Vr, Vi, Efd):
@@ -167,7 +175,7 @@ class _Model:
         """Classical RK4 over ``dt`` in ``substeps`` equal steps, V and Efd held (all sigma points at once)."""
         X3 = self._one(X)
         out = np.empty_like(X3)
-        propagate(self.kind, X3, *_inputs(1, Vr, Vi, Efd), self.C, float(dt), int(substeps), out)
+        propagate(self.kind, X3, *_inputs(1, Vr, Vi, Efd), self.C, float(dt), int(substeps), _ALL[:1], out)
         return out[:, 0, :]
 
     def h(self, X, Vr, Vi):
@@ -293,7 +301,8 @@ class _BatchModel:
         """RK4 over ``dt`` in ``substeps`` steps for every generator and sigma point; X (n, G, m), inputs (G, 1)."""
         X = np.ascontiguousarray(X, dtype=float)
         out = np.empty_like(X)
-        propagate(self.kind, X, *_inputs(self.G, Vr, Vi, Efd), self.C, float(dt), int(substeps), out)
+        propagate(self.kind, X, *_inputs(self.G, Vr, Vi, Efd), self.C, float(dt), int(substeps),
+                  np.ones(self.G, dtype=np.bool_), out)
         return out
 
     def rhs(self, X, Vr, Vi, Efd):

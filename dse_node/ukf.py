@@ -167,7 +167,7 @@ class LocalUKF(FilterIntrospection):
         S, x, _, P = self._b._predict(S0, dt, np.array([complex(V)]), np.array([float(efd)]))
         return S[:, 0, :].T, x[0], P[0]
 
-    def _cycle_predict(self, S0, dt, Vh, eh):
+    def _cycle_predict(self, S0, dt, Vh, eh, members=None):
         self._S0 = S0
         try:
             S, x, P = self.predict(dt, complex(Vh[0]), float(eh[0]))

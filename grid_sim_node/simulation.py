@@ -78,7 +78,7 @@ class Trajectory:
 
     def append(self, sim: "Simulation"):
         pl = sim.plant
-        o = pl.outputs()
+        o = sim.outputs()
         V, I = o["V"], o["I"]
         Vbus = pl._sol.Zbg @ (pl.y_gen * o["E"])
         self.t.append(pl.t)
@@ -130,6 +130,7 @@ class Simulation:
         self.pmu = PMU(tve_pct, seed)
         self.k = 0
         self._X_interval_start = None    # plant state at the start of the interval that ends at frame k
+        self._outputs = None             # (state, Plant.outputs) at the current exchange instant
         self.events = self._build_events(scenario)
         self.event_log: list = []
         self.stop_on_loss = stop_on_loss_of_sync
@@ -208,12 +209,23 @@ class Simulation:
     def frame(self) -> PMUFrame:
         """PMU frame at the current exchange instant (true and noisy phasors)."""
         pl = self.plant
-        V, I = pl.algebraic(pl.X)[:2]
-        return self.pmu.measure(self.k, pl.t, V, I)
+        o = self.outputs()
+        return self.pmu.measure(self.k, pl.t, o["V"], o["I"])
+
+    def outputs(self) -> dict:
+        """The plant's algebraic outputs (``Plant.outputs``) at the current state with the commands in force,
+        computed once per exchange instant: the frame, the trajectory sample and the field voltage the
+        estimators measure share them (the cache is dropped by ``apply`` and ``advance``)."""
+        pl = self.plant
+        c = self._outputs
+        if c is None or c[0] is not pl.X:
+            c = self._outputs = (pl.X, pl.outputs())
+        return c[1]
 
     def apply(self, cmd: ExcitationCommands | None):
         if cmd is None:
             return
+        self._outputs = None
         self.plant.set_excitation(vss=cmd.vss, efd_direct=cmd.efd_direct, efd_cmd=cmd.efd_cmd, pss_on=cmd.pss_on)
 
     def efd_interval_start(self):
@@ -227,6 +239,7 @@ class Simulation:
     def advance(self):
         """Integrate over one exchange interval, firing events at their exact times."""
         pl = self.plant
+        self._outputs = None
         self._X_interval_start = pl.X.copy()
         t_end = (self.k + 1) * self.T
         h = self.T / self.n_sub

@@ -160,7 +160,7 @@ class ClosedLoop:
         """Each generator's field voltage at both ends of the interval that ends at this frame: now
         (before the new commands) and at its start, just after the previous commands took effect
         (``Simulation.efd_interval_start``; None on the first frame)."""
-        return sim.plant.efd(sim.plant.X), sim.efd_interval_start()
+        return sim.outputs()["efd"], sim.efd_interval_start()
 
     # ---------------------------------------------------------------- linearization hooks
     def controller_state(self) -> np.ndarray:
