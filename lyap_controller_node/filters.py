@@ -23,10 +23,14 @@ Washout ``s Tw/(1 + s Tw)`` (LYPF2 Vss, [choice C13]), backward Euler:
 First-order lag ``1/(1 + s T)`` (ST1A transducer replica), exact for a held input:
 
     y[k] = a y[k-1] + (1 - a) u[k],   a = exp(-Ts/T)
+
+``washout_step`` and ``lag_step`` are compiled (numba): LYPF2's compiled step calls them.
 """
 from __future__ import annotations
 
 import math
+
+from machine_models._jit import njit
 
 DERIV_N = 100.0  # rad/s [choice C8]
 
@@ -37,6 +41,7 @@ def deriv_step(xf, u, N, Ts):
     return xf_new, N * (u - xf_new)
 
 
+@njit
 def washout_step(w, u, Tw, Ts):
     """One backward-Euler step of sTw/(1+sTw): returns (new state, output)."""
     r = Ts / Tw
@@ -48,6 +53,7 @@ def lag_coefficient(T, Ts):
     return math.exp(-Ts / T)
 
 
+@njit
 def lag_step(y, u, a):
     """One exact (held-input) step of 1/(1+sT) with a = exp(-Ts/T)."""
     return a * y + (1.0 - a) * u

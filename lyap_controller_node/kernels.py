@@ -22,6 +22,8 @@ from machine_models._jit import njit
 from machine_models.exciter import NATURAL, X_KA, st1a
 from machine_models.sixth_order import I_TD10, emf, rotor, sixth_order, stator, terminal_voltage
 
+from .filters import lag_step, washout_step
+
 NX = 7
 IU, JU = np.triu_indices(NX)          # the 28 monomials x_i x_j, i <= j (row-major upper triangle)
 NM = IU.shape[0]
@@ -125,8 +127,7 @@ def lypf2_step(c, cx, x0, x, V, Tm, z, gamma_fixed, kp, ceil, xt, out):
     one step of the critic (``critic_step``) unless frozen or halted.  x~ into ``xt``; ``out`` = (mu',
     mu'', Vss, e (nan: no adaptation), saturated).  Returns Vss."""
     Vt = abs(V)
-    a = kp[K_LAG]
-    vr = a * z[0] + (1.0 - a) * Vt                        # transducer replica 1/(1 + s Tr), held input
+    vr = lag_step(z[0], Vt, kp[K_LAG])                    # transducer replica 1/(1 + s Tr), held input
     z[0] = vr
     d1 = x[0] - x0[0]
     Vm = V
@@ -142,10 +143,7 @@ def lypf2_step(c, cx, x0, x, V, Tm, z, gamma_fixed, kp, ceil, xt, out):
     gamma = gamma_fixed if frozen else z[2:2 + NM]
     mu1 = mu_prime(gamma, xt, kp[K_G4])
     mu2 = -kp[K_RHO] * math.cos(x[0] - cmath.phase(V)) * (Vt - kp[K_VT0])
-    r = kp[K_TS] / kp[K_TW]                               # washout sTw/(1 + sTw), backward Euler
-    w = (z[1] + r * (mu1 + mu2)) / (1.0 + r)
-    z[1] = w
-    vss = mu1 + mu2 - w
+    z[1], vss = washout_step(z[1], mu1 + mu2, kp[K_TW], kp[K_TS])    # washout sTw/(1 + sTw)
     aw = int(kp[K_AW])
     saturated = False
     if aw != AW_OFF and not frozen and ceil[0] != 0.0:

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from machine_models import OMEGA_S
+from machine_models._jit import py
+from machine_models.third_order import coefficients3, eq_internal
 
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, power_scale, rotor_frame
@@ -56,6 +58,7 @@ class LYP1Law(ExcitationLaw):
         super().__init__(ctx, limits, signals)
         self._wscale = OMEGA_S if omega_unit == "rad/s" else 1.0
         self._pscale = power_scale(ctx, pe_base)
+        self._c3 = coefficients3(ctx.machine)        # the flux-decay model's coefficients (choice P)
         self.last = {}
 
     def initial_state(self):
@@ -91,7 +94,7 @@ class LYP1Law(ExcitationLaw):
         c = self.ctx.k
         if self.eq_choice == "R":
             return abs(meas.V + 1j * c["xq"] * meas.I)
-        return float(est.x[3]) - (c["xd"] - c["xd1"]) * Id
+        return float(py(eq_internal)(self._c3, float(est.x[3]), Id))
 
     def compute(self, meas, est):
         meas, est = self.condition(meas, est)

@@ -34,6 +34,8 @@ import math
 import numpy as np
 
 from machine_models import OMEGA_S, wrap_angle
+from machine_models._jit import py
+from machine_models.third_order import coefficients3, eq_internal
 
 from .conditioning import LAW_SIGNALS
 from .base import ExcitationLaw, rotor_frame
@@ -77,6 +79,7 @@ class LYP2Law(ExcitationLaw):
         self.delta0 = ctx.eq["delta"]
         self.Pm0 = ctx.Pe0 + p.ra * abs(ctx.I0) ** 2
         self.Iq0 = ctx.eq["Iq"]
+        self._c3 = coefficients3(p)                  # the flux-decay model's coefficients (choice P)
         self.last = {}
 
     def initial_state(self):
@@ -113,7 +116,7 @@ class LYP2Law(ExcitationLaw):
         s = beta_eta * z3
         u = -self.a2 * z2 - self.q3 * z3 - (th1 * x2 + th2 * x3) - self.rho1 * math.atan(self.rho2 * s) * beta_eta
         Iq, Id = rotor_frame(I, delta)
-        Eq = abs(V + 1j * p.xq * I) if self.eq_choice == "R" else x[3] - (p.xd - p.xd1) * Id
+        Eq = abs(V + 1j * p.xq * I) if self.eq_choice == "R" else float(py(eq_internal)(self._c3, x[3], Id))
         if self.input_gain == "nominal":
             Iqg = self.Iq0
         else:

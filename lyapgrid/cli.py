@@ -108,6 +108,8 @@ def main(argv=None):
     if not getattr(args, "_run", None):
         ap.print_help()
         return 2
+    from machine_models._jit import announce_compile
+    announce_compile()          # a cold numba cache compiles the kernels first: say so (docs/equations.md)
     try:
         out = args._run(args)
     except _user_error_types() as e:

@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 JIT_SOURCES = ("machine_models/_jit.py", "machine_models/sixth_order.py", "machine_models/third_order.py",
                "machine_models/exciter.py", "machine_models/governor.py", "machine_models/pss.py",
                "machine_models/params.py", "grid_sim_node/plant.py", "dse_node/process_models.py",
-               "dse_node/kernels.py", "lyap_controller_node/kernels.py")
+               "dse_node/kernels.py", "lyap_controller_node/kernels.py",
+               "lyap_controller_node/filters.py")
 
 
 def _source_key() -> str:
@@ -88,14 +89,26 @@ _announced = False
 
 
 def announce_compile(stream=None):
-    """Say once on stderr that the kernels are being compiled (a cold cache: first run after an install or
-    a change of the code).  Called by the commands before their first compiled call."""
-    global _announced
-    if _announced or not (COLD and HAVE_NUMBA):
+    """From now on, say once on stderr (``stream``) when a kernel is compiled rather than loaded from the
+    cache: the first run of a code version (after an install or a change) compiles them all, about 30-60 s.
+    The command line calls this at start-up; libraries, nodes and tests stay quiet."""
+    if not HAVE_NUMBA:
         return
-    _announced = True
-    print(f"lyapgrid: compiling the numerical kernels with numba (first run of this code version, about "
-          f"30-60 s; cached in {os.environ['NUMBA_CACHE_DIR']})", file=stream or sys.stderr, flush=True)
+    from numba.core import event
+
+    class _Announce(event.Listener):
+        def on_start(self, ev):
+            global _announced
+            if not _announced:
+                _announced = True
+                print("lyapgrid: compiling the numerical kernels with numba (the first run of this code "
+                      f"version; about 30-60 s, cached in {os.environ['NUMBA_CACHE_DIR']})",
+                      file=stream or sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", _Announce())
 
 
 def njit(*args, **kwargs):

@@ -5,7 +5,7 @@ Pe = E'q Iq is exact and the network interface is the Norton source E'q e^{j del
 States: (delta, omega, Eq) with omega the per-unit speed deviation.
 
 The only executable form of these equations (docs/equations.md): the compiled ``third_order`` and
-``stator3`` take one machine's coefficient vector (:func:`coefficients3`) and plain numbers (or, as in
+``stator3`` (and ``eq_internal``) take one machine's coefficient vector (:func:`coefficients3`) and plain numbers (or, as in
 ``machine_models/sixth_order.py``, arrays through the same source).
 """
 from __future__ import annotations
@@ -43,12 +43,18 @@ def stator3(c, ejd, Eq, V):
 
 
 @njit
+def eq_internal(c, Eq, Id):
+    """The flux-decay model's internal EMF Eq = E'q - (xd - x'd) Id (A12*, NOTES 1.3; its Efd at rest)."""
+    return Eq - (c[T_XD] - c[T_XD1]) * Id
+
+
+@njit
 def third_order(c, omega, Eq, Id, Efd, Tm, Te):
     """d/dt of (delta, omega, E'q) of the flux-decay model (A11)-(A14), NOTES 1.3: the swing equation of
     NOTES 1.1 and T'd0 dE'q/dt = Efd - Eq_int, Eq_int = E'q - (xd - x'd) Id (A12*, the d-leading sign)."""
     ddelta = OMEGA_S * omega                                            # NOTES 1.3: d delta/dt = w_s omega
     domega = (Tm - Te - c[T_D] * omega) * c[T_I2H]                      # 2H domega/dt = Tm - Te - D omega
-    dEq = (Efd - (Eq - (c[T_XD] - c[T_XD1]) * Id)) * c[T_ITD10]          # (A12*) T'd0 dE'q/dt = Efd - Eq_int
+    dEq = (Efd - eq_internal(c, Eq, Id)) * c[T_ITD10]                  # (A12*) T'd0 dE'q/dt = Efd - Eq_int
     return ddelta, domega, dEq
 
 

@@ -3,8 +3,8 @@
 * ``us_per_step``: wall time of one generator's control step (``law.step(meas, est)``: input
   checks + the law + limits), timed over many steps on RECORDED inputs: the 16 machines' PMU
   frames and true states of a bus-54 fault run (180 ms, TVE 0.1 %), replayed through a fresh set
-  of 16 laws; best of ``--repeat`` passes, divided by (frames x 16).  Pure Python + numpy on one
-  core, so this measures the interpreter more than the arithmetic.
+  of 16 laws; best of ``--repeat`` passes, divided by (frames x 16).  Python around compiled (numba)
+  cores on one core, so this measures the interpreter more than the arithmetic.
 * ``flops_per_step``: floating-point operations of one generator's step, ESTIMATED FROM THE CODE
   LINE BY LINE (not measured by hardware counters): ``FLOP_COUNTS`` lists every line item of the
   law as implemented (``lyap_controller_node/*.py``), one add/sub/mul/div/compare = 1 flop, a
@@ -41,7 +41,6 @@ _VIRT = ("virtual_input: dP = Re(V I*) - Pe0 scaled, dw, dVt = |V| - Vt0, v = -k
 _EQR = ("Eq choice R: |V + j xq I|", 7, 1)
 _VHAT = ("conditioning.model_voltage: V_hat = (Kd1 E'q + Kd2 psi1d + j(Kq1 E'd - Kq2 psi2q)) e^(j d) - (Ra + j x''d) I",
          20, 2)   # the default signal path of every Lyapunov law (SignalConfig voltage='model')
-_K4 = ("Model 2.2 coefficients Kd1, Kd2, Kq1, Kq2 (properties, 3 flops each, 8 evaluations)", 24, 0)
 FLOP_COUNTS = {
     "LYP1": [
         _VHAT,
@@ -66,7 +65,7 @@ FLOP_COUNTS = {
     ],
     "LYPF1": [
         _VHAT,
-        _GUARDS, _ROT2, _DER2, _K4,
+        _GUARDS, _ROT2, _DER2,
         ("dE'd/dt (A3*)", 11, 0),
         ("dpsi1d/dt (A5)", 5, 0),
         ("dpsi2q/dt (A6*)", 6, 0),
