@@ -75,7 +75,8 @@ def exciter_name(ex: ST1AParams) -> str:
 
 class Plant:
     """Sixteen generators on the 68-bus network; see module docstring."""
-    SECANT_ITERATIONS = 3     # refinements of a limit crossing's instant after the first secant estimate
+    SECANT_ITERATIONS = 6     # refinements of a limit crossing's instant after the first secant estimate
+    ON_CEILING = 1e-12        # pu: a switching function this close to 0 at a step's start is on its surface
 
     def __init__(self, grid: GridData, pf: PowerFlowResult, config: PlantConfig = PlantConfig()):
         self.grid = grid
@@ -453,16 +454,26 @@ class Plant:
             k1 = self.rhs(X, held)                 # at the start the frozen branches are the natural ones
             k = self._kout
             mode, g_hi, g_lo = k[0].astype(np.int64), k[1].copy(), k[2].copy()
+            on = (np.abs(g_hi) <= self.ON_CEILING) | (np.abs(g_lo) <= self.ON_CEILING)
+            if on.any():
+                # a law that clamps its own direct command to the ceiling starts the step exactly on the
+                # switching surface: its branch is the one the flow enters, read off a probe a millionth of
+                # the step ahead (k1 holds on both branches there: Efd is continuous at the surface)
+                probe = self._clamp_state(X + (1e-6 * h) * k1, held)[0]
+                mode = np.where(on, probe, mode)
             left = h
             for _ in range(4 * self.n + 4):          # at most a few crossings per step
                 self._mode = mode
+                if k1 is None:
+                    k1 = self.rhs(X, held)
                 Xn = self._rk4(X, left, held, k1)
                 nat, n_hi, n_lo = self._clamp_state(Xn, held)
                 changed = np.nonzero(nat != mode)[0]
                 if len(changed) == 0:
                     X = Xn
                     break
-                theta, i, new = self._first_crossing(X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat)
+                theta, i, new = self._first_crossing(X, Xn, k1, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo,
+                                                     nat)
                 self._mode = mode
                 X = self._rk4(X, theta * left, held, k1)
                 left -= theta * left
@@ -477,8 +488,21 @@ class Plant:
         self.X = X
         self.t += h
 
-    def _first_crossing(self, X, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, k1=None):
-        """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch)."""
+    def _first_crossing(self, X, Xn, k1, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo, nat):
+        """Earliest crossing among ``changed`` machines: (fraction of ``left``, machine, new branch).
+
+        The crossing is searched on the cubic Hermite interpolant of the frozen-branch RK4 step (its end
+        points X, Xn and their slopes k1, f(Xn)): fourth-order accurate like the step itself, so the located
+        instant is as good as re-integrating to every secant iterate, at one RHS evaluation per iterate (the
+        switching function at the interpolated state) instead of five."""
+        self._mode = mode
+        fn = self.rhs(Xn, held)                     # slope at the step's end on the frozen branches
+        dXh, s0, s1 = Xn - X, left * k1, left * fn
+
+        def dense(th):
+            # X(th) = X + th s0 + th^2 (3 dX - 2 s0 - s1) + th^3 (s0 + s1 - 2 dX)   (cubic Hermite)
+            return X + th * (s0 + th * ((3.0 * dXh - 2.0 * s0 - s1) + th * (s0 + s1 - 2.0 * dXh)))
+
         best = (1.0, int(changed[0]), int(nat[changed[0]]))
         for i in changed:
             m, nm = int(mode[i]), int(nat[i])
@@ -490,11 +514,9 @@ class Plant:
                 continue
             a, b, ga, gb = 0.0, 1.0, g0, g1
             th = min(max(ga / (ga - gb), 0.0), 1.0)
-            tol = 1e-7 * max(1.0, abs(g0), abs(g1))
-            for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the frozen-branch flow
-                self._mode = mode
-                Xt = self._rk4(X, th * left, held)
-                _, t_hi, t_lo = self._clamp_state(Xt, held)
+            tol = 1e-9 * max(1.0, abs(g0), abs(g1))
+            for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the interpolated flow
+                _, t_hi, t_lo = self._clamp_state(dense(th), held)
                 gt = t_hi[i] if use_hi else t_lo[i]
                 if abs(gt) < tol:
                     break

@@ -76,6 +76,13 @@ class _BadEstimator:
 
 def bad_estimator(ctx, tuning=None):
     return _BadEstimator(ctx)
+
+
+def plain_ukf(ctx, tuning=None):
+    """A well-behaved plugin estimator: the project's own sixth-order UKF, built through the public factory,
+    as a third party wrapping it would."""
+    from dse_node.factory import make_estimator_for_context
+    return make_estimator_for_context(ctx, "sixth", tuning)
 '''
 BAD_ENTRY_POINTS = """[lyapgrid.controllers]
 RAISER = lyapgrid_bad_plugins:Raiser
@@ -88,6 +95,7 @@ PSS = lyapgrid_bad_plugins:Raiser
 
 [lyapgrid.estimators]
 BADEST = lyapgrid_bad_plugins:bad_estimator
+PLAINUKF = lyapgrid_bad_plugins:plain_ukf
 """
 BROKEN_PACKAGE = "lyapgrid-broken-import"
 

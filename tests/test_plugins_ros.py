@@ -97,3 +97,47 @@ def test_set_controller_swaps_to_demo_and_back_and_a_raising_plugin_is_contained
     pe = b.events_of("plugin_error")
     assert len(pe) == 1 and pe[0]["gen"] == 3 and pe[0]["controller"] == "RAISER" and pe[0]["package"] == BAD_PACKAGE
     assert "the plugin's own bug" in pe[0]["reason"]
+
+
+def test_plugin_estimator_in_the_graph_marks_every_estimate_invalid_and_the_run_goes_on(bad_site, tmp_path):
+    """The DSE nodes run a plugin estimator named by their ``model`` parameter; one that raises on every frame
+    leaves every estimate invalid, so every law is on its AVR from the first step: the lock-step plant equals
+    the in-process AVR run, and the run ends "ok" with every message in the bag."""
+    from lyapgrid.bag_reader import read_bag
+    with on_path(bad_site):
+        ln, summary = launch(options(tmp_path, "badest", controller="LYPF2", states="estimated", model="BADEST",
+                                     duration=1.0))
+    assert summary["status"] == "ok", summary["status"]
+    ref = inprocess("AVR", 1.0)
+    b = read_bag(summary["run_dir"])
+    st = b.plant_state()
+    K = len(st["step"])
+    assert K == 100
+    diff = np.max(np.abs(st["X"].reshape(K, -1) - ref["X"][:K]))
+    assert diff < 1e-9, f"max |ROS - in-process AVR| = {diff:.3e}"
+    for g in range(1, 17):
+        est, e = b.estimate(g), b.excitation(g)
+        assert len(est["step"]) > 0 and not np.any(est["valid"]), g
+        assert len(e["step"]) == K and np.all(e["fallback"] == 1), g
+
+
+def test_plugin_estimator_in_the_graph_equals_the_same_plugin_in_process(bad_site, tmp_path):
+    """A working plugin estimator (the sixth-order UKF behind the plugin interface) in every DSE node: the
+    lock-step graph with LYPF2 on its estimates equals the in-process run with the same plugin within 1e-9."""
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.bag_reader import read_bag
+    from lyapgrid.closed_loop import build_run
+    with on_path(bad_site):
+        ln, summary = launch(options(tmp_path, "plainukf", controller="LYPF2", states="estimated", model="PLAINUKF",
+                                     duration=1.0))
+        sim, loop = build_run(load_scenario("fault54"), "LYPF2", states="estimated", estimator="PLAINUKF", seed=0)
+        a = sim.run(1.0, loop).arrays()
+    assert summary["status"] == "ok", summary["status"]
+    b = read_bag(summary["run_dir"])
+    st = b.plant_state()
+    K = len(st["step"])
+    assert K == 100
+    diff = np.max(np.abs(st["X"].reshape(K, -1) - a["X"][:K]))
+    assert diff < 1e-9, f"max |ROS - in-process| = {diff:.3e}"
+    e = b.excitation(8)
+    assert not np.any(e["fallback"][20:]) and np.ptp(e["value"]) > 1e-3     # LYPF2 acts on the plugin's estimates

@@ -64,11 +64,11 @@ SIM_PARAMETERS = {
     "deadline_frac": ((int, float), "real time: commands awaited this fraction of the interval"),
     "stop_on_loss_of_sync": ((bool,), "end the run when synchronism is lost"),
 }
-DSE_PARAMETERS = {"generator": ((int,), "1..16"), "model": ((str,), "sixth, third or true"),
+DSE_PARAMETERS = {"generator": ((int,), "1..16"), "model": ((str,), "sixth, third, true or a plugin estimator"),
                   "tve_pct": ((int, float), "TVE class the filter assumes, percent (default: the simulator's)")}
 CTRL_PARAMETERS = {"generator": ((int,), "1..16"), "controller_type": ((str,), "law name")}
 PARAMETERS = {SIM: SIM_PARAMETERS, DSE: DSE_PARAMETERS, CTRL: CTRL_PARAMETERS}
-MODELS = ("sixth", "third", "true")
+MODELS = ("sixth", "third", "true")          # built in; plugin estimators (docs/plugins.md) are accepted too
 STORAGES = ("mcap", "sqlite3")
 TRANSPORTS = ("udp", "default")
 SPAWNS = ("fork", "exec")
@@ -245,6 +245,8 @@ class LaunchDescription:
             if sp.get(k) is not None and not sp[k] > 0:
                 raise err(f"launch description: {sims[0].fqn}: {k} must be > 0, got {sp[k]!r}")
         laws = controller_names()
+        from dse_node.factory import estimator_names
+        models = tuple(MODELS) + tuple(m for m in estimator_names() if m not in MODELS)
         for role, label in (("dse", "estimator node (dse_node/dse)"),
                             ("controller", "controller node (lyap_controller_node/controller)")):
             have = {}
@@ -258,8 +260,8 @@ class LaunchDescription:
                 have[g] = n.fqn
                 if role == "dse":
                     m = n.parameters.get("model", "sixth")
-                    if m not in MODELS:
-                        raise err(f"launch description: {n.fqn}: model {m!r}; choose {', '.join(MODELS)}")
+                    if m not in models:
+                        raise err(f"launch description: {n.fqn}: model {m!r}; choose {', '.join(models)}")
                     if n.parameters.get("tve_pct", 0) < 0:
                         raise err(f"launch description: {n.fqn}: tve_pct must be >= 0")
                 else:
