@@ -515,17 +515,22 @@ class Plant:
             a, b, ga, gb = 0.0, 1.0, g0, g1
             th = min(max(ga / (ga - gb), 0.0), 1.0)
             tol = 1e-9 * max(1.0, abs(g0), abs(g1))
-            for _ in range(self.SECANT_ITERATIONS):   # Illinois-style secant on the interpolated flow
+            side = 0
+            for _ in range(self.SECANT_ITERATIONS):   # Illinois secant on the interpolated flow
                 _, t_hi, t_lo = self._clamp_state(dense(th), held)
                 gt = t_hi[i] if use_hi else t_lo[i]
                 if abs(gt) < tol:
                     break
-                if (gt > 0) == (ga > 0):
+                if (gt > 0) == (ga > 0):             # the new point replaces a; b retained
                     a, ga = th, gt
-                    gb *= 0.5
+                    if side == -1:                   # b retained twice running: halve its weight (Illinois)
+                        gb *= 0.5
+                    side = -1
                 else:
                     b, gb = th, gt
-                    ga *= 0.5
+                    if side == 1:
+                        ga *= 0.5
+                    side = 1
                 th = min(max(a + (b - a) * ga / (ga - gb), a), b)
             if th < best[0]:
                 best = (th, int(i), new)
