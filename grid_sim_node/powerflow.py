@@ -1,4 +1,4 @@
-"""Newton-Raphson power flow (polar form) on the branch/bus data, G16 slack.
+"""Newton-Raphson power flow (polar form) on the branch/bus data, any number of buses and swing buses.
 
 Loads are constant power in the power flow (as in the published S2 solution); the dynamic
 model then turns them into constant impedances at the solved voltages.
@@ -47,10 +47,11 @@ def build_ybus(grid: GridData, open_branches=(), extra_shunt=None) -> sp.csc_mat
 @dataclass
 class PowerFlowResult:
     V: np.ndarray          # complex bus voltages (file order)
-    S_gen: np.ndarray      # complex generation per bus (pu, 100 MVA)
+    S_gen: np.ndarray      # complex generation per bus (pu, system base)
     S_load: np.ndarray     # complex load per bus
     iterations: int
     mismatch: float
+    q_limited: tuple = ()  # buses whose generators ended at a reactive limit (bus, "max" | "min")
 
     @property
     def vm(self):
@@ -61,26 +62,75 @@ class PowerFlowResult:
         return np.degrees(np.angle(self.V))
 
 
-def solve_power_flow(grid: GridData, load_scale_p=None, load_add=None, tol=1e-11, max_iter=30) -> PowerFlowResult:
-    """Solve from a flat start.  ``load_add``: (n_bus,) complex extra load (pu); ``load_scale_p``
-    unused placeholder kept out: operating-point changes pass the full load vector via load_add."""
+def solve_power_flow(grid: GridData, load_scale_p=None, load_add=None, tol=1e-11, max_iter=30,
+                     q_limits=None) -> PowerFlowResult:
+    """Solve from a flat start (the swing buses at their set point and stored angle).
+
+    ``load_add``: (n_bus,) complex extra load (pu); ``load_scale_p`` unused placeholder kept out:
+    operating-point changes pass the full load vector via load_add.  ``q_limits`` (default: the
+    case's ``q_limits`` flag, on for PSS/E cases, off for the 68-bus file whose solution ignores
+    them): a PV bus whose generation leaves [qmin, qmax] is held at the limit as a PQ bus, and
+    returns to PV when its voltage comes back to the set point side (the PSS/E solution rule)."""
     buses = grid.raw["buses"]
-    n = grid.n_bus
-    Y = build_ybus(grid).toarray()
+    if q_limits is None:
+        q_limits = bool(grid.raw.get("q_limits", False))
     types = [b["type"] for b in buses]
-    pv = [k for k, t in enumerate(types) if t == "PV"]
-    pq = [k for k, t in enumerate(types) if t == "PQ"]
-    slack = [k for k, t in enumerate(types) if t == "slack"]
+    pv0 = [k for k, t in enumerate(types) if t == "PV"]
     Sl = np.array([complex(b["pload"], b["qload"]) for b in buses])
     if load_add is not None:
         Sl = Sl + load_add
+    qmax = np.array([b.get("qmax", np.inf) for b in buses], dtype=float)
+    qmin = np.array([b.get("qmin", -np.inf) for b in buses], dtype=float)
+    fixed_q = {}                       # bus index -> (Q generation held, "max" | "min")
+    total_it = 0
+    for _ in range(2 * len(pv0) + 2):
+        res, it = _newton(grid, types, Sl, fixed_q, tol, max_iter)
+        total_it += it
+        if not q_limits:
+            break
+        Qg = res.S_gen.imag
+        changed = False
+        for k in pv0:
+            if k in fixed_q:
+                q, side = fixed_q[k]
+                vset = buses[k]["vset"]
+                # back to PV when the voltage has crossed to the side the limit no longer holds
+                if (side == "max" and res.vm[k] > vset + 1e-9) or (side == "min" and res.vm[k] < vset - 1e-9):
+                    del fixed_q[k]
+                    changed = True
+            elif Qg[k] > qmax[k] + 1e-9:
+                fixed_q[k] = (qmax[k], "max")
+                changed = True
+            elif Qg[k] < qmin[k] - 1e-9:
+                fixed_q[k] = (qmin[k], "min")
+                changed = True
+        if not changed:
+            break
+    else:
+        raise RuntimeError("power flow: the reactive limits of the PV buses keep switching")
+    res.iterations = total_it
+    res.q_limited = tuple((int(grid.bus_numbers[k]), side) for k, (q, side) in sorted(fixed_q.items()))
+    return res
+
+
+def _newton(grid, types, Sl, fixed_q, tol, max_iter):
+    buses = grid.raw["buses"]
+    n = grid.n_bus
+    Y = build_ybus(grid).toarray()
+    pv = [k for k, t in enumerate(types) if t == "PV" and k not in fixed_q]
+    pq = [k for k, t in enumerate(types) if t == "PQ" or k in fixed_q]
+    slack = [k for k, t in enumerate(types) if t == "slack"]
     Pg = np.array([b["pgen"] for b in buses], dtype=float)
     Vm = np.ones(n)
     Va = np.zeros(n)
     for k in pv + slack:
         Vm[k] = buses[k]["vset"]
+    for k in slack:
+        Va[k] = np.radians(buses[k].get("angle_pf_deg", 0.0))
     Psp = Pg - Sl.real
     Qsp = -Sl.imag
+    for k, (q, _) in fixed_q.items():
+        Qsp[k] += q
     nonslack = pv + pq
     it = 0
     for it in range(1, max_iter + 1):
@@ -92,7 +142,7 @@ def solve_power_flow(grid: GridData, load_scale_p=None, load_add=None, tol=1e-11
         mis = np.concatenate([dP, dQ])
         if np.max(np.abs(mis)) < tol:
             break
-        # Jacobian (polar), dense: 68 buses is small.
+        # Jacobian (polar), dense: a few hundred buses are small.
         diagV = np.diag(V)
         diagI = np.diag(I)
         diagVn = np.diag(V / np.abs(V))
@@ -108,4 +158,30 @@ def solve_power_flow(grid: GridData, load_scale_p=None, load_add=None, tol=1e-11
     V = Vm * np.exp(1j * Va)
     S = V * np.conj(Y @ V)
     Sg = S + Sl
-    return PowerFlowResult(V=V, S_gen=Sg, S_load=Sl, iterations=it, mismatch=float(np.max(np.abs(mis))))
+    return PowerFlowResult(V=V, S_gen=Sg, S_load=Sl, iterations=it, mismatch=float(np.max(np.abs(mis)))), it
+
+
+def machine_injections(grid: GridData, pf: PowerFlowResult) -> np.ndarray:
+    """Complex output of each machine (n_gen,): its bus's generation, shared between the machines of one
+    bus in proportion to their stored outputs (PG, QG of the case; equal shares when those are zero).
+    With one machine per bus (the 68-bus case) it is ``pf.S_gen`` at the generator buses."""
+    gi = np.array([grid.bus_index(b) for b in grid.gen_bus])
+    S = pf.S_gen[gi].astype(complex)
+    counts = np.bincount(gi, minlength=grid.n_bus)
+    if np.all(counts[gi] == 1):
+        return S
+    ms = grid.raw["machines"]
+    pg = np.array([m.get("pg", 0.0) for m in ms])
+    qg = np.array([m.get("qg", 0.0) for m in ms])
+    out = S.copy()
+    for k in np.unique(gi[counts[gi] > 1]):
+        idx = np.nonzero(gi == k)[0]
+        for part, vals in ((0, pg[idx]), (1, qg[idx])):
+            tot = vals.sum()
+            share = vals / tot if abs(tot) > 1e-12 else np.full(len(idx), 1.0 / len(idx))
+            bus_val = pf.S_gen[k].real if part == 0 else pf.S_gen[k].imag
+            if part == 0:
+                out[idx] = bus_val * share + 1j * out[idx].imag
+            else:
+                out[idx] = out[idx].real + 1j * bus_val * share
+    return out

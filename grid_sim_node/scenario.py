@@ -202,8 +202,10 @@ class Scenario:
             num(e.get("time", None), "[[tm_step]] time", lo=0.0)
             num(e.get("fraction", None), "[[tm_step]] fraction")
             g = e.get("gens", "all")
-            if g != "all" and not (isinstance(g, list) and all(isinstance(x, int) and 1 <= x <= 16 for x in g)):
-                raise ScenarioError(f"{where}: [[tm_step]] gens must be 'all' or a list of generator numbers 1..16")
+            n_gen = grid.n_gen if grid is not None else 16
+            if g != "all" and not (isinstance(g, list) and all(
+                    isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= n_gen for x in g)):
+                raise ScenarioError(f"{where}: [[tm_step]] gens must be 'all' or a list of generator numbers 1..{n_gen}")
         for e in self.load_add:
             bus(e.get("bus"), "[operating_point] load_add bus")
             for k in ("p_mw", "q_mvar"):

@@ -22,9 +22,10 @@ from msgs_schema import jsonable
 
 
 def _user_error_types():
+    from grid_sim_node.data import CaseError
     from grid_sim_node.scenario import ScenarioError
     from lyap_controller_node.registry import UnknownControllerError
-    return (UserError, ScenarioError, UnknownControllerError, FileNotFoundError)
+    return (UserError, ScenarioError, CaseError, UnknownControllerError, FileNotFoundError)
 
 
 class _LiteralHelp(argparse.HelpFormatter):

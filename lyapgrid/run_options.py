@@ -47,6 +47,20 @@ def add_run_arguments(p, default_scenario="fault54", default_duration=None):
     add_plant_arguments(p)
 
 
+def add_case_arguments(p):
+    """``--case NAME | FILE.raw`` and ``--dyr FILE.dyr``: which grid (docs/cases.md)."""
+    p.add_argument("--case", default="ieee68",
+                   help="shipped case name (list: lyapgrid cases; default ieee68) or a PSS/E FILE.raw "
+                        "(revision 32/33) given with --dyr, or a JSON case file")
+    p.add_argument("--dyr", default=None, help="PSS/E dynamics file of --case FILE.raw")
+
+
+def case_grid(args):
+    """GridData of ``args.case`` / ``args.dyr``; a bad name or file is a one-line error (CaseError)."""
+    from grid_sim_node.data import load_case
+    return load_case(getattr(args, "case", "ieee68") or "ieee68", getattr(args, "dyr", None))
+
+
 def check_positive(value, option: str) -> float:
     """``value`` as a float; UserError unless finite and > 0."""
     try:
