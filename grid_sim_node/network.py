@@ -2,8 +2,8 @@
 
 With x''d = x''q the stator equations are the Norton source I_N = y_G E'' behind y_G = 1/(Ra + j x''d)
 (A21), so the network solution is linear: V = Z_AUG I_N.  Only generator nodes inject current,
-so what the integrator needs is the 16x16 block Z_gg = Z_AUG[gen, gen]; all 68 bus voltages are
-Z_AUG[:, gen] I_N.  Both are obtained by one sparse LU of Y_AUG per topology and 16 solves, and
+so what the integrator needs is the n_gen x n_gen block Z_gg = Z_AUG[gen, gen]; all bus voltages are
+Z_AUG[:, gen] I_N.  Both are obtained by one sparse LU of Y_AUG per topology and n_gen solves, and
 cached under the topology key: no 68x68 inverse is ever formed, and nothing is refactored within
 a topology.
 """
@@ -71,7 +71,7 @@ class Network:
 
     def y_aug(self, topo: Topology):
         shunt = self.y_load.copy()
-        shunt[self.gen_idx] += self.y_gen
+        np.add.at(shunt, self.gen_idx, self.y_gen)     # several machines may share a bus
         for bus, y in topo.faults:
             shunt[self.grid.bus_index(bus)] += y
         return build_ybus(self.grid, open_branches=topo.open_branches, extra_shunt=shunt)
