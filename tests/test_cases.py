@@ -397,3 +397,25 @@ def test_write_ieee68_psse_to_a_folder(tmp_path):
     g = load_case(str(raw), str(dyr))
     assert g.n_gen == 16 and grid_from_case(g.raw).n_bus == 68
     assert read_raw(raw)["header"]["rev"] == 33 and len(read_dyr(dyr)) == 16 + 16 + 12
+
+
+# ------------------------------------------------------------------------- an independent solver
+ANDES_REF = REPO / "tests" / "reference" / "andes_cases"
+ANDES_V_TOL, ANDES_A_TOL = 1e-5, 1e-3     # measured (README there): <= 1.8e-6 pu, <= 5.1e-4 deg
+
+
+@pytest.mark.parametrize("name", PSSE_CASES)
+@pytest.mark.parametrize("limits", ["free", "qlim"])
+def test_power_flow_matches_andes_on_the_same_files(name, limits):
+    """ANDES 2.0.0 read the same raw + dyr with its own parser and solved them (make_reference.py);
+    'qlim' with its PV-to-PQ conversion, 'free' without reactive limits."""
+    import csv
+    grid = load_case(name)
+    pf = solve_power_flow(grid, q_limits=(limits == "qlim"))
+    with open(ANDES_REF / f"{name}_{limits}.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == grid.n_bus
+    for r in rows:
+        k = grid.bus_index(int(r["bus"]))
+        assert abs(pf.vm[k] - float(r["v_pu"])) < ANDES_V_TOL, r
+        assert abs(pf.va_deg[k] - float(r["angle_deg"])) < ANDES_A_TOL, r
