@@ -419,3 +419,60 @@ def test_power_flow_matches_andes_on_the_same_files(name, limits):
         k = grid.bus_index(int(r["bus"]))
         assert abs(pf.vm[k] - float(r["v_pu"])) < ANDES_V_TOL, r
         assert abs(pf.va_deg[k] - float(r["angle_deg"])) < ANDES_A_TOL, r
+
+
+# --------------------------------------------------------------- models the shipped files do not use
+SYNTH_RAW = RAW_HEAD + """1,'G1',230,3,1,1,1,1.02,0.0
+2,'G2',230,2,2,1,1,1.01,-3.0
+3,'L3',230,1,2,1,1,1.0,-8.0
+0 / end bus
+3,'1',1,2,1,300.0,80.0,0,0,0,0,1,1
+0 / end load
+3,'1',1,0.0,30.0
+0 / end fixed shunt
+1,'1',150.0,20.0,200,-200,1.02,0,250,0.002,0.25
+2,'1',160.0,30.0,200,-200,1.01,0,200,0,0.2
+0 / end gen
+1,2,'1',0.01,0.1,0.05
+2,3,'1',0.01,0.12,0.06
+1,3,'1',0.012,0.11,0.04
+0 / end branch
+""" + RAW_TAIL
+SYNTH_DYR = """1 'GENSAL' 1  6.0 0.05 0.08 4.0 1.0  1.8 1.1 0.3 0.22 0.15 0.1 0.4 /
+1 'ESST1A' 1  1 1  0.015 99 -99 1.0 1.0 0 0 210 0.05 99 -99 6.0 -5.0 0.04 0 1 0 0 /
+1 'IEEEST' 1  1 0  0 0 0 0 0 0  0.2 0.05 0.3 0.06 10 10  25 0.15 -0.1 0 0 /
+1 'TGOV1' 1  0.04 0.3 1.0 0.0 2.0 6.0 0.0 /
+2 'GENROU' 1  7.0 0.04 0.6 0.06 3.5 0 1.7 1.6 0.28 0.5 0.2 0.12 0.1 0.4 /
+2 'SEXS' 1  0.1 10.0 150.0 0.05 0.0 4.0 /
+2 'ST2CUT' 1  2 0 0 0  12.0 0 0.02 0 5 5 0.2 0.05 0.25 0.04 0 0 0.1 -0.1 0 0 /
+2 'IEEEG1' 1  0 0  25 0 0 0.15 1 -1 1 0 0.2 0.3 0 5.0 0.7 0 0 0 0 0 0 0 /
+"""
+
+
+def test_gensal_esst1a_sexs_and_friends(tmp_path):
+    (tmp_path / "s.raw").write_text(SYNTH_RAW)
+    (tmp_path / "s.dyr").write_text(SYNTH_DYR)
+    g = load_case(str(tmp_path / "s.raw"), str(tmp_path / "s.dyr"))
+    m1 = g.raw["machines"][0]
+    assert m1["model"] == "GENSAL" and m1["xq1"] == m1["xq"] == 1.1 and m1["xq2"] == m1["xd2"] == 0.22
+    assert m1["Tq20"] == 0.08 and m1["ra"] == 0.002 and m1["mva_base"] == 250
+    ex = {e["gen"]: e for e in g.raw["exciters"]}
+    assert ex[1]["source"] == "ESST1A" and ex[1]["KA"] == 210 and ex[1]["VRMAX"] == 6.0 and ex[1]["KC"] == 0.04
+    assert ex[1]["VIMAX"] is None and ex[1]["VAMAX"] is None and ex[1]["TA"] == 0.05
+    assert ex[2]["source"] == "SEXS" and ex[2]["KA"] == 150.0 and ex[2]["TA"] == 0.05 and ex[2]["VRMAX"] == 4.0
+    assert g.st1a.KA.tolist() == [210.0, 150.0]          # per-machine arrays when the machines differ
+    p1, p2 = g.pss[1], g.pss[2]
+    assert (p1.K, p1.Tw, p1.T11, p1.T12, p1.T21, p1.T22) == pytest.approx((25.0, 10.0, 0.2, 0.05, 0.3, 0.06))
+    assert (p2.K, p2.Tw, p2.T11, p2.T12) == pytest.approx((12.0, 5.0, 0.2, 0.05))
+    gv1, gv2 = g.governors[1], g.governors[2]
+    assert gv1.R == pytest.approx(0.04 * 100 / 250) and gv1.TSV == 0.3 and gv1.TCH == pytest.approx(4.0)
+    assert gv2.R == pytest.approx(100 / 25 / 200) and gv2.TSV == 0.15
+    assert gv2.TCH == pytest.approx(0.3 * 0.2 + 0.7 * 5.2)        # mean delay of the two stages
+    notes = " | ".join(f"{m['topic']}: {m['note']}" for m in g.mapping)
+    for needle in ("GENSAL: salient pole", "ESST1A: ESST1A as the project's ST1A", "SEXS: SEXS as ST1A",
+                   "SEXS: lead-lag TA/TB dropped", "ST2CUT: bus-frequency input read as rotor speed",
+                   "ST2CUT: input transducer lag dropped", "TGOV1: turbine lead-lag", "IEEEG1 as the TGOV1 equivalent",
+                   "Ra taken from the generator's ZSORCE R"):
+        assert needle in notes, needle
+    pf = solve_power_flow(g)
+    assert pf.mismatch < 1e-10 and g.bus_numbers.tolist() == [1, 2, 3]

@@ -247,8 +247,8 @@ def read_raw(path) -> dict:
     for key, title, action in RAW_SECTIONS:
         recs = []
         out[key] = recs
-        if key == "induction_machines" and src.peek_is_end():
-            break                                    # revision 32 has no induction machine section
+        if key in ("gne", "induction_machines") and src.peek_is_end():
+            break                  # revision 32 has no induction machine section; older writers stop before GNE
         while True:
             ln, f = src.next(f"{title} data")
             if _is_terminator(f):

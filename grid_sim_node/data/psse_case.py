@@ -311,7 +311,8 @@ def _exciter(gen, dyn, notes):
                 notes.add(model, "stabilizer input after the lead-lag (VOS = 2) taken at the voltage reference", gen)
             if dyn["icon"]["UEL"]:
                 notes.add(model, "under-excitation limiter input (UEL) ignored", gen)
-        if any(abs(c[k]) >= OPEN_LIMIT for k in ("VIMAX", "VIMIN")) or model == "EXST1":
+        lims = ("VIMAX", "VIMIN") + (("VAMAX", "VAMIN") if model == "ESST1A" else ())
+        if any(abs(c[k]) >= OPEN_LIMIT for k in lims):
             notes.add(model, f"limits of magnitude >= {OPEN_LIMIT:g} read as no limit", gen)
     elif model == "SEXS":
         ex.update(KA=c["K"], TA=c["TE"], VRMAX=c["EMAX"], VRMIN=c["EMIN"])
