@@ -29,6 +29,7 @@ from .psse import CaseError, read_dyr, read_raw, write_dyr_record, write_record
 
 OPEN_LIMIT = 99.0       # |VIMAX|, |VAMAX| >= this in a PSS/E record means "no limit" (the 99/999/9999 convention)
 TR_MIN = 0.01           # s: the plant integrates the transducer Vr; TR = 0 in a record becomes this lag
+T_GOV_MIN = 0.01        # s: smallest governor lag (T_SV, T_CH), the plant integrates both
 CLASSICAL_T0 = 1000.0   # s: open-circuit time constants of a GENCLS machine in its Model 2.2 reading
 DEFAULT_ST1A = {"TR": 0.01, "KA": 200.0, "TA": 0.0, "VRMAX": 5.0, "VRMIN": -5.0, "KC": 0.0,
                 "VIMAX": None, "VIMIN": None, "VAMAX": None, "VAMIN": None}   # the 68-bus G9 record
@@ -403,10 +404,14 @@ def _governor(gen, dyn, mbase, sbase, notes):
     if model == "TGOV1":
         R, tsv = c["R"], c["T1"]
         t2, t3 = c["T2"], c["T3"]
-        tch = t3 - t2 if t3 > t2 else t3
+        tch = t3 - t2
         if t2:
             notes.add("TGOV1", "turbine lead-lag (1 + s T2)/(1 + s T3) read as the lag T_CH = T3 - T2 (the same "
                                "mean delay)", gen)
+        if tch < T_GOV_MIN:
+            notes.add("TGOV1", f"T3 - T2 = {tch:g} s (T2 >= T3: no net turbine lag): T_CH = {T_GOV_MIN:g} s (the plant "
+                               "integrates the lag)", gen)
+            tch = T_GOV_MIN
         if c["Dt"]:
             notes.add("TGOV1", "turbine damping Dt dropped", gen)
         notes.add("TGOV1", "valve limits VMAX/VMIN dropped (the project's TGOV1 has none)", gen)
@@ -432,9 +437,10 @@ def _governor(gen, dyn, mbase, sbase, notes):
     if R <= 0:
         notes.add(model, "droop R <= 0: no governor", gen)
         return None
-    if tsv <= 0 or tch <= 0:
-        notes.add(model, "a zero governor time constant raised to 0.01 s (the plant integrates both lags)", gen)
-        tsv, tch = max(tsv, 0.01), max(tch, 0.01)
+    if tsv < T_GOV_MIN or tch < T_GOV_MIN:
+        notes.add(model, f"a governor time constant below {T_GOV_MIN:g} s raised to it (the plant integrates both "
+                         "lags)", gen)
+        tsv, tch = max(tsv, T_GOV_MIN), max(tch, T_GOV_MIN)
     return {"gen": gen, "R": R * sbase / mbase, "R_machine_base": R, "TSV": tsv, "TCH": tch, "source": model,
             "dyr_line": dyn["line"]}
 
