@@ -171,17 +171,13 @@ def machine_injections(grid: GridData, pf: PowerFlowResult) -> np.ndarray:
     if np.all(counts[gi] == 1):
         return S
     ms = grid.raw["machines"]
-    pg = np.array([m.get("pg", 0.0) for m in ms])
-    qg = np.array([m.get("qg", 0.0) for m in ms])
+    stored = np.array([complex(m.get("pg", 0.0), m.get("qg", 0.0)) for m in ms])
     out = S.copy()
     for k in np.unique(gi[counts[gi] > 1]):
         idx = np.nonzero(gi == k)[0]
-        for part, vals in ((0, pg[idx]), (1, qg[idx])):
-            tot = vals.sum()
-            share = vals / tot if abs(tot) > 1e-12 else np.full(len(idx), 1.0 / len(idx))
-            bus_val = pf.S_gen[k].real if part == 0 else pf.S_gen[k].imag
-            if part == 0:
-                out[idx] = bus_val * share + 1j * out[idx].imag
-            else:
-                out[idx] = out[idx].real + 1j * bus_val * share
+        share = []
+        for part in (stored[idx].real, stored[idx].imag):
+            tot = part.sum()
+            share.append(part / tot if abs(tot) > 1e-12 else np.full(len(idx), 1.0 / len(idx)))
+        out[idx] = pf.S_gen[k].real * share[0] + 1j * pf.S_gen[k].imag * share[1]
     return out

@@ -112,6 +112,8 @@ def test_mapping_report_names_every_inexact_model():
     assert len(npcc.controllable) == 24          # 27 GENROU, three of them without an exciter record
     no_exc = [m for m in npcc.mapping if m["topic"] == "exciters"]
     assert len(no_exc[0]["gens"]) == 3
+    assert npcc.governors[1].TCH == 0.01 and npcc.governors[1].TSV == 0.5   # TGOV1 T2 = T3 = 6 s: no net lag
+    assert 38 not in npcc.governors and 38 in npcc.classical                  # a classical machine's TGOV1
     wecc = topics("wecc")
     for t in ("GENROU", "ESST3A", "ESDC2A", "EXST1", "ST2CUT", "IEEEST", "IEEEG1"):
         assert t in wecc, t
