@@ -1,7 +1,6 @@
 """lyapgrid cases: the shipped cases (``--case NAME``) with their sources, sizes and model mapping."""
 from __future__ import annotations
 
-from ._common import add_case_arguments  # noqa: F401  (the option a command's --case takes)
 from .powerflow import print_mapping
 
 NAME = "cases"
