@@ -585,6 +585,14 @@ def case_from_psse(raw_path, dyr_path, name: str | None = None, source: str = ""
 
 
 # ----------------------------------------------------------------------------------------- writing
+def _title(text: str, width: int = 60) -> str:
+    """A title line of at most ``width`` characters (PSS/E's), cut at a word."""
+    text = " ".join(text.replace(",", " ").split())
+    if len(text) <= width:
+        return text
+    return text[:width].rsplit(" ", 1)[0]
+
+
 def psse_from_case(case: dict) -> tuple[str, str]:
     """(raw text, dyr text) of a case dict: PSS/E revision 33, every machine GENROU, every exciter EXST1
     (the ST1A data), every PSS ST2CUT (speed input, washout, three lead-lags), governors TGOV1.
@@ -593,7 +601,7 @@ def psse_from_case(case: dict) -> tuple[str, str]:
     on winding 1 (bus I = the tap bus) and winding 2 at 1 pu."""
     sb = case["base_mva"]
     lines = [write_record([0, sb, 33, 0, 1, case["freq_hz"]]) + " / PSS(R)E-33 RAW written by lyapgrid",
-             case["title"][:60].replace(",", " "), "lyapgrid case export"]
+             _title(case["title"]), "lyapgrid case export"]
     buses = case["buses"]
     machines = case["machines"]
     for b in buses:
