@@ -10,6 +10,11 @@ Usage: .venv/bin/python benchmarks/bench_exciter.py [--repeat 3] [--before TREE]
 (for example ``git worktree add /tmp/before <commit>``; before issue 17 its default was the ideal
 exciter with the numpy right-hand side), in subprocesses interleaved with this tree's: before/after in one
 sitting.
+
+``--count``: instead of CPU seconds, count the instructions each run executes (valgrind's callgrind,
+instrumentation switched on only around the run itself by client requests from a small C helper compiled
+with gcc).  Counts do not depend on what else the machine is doing, so the ratios hold on a shared
+machine where CPU times scatter by 30 %; about 5 min for the four cases both ways (and the --before tree).
 """
 from __future__ import annotations
 
@@ -63,6 +68,80 @@ def default_plant_times(tree: str) -> list:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+_COUNT_CHILD = """
+import ctypes, json, os, sys
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from grid_sim_node.scenario import load_scenario
+from lyapgrid.closed_loop import build_run
+cg = ctypes.CDLL(sys.argv[2])
+def build(sc, law, st, exc):
+    if exc is None:                               # the tree's default plant (also a tree without exciter names)
+        return build_run(load_scenario(sc), law, st)
+    from grid_sim_node.plant import PlantConfig, exciter_params
+    return build_run(load_scenario(sc), law, st, PlantConfig(exciter=exciter_params(exc)))
+for i, (sc, law, st, T, exc) in enumerate(json.loads(sys.argv[1])):
+    sim, loop = build(sc, law, st, exc)
+    sim.run(0.05, loop)                           # imports, compiled code loaded, first-call paths
+    cg.lg_start()
+    sim.run(T, loop)
+    cg.lg_stop(str(i).encode())
+"""
+
+_CG_HELPER = r"""
+#include <valgrind/callgrind.h>
+void lg_start(void) { CALLGRIND_START_INSTRUMENTATION; CALLGRIND_ZERO_STATS; }
+void lg_stop(const char *label) { CALLGRIND_DUMP_STATS_AT(label); CALLGRIND_STOP_INSTRUMENTATION; }
+"""
+
+
+def instruction_counts(tree: str, runs: list) -> list:
+    """Instructions executed by each run of ``runs`` [(scenario, law, states, T, exciter or None)] in the
+    checkout ``tree``, under callgrind with instrumentation on only while the run integrates."""
+    import glob
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        src, lib = os.path.join(d, "cg.c"), os.path.join(d, "libcg.so")
+        open(src, "w").write(_CG_HELPER)
+        subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", lib, src], check=True)
+        py = os.path.realpath(sys.executable)     # the interpreter itself: valgrind does not follow the venv link
+        site = [p for p in sys.path if p.endswith("site-packages")]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, *site]))
+        out = os.path.join(d, "cg.out")
+        subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}",
+                        py, "-c", _COUNT_CHILD, json.dumps(runs), lib], env=env, cwd=tree, check=True,
+                       capture_output=True, text=True)
+        counts = {}
+        for f in glob.glob(out + ".*"):
+            label, total = None, None
+            for line in open(f):
+                if line.startswith("desc: Trigger: Client Request: "):
+                    label = line.split(": ")[-1].strip()
+                elif line.startswith(("summary:", "totals:")) and total is None:
+                    total = int(line.split()[1])
+            if label is not None and total is not None:
+                counts[int(label)] = total
+        return [counts[i] for i in range(len(runs))]
+
+
+def count_mode(tree: str | None):
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    runs = [(sc, law, st, T, exc) for _, sc, law, st, T in CASES for exc in ("ideal", "st1a")]
+    n = instruction_counts(here, runs)
+    print("instructions per simulated s (callgrind, the run alone); ratio st1a / ideal")
+    worst = 0.0
+    for k, (label, *_, T) in enumerate(CASES):
+        ideal, st1a = n[2 * k] / T, n[2 * k + 1] / T
+        worst = max(worst, st1a / ideal)
+        print(f"  {label:48s} ideal {ideal / 1e9:.3f} G  st1a {st1a / 1e9:.3f} G  ratio {st1a / ideal:.2f}")
+    print(f"largest ratio {worst:.2f} (issue 17's budget: 1.20)")
+    if tree:
+        nb = instruction_counts(tree, [(sc, law, st, T, None) for _, sc, law, st, T in CASES])
+        print(f"default plant, instructions per simulated s: before = {tree}, after = this tree")
+        for k, (label, *_, T) in enumerate(CASES):
+            b, a = nb[k] / T, n[2 * k + 1] / T
+            print(f"  {label:48s} before {b / 1e9:.3f} G  after {a / 1e9:.3f} G  ratio {a / b:.2f}")
+
+
 def before_after(tree: str, repeat: int):
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     default_plant_times(here)
@@ -79,7 +158,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before", metavar="TREE", help="another checkout whose default plant to time beside this one")
+    ap.add_argument("--count", action="store_true", help="count instructions under callgrind instead of timing")
     a = ap.parse_args()
+    if a.count:
+        count_mode(a.before)
+        return
     if a.before:
         before_after(a.before, a.repeat)
     one("fault54", "PSS", "true", 1.3, "st1a")          # compile / warm the caches once

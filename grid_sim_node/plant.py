@@ -75,6 +75,7 @@ def exciter_name(ex: ST1AParams) -> str:
 
 class Plant:
     """Sixteen generators on the 68-bus network; see module docstring."""
+    _end_eval = None          # (state, dependencies, held inputs, dX, clamp state) at the last step's end
     SECANT_ITERATIONS = 6     # refinements of a limit crossing's instant after the first secant estimate
     ON_CEILING = 1e-12        # pu: a switching function this close to 0 at a step's start is on its surface
 
@@ -430,9 +431,27 @@ class Plant:
     def _clamp_state(self, X, held):
         """Natural clamp branch per machine and the switching functions (VA - upper, VA - lower) at X."""
         self._mode = self._natural
-        self.rhs(X, held)
+        self._last_dX = self.rhs(X, held)
         k = self._kout
         return k[0].astype(np.int64), k[1].copy(), k[2].copy()
+
+    def _step_key(self, held):
+        """What the RHS at the current state depends on besides the state: the network solution, the
+        folded matrices, the exciter's data and the held inputs (compared by identity, inputs by value)."""
+        b, cmd = held
+        return (self._sol, self._Af, self._mc, self._exc_par, self._exc_idx), b, cmd
+
+    def _reusable_start(self, X, held):
+        """The end-of-step evaluation of the previous step (natural branches) when it is this step's k1:
+        same state object, same network and data, same held inputs (within an exchange interval)."""
+        c = self._end_eval
+        if c is None or c[0] is not X:
+            return None
+        objs, b, cmd = self._step_key(held)
+        if any(x is not y for x, y in zip(objs, c[1])) or not np.array_equal(b, c[2]) or \
+                (cmd is not None and not np.array_equal(cmd, c[3])):
+            return None
+        return c[4], c[5]
 
     def integrate(self, h: float):
         """One classical RK4 step of length h with the inputs held.
@@ -450,10 +469,15 @@ class Plant:
             self.t += h
             return
         try:
-            self._mode = self._natural
-            k1 = self.rhs(X, held)                 # at the start the frozen branches are the natural ones
-            k = self._kout
-            mode, g_hi, g_lo = k[0].astype(np.int64), k[1].copy(), k[2].copy()
+            reuse = self._reusable_start(X, held)
+            self._end_eval = None
+            if reuse is not None:                   # the previous step ended here with the same inputs
+                k1, (mode, g_hi, g_lo) = reuse
+            else:
+                self._mode = self._natural
+                k1 = self.rhs(X, held)             # at the start the frozen branches are the natural ones
+                k = self._kout
+                mode, g_hi, g_lo = k[0].astype(np.int64), k[1].copy(), k[2].copy()
             on = (np.abs(g_hi) <= self.ON_CEILING) | (np.abs(g_lo) <= self.ON_CEILING)
             if on.any():
                 # a law that clamps its own direct command to the ceiling starts the step exactly on the
@@ -471,6 +495,9 @@ class Plant:
                 changed = np.nonzero(nat != mode)[0]
                 if len(changed) == 0:
                     X = Xn
+                    objs, b, cmd = self._step_key(held)
+                    self._end_eval = (Xn, objs, b.copy(), None if cmd is None else cmd.copy(), self._last_dX,
+                                      (nat, n_hi, n_lo))
                     break
                 theta, i, new = self._first_crossing(X, Xn, k1, left, held, mode, changed, g_hi, g_lo, n_hi, n_lo,
                                                      nat)
