@@ -81,7 +81,8 @@ def exciter_name(ex: ST1AParams) -> str:
 
 class Plant:
     """Sixteen generators on the 68-bus network; see module docstring."""
-    SECANT_ITERATIONS = 3     # refinements of a limit crossing's instant after the first secant estimate
+    SECANT_ITERATIONS = 6     # refinements of a limit crossing's instant after the first secant estimate
+    ON_CEILING = 1e-12        # pu: a switching function this close to 0 at a step's start is on its surface
 
     def __init__(self, grid: GridData, pf: PowerFlowResult, config: PlantConfig = PlantConfig()):
         self.grid = grid
@@ -333,9 +334,9 @@ class Plant:
         """``count`` steps of :meth:`integrate` (the same arithmetic) in one compiled call: the natural
         branches at each step's end are the next step's first stage, as ``integrate`` computes them."""
         Xn = np.empty_like(self.X)
-        _rk4_steps(self.X, float(h), int(count), self.ex.model != "ideal", self.SECANT_ITERATIONS, self._sol.Zgg,
-                   self._C6, self._CX, self._CP, self._CG, self._rows, self._held(), self._work, self._stages, Xn,
-                   self._kout, self._kend)
+        _rk4_steps(self.X, float(h), int(count), self.ex.model != "ideal", self.SECANT_ITERATIONS, self.ON_CEILING,
+                   self._sol.Zgg, self._C6, self._CX, self._CP, self._CG, self._rows, self._held(), self._work,
+                   self._stages, Xn, self._kout, self._kend)
         self.X = Xn
         self.t += h * count
 
@@ -502,12 +503,26 @@ def _rk4(X, h, Zgg, C6, CX, CP, CG, rows, U, mode, k1_mode, end, work, S, Xn, ko
 
 
 @njit
-def _first_crossing(X, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX, CP, CG, rows, U, work,
-                    S, Xt, kout, kend):
-    """Earliest crossing among the ``changed`` machines within the step of length ``left`` from X on the
-    frozen branches ``mode``: (fraction of ``left``, machine, its new branch).  Per machine, the switching
-    function that changed sign (leaving or reaching the upper or the lower ceiling) is followed by an
-    Illinois-style secant on the frozen-branch flow (``iters`` refinements after the first estimate)."""
+def _first_crossing(X, Xn, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX, CP, CG, rows,
+                    U, work, S, kout):
+    """Earliest crossing among the ``changed`` machines within the step of length ``left`` from X to Xn on
+    the frozen branches ``mode``: (fraction of ``left``, machine, its new branch).
+
+    The crossing is searched on the cubic Hermite interpolant of the frozen-branch RK4 step (its end points
+    X, Xn and their slopes k1, f(Xn)): fourth-order accurate like the step itself, so the located instant
+    is as good as re-integrating to every secant iterate, at one RHS evaluation per iterate (the switching
+    function at the interpolated state).  Per machine, the switching function that changed sign (leaving
+    or reaching the upper or the lower ceiling) is followed by an Illinois secant (``iters`` iterates)."""
+    R, n = X.shape
+    fn = np.empty_like(X)
+    _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, mode, work, fn, kout)   # slope at the end, frozen branches
+    c1, c2, c3 = np.empty_like(X), np.empty_like(X), np.empty_like(X)
+    for r in range(R):
+        for g in range(n):
+            dX, s0, s1 = Xn[r, g] - X[r, g], left * k1[r, g], left * fn[r, g]
+            c1[r, g], c2[r, g], c3[r, g] = s0, 3.0 * dX - 2.0 * s0 - s1, s0 + s1 - 2.0 * dX
+    Xt = np.empty_like(X)
+    nat0 = np.full(n, NATURAL, dtype=np.int64)
     best_th, best_i, best_new = 1.0, changed[0], nat[changed[0]]
     for i in changed:
         m, nm = mode[i], nat[i]
@@ -518,18 +533,26 @@ def _first_crossing(X, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, 
             continue
         a, b, ga, gb = 0.0, 1.0, g0, g1
         th = min(max(ga / (ga - gb), 0.0), 1.0)
-        tol = 1e-7 * max(1.0, abs(g0), abs(g1))
+        tol = 1e-9 * max(1.0, abs(g0), abs(g1))
+        side = 0
         for _ in range(iters):
-            _rk4(X, th * left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xt, kout, kend)
-            gt = kend[1, i] if use_hi else kend[2, i]
+            for r in range(R):          # X(th) = X + th s0 + th^2 (3 dX - 2 s0 - s1) + th^3 (s0 + s1 - 2 dX)
+                for g in range(n):
+                    Xt[r, g] = X[r, g] + th * (c1[r, g] + th * (c2[r, g] + th * c3[r, g]))
+            _plant_rhs(Xt, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
+            gt = kout[1, i] if use_hi else kout[2, i]
             if abs(gt) < tol:
                 break
-            if (gt > 0) == (ga > 0):
+            if (gt > 0) == (ga > 0):    # the new point replaces a; b retained
                 a, ga = th, gt
-                gb *= 0.5
+                if side == -1:          # b retained twice running: halve its weight (Illinois)
+                    gb *= 0.5
+                side = -1
             else:
                 b, gb = th, gt
-                ga *= 0.5
+                if side == 1:
+                    ga *= 0.5
+                side = 1
             th = min(max(a + (b - a) * ga / (ga - gb), a), b)
         if th < best_th:
             best_th, best_i, best_new = th, i, new
@@ -537,47 +560,49 @@ def _first_crossing(X, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, 
 
 
 @njit
-def _crossing_step(X, h, mode, k1, nat, g_hi, g_lo, n_hi, n_lo, iters, Zgg, C6, CX, CP, CG, rows, U, work, S,
+def _crossing_step(X, Xn, h, mode, k1, nat, g_hi, g_lo, n_hi, n_lo, iters, Zgg, C6, CX, CP, CG, rows, U, work, S,
                    Xout, kout, kend):
     """The rest of ``Plant.integrate``'s step of length h from X when a branch changed within it (``mode``:
-    the frozen branches, ``k1`` the first stage on them, g_*/n_* the switching functions at the start and
-    at the end, ``nat`` the branches at the end): to the earliest crossing, switch, continue; into Xout."""
+    the frozen branches, ``k1`` the first stage on them, Xn the frozen-branch end, g_*/n_* the switching
+    functions at the start and at the end, ``nat`` the branches at the end): to the earliest crossing,
+    switch, continue; into Xout."""
     R, n = X.shape
-    Xc = X.copy()
-    Xt = np.empty_like(X)
+    Xc, Xe, Xt = X.copy(), Xn.copy(), np.empty_like(X)
+    nat0 = np.full(n, NATURAL, dtype=np.int64)
     left = h
     for _ in range(4 * n + 4):          # at most a few crossings per step
         changed = np.nonzero(nat != mode)[0]
-        theta, i, new = _first_crossing(Xc, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX,
-                                        CP, CG, rows, U, work, S, Xt, kout, kend)
+        theta, i, new = _first_crossing(Xc, Xe, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg,
+                                        C6, CX, CP, CG, rows, U, work, S, kout)
         S[0] = k1
         _rk4(Xc, theta * left, Zgg, C6, CX, CP, CG, rows, U, mode, 0, False, work, S, Xt, kout, kend)
         Xc[:, :] = Xt
         left -= theta * left
         mode[i] = new
-        nat0 = np.full(n, NATURAL, dtype=np.int64)
         _plant_rhs(Xc, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
         g_hi[:], g_lo[:] = kout[1], kout[2]
         if left <= 1e-12:
             break
         # the next piece starts on the switched branch
-        _rk4(Xc, left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xt, kout, kend)
+        _rk4(Xc, left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xe, kout, kend)
         k1[:, :] = S[0]
         for g in range(n):
             nat[g] = int(kend[0, g])
         n_hi[:], n_lo[:] = kend[1], kend[2]
         if np.all(nat == mode):
-            Xc[:, :] = Xt
+            Xc[:, :] = Xe
             break
     Xout[:, :] = Xc
 
 
 @njit
-def _rk4_steps(X, h, count, limited, iters, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, kout, kend):
+def _rk4_steps(X, h, count, limited, iters, on_ceiling, Zgg, C6, CX, CP, CG, rows, U, work, S, Xn, kout, kend):
     """``count`` steps of ``Plant.integrate`` from X into Xn: the first stage on the natural branches,
-    frozen for the step, the natural branches at its end (which is the next step's first stage: same
-    state, inputs, branches).  A step that ends with some machine on another branch (``limited``: the
-    421.5 model) is finished by ``_crossing_step``."""
+    frozen for the step (a machine that starts on its ceiling's surface, |switching function| <=
+    ``on_ceiling``, takes the branch the flow enters, read off a probe 1e-6 h ahead), and the natural
+    branches at its end, which is the next step's first stage (same state, inputs, branches).  A step that
+    ends with some machine on another branch (``limited``: the 421.5 model) is finished by
+    ``_crossing_step``."""
     R, n = X.shape
     mode = np.empty(n, dtype=np.int64)
     nat = np.full(n, NATURAL, dtype=np.int64)
@@ -586,8 +611,23 @@ def _rk4_steps(X, h, count, limited, iters, Zgg, C6, CX, CP, CG, rows, U, work, 
     _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
     h6 = h / 6.0
     for step in range(count):
+        on = False
         for g in range(n):
             mode[g] = int(kout[0, g])
+            on = on or abs(kout[1, g]) <= on_ceiling or abs(kout[2, g]) <= on_ceiling
+        if limited and on:
+            # a law that clamps its own direct command to the ceiling starts the step exactly on the
+            # switching surface: its branch is the one the flow enters (k1 holds on both branches there:
+            # Efd is continuous at the surface)
+            ks = kout.copy()
+            for r in range(R):
+                for g in range(n):
+                    Xs[r, g] = Xn[r, g] + (1e-6 * h) * S[0, r, g]
+            _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[4], kend)
+            for g in range(n):
+                if abs(ks[1, g]) <= on_ceiling or abs(ks[2, g]) <= on_ceiling:
+                    mode[g] = int(kend[0, g])
+            kout[:, :] = ks
         Y = S[4]
         for j in range(1, 4):
             a = 0.5 * h if j < 3 else h
@@ -609,8 +649,9 @@ def _rk4_steps(X, h, count, limited, iters, Zgg, C6, CX, CP, CG, rows, U, work, 
             for g in range(n):
                 endnat[g] = int(kend[0, g])
             if not np.all(endnat == mode):
-                _crossing_step(Xn, h, mode, k1, endnat, g_hi, g_lo, kend[1].copy(), kend[2].copy(), iters, Zgg, C6,
-                               CX, CP, CG, rows, U, work, S, Xs, kout, kend)
+                Xe = Xs.copy()
+                _crossing_step(Xn, Xe, h, mode, k1, endnat, g_hi, g_lo, kend[1].copy(), kend[2].copy(), iters, Zgg,
+                               C6, CX, CP, CG, rows, U, work, S, Xs, kout, kend)
                 Xn[:, :] = Xs
                 if step < count - 1:       # the next step's first stage at the new state
                     _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)

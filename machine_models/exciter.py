@@ -80,8 +80,9 @@ def st1a(c, Vr, Va, Vt, Ifd, u_ref, direct, efd_cmd, mode):
     ``u_ref`` = Vref + Vss, ``direct`` (a direct field-voltage command ``efd_cmd`` replaces the regulator:
     LYP1, LYP2, LYPF1).  ``mode``: NATURAL, or the output clamp's branch frozen for an integration step
     (-1 at Vt VRMIN, 0 inside, +1 at the upper ceiling; ``grid_sim_node.plant.Plant.integrate``).
-    Returns (Efd, VA, dVr/dt, dVA/dt, natural branch, VA - upper, VA - lower); the last three are 0 where
-    no ceiling applies (ideal model, or a direct command with ``limit_direct`` off)."""
+    Returns (Efd, VA, dVr/dt, dVA/dt, natural branch, VA - upper, VA - lower); where no ceiling applies
+    (ideal model, or a direct command with ``limit_direct`` off) the branch is 0 and the switching
+    functions are +inf (never on a surface)."""
     dVr = (Vt - Vr) * c[X_ITR]                              # (A15) Tr dVr/dt = Vt - Vr
     limited = c[X_LIMITED] != 0.0
     dVa = 0.0
@@ -102,7 +103,7 @@ def st1a(c, Vr, Va, Vt, Ifd, u_ref, direct, efd_cmd, mode):
             va = c[X_KA] * u                                # (A16) Efd = KA (Vref + Vss - Vr)
         clamped = limited
     if not clamped:
-        return va, va, dVr, dVa, 0, 0.0, 0.0
+        return va, va, dVr, dVa, 0, np.inf, np.inf
     lo, hi = ceiling(Vt, Ifd, c[X_VRMAX], c[X_VRMIN], c[X_KC])   # Vt VRMIN <= Efd <= Vt VRMAX - KC Ifd
     nat = 1 if va > hi else (-1 if va < lo else 0)
     m = nat if mode == NATURAL else mode
