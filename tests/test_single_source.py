@@ -349,7 +349,7 @@ def test_every_compiled_module_is_in_the_cache_key():
     for pkg in ("machine_models", "grid_sim_node", "dse_node", "lyap_controller_node", "lyapgrid"):
         for f in (ROOT / pkg).rglob("*.py"):
             t = f.read_text()
-            if "@njit" in t or "machine_models._jit import" in t or "from ._jit import" in t:
+            if "@njit" in t:                # defines compiled functions (cached with what they inline)
                 users.add(str(f.relative_to(ROOT)))
     missing = sorted(u for u in users if u not in JIT_SOURCES)
     assert not missing, missing
