@@ -94,9 +94,11 @@ void lg_stop(const char *label) { CALLGRIND_DUMP_STATS_AT(label); CALLGRIND_STOP
 """
 
 
-def instruction_counts(tree: str, runs: list) -> list:
+def instruction_counts(tree: str, runs: list, child: str = _COUNT_CHILD) -> list:
     """Instructions executed by each run of ``runs`` [(scenario, law, states, T, exciter or None)] in the
-    checkout ``tree``, under callgrind with instrumentation on only while the run integrates."""
+    checkout ``tree``, under callgrind with instrumentation on only while the run integrates.  ``child``:
+    the script that runs them (argv[1] the runs as JSON, argv[2] the helper library; it calls
+    ``lg_start()`` and ``lg_stop(str(i))`` around run i)."""
     import glob
     import tempfile
     with tempfile.TemporaryDirectory() as d:
@@ -108,7 +110,7 @@ def instruction_counts(tree: str, runs: list) -> list:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, *site]))
         out = os.path.join(d, "cg.out")
         subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}",
-                        py, "-c", _COUNT_CHILD, json.dumps(runs), lib], env=env, cwd=tree, check=True,
+                        py, "-c", child, json.dumps(runs), lib], env=env, cwd=tree, check=True,
                        capture_output=True, text=True)
         counts = {}
         for f in glob.glob(out + ".*"):
