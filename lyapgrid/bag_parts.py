@@ -78,3 +78,96 @@ def merge(run_dir, custom: dict, storage: str = "mcap", remove: bool = True) -> 
     if remove:
         shutil.rmtree(parts, ignore_errors=True)
     return n
+
+
+# ---------------------------------------------------------------------------- several hosts
+class MergeError(ValueError):
+    """Sources that cannot be merged into one bag; one-line reason."""
+
+
+def source_bags(src) -> list:
+    """The bags one source holds: a run folder's parts (or its merged ``bag``), a ``parts`` folder, a
+    bag folder."""
+    p = Path(src)
+    if not p.exists():
+        raise MergeError(f"{src}: no such folder")
+    if (p / PARTS).is_dir() and part_dirs(p / PARTS):
+        return part_dirs(p / PARTS)
+    if (p / "bag").is_dir():
+        return [p / "bag"]
+    if is_parts(p):
+        return part_dirs(p)
+    if any(p.glob("*.mcap")) or any(p.glob("*.db3")):
+        return [p]
+    raise MergeError(f"{src}: neither a run folder with bag parts or a bag, nor a bag")
+
+
+def _part_info(d: Path) -> dict:
+    import json
+    from lyapgrid.bag_repair import read_metadata
+    custom = dict((read_metadata(d) or {}).get("custom_data") or {})
+    try:
+        info = json.loads(custom.get("lyapgrid.part") or "{}")
+    except ValueError:
+        info = {}
+    return {"custom": custom, "leads": bool(info.get("leads")), "run_id": custom.get("lyapgrid.run_id")}
+
+
+def merge_hosts(sources, out_dir, storage: str = "mcap") -> dict:
+    """One bag ``OUT/bag`` from the run folders of the hosts of one run (each host's ``parts``), in
+    timestamp order (each host's wall clock: keep the hosts' clocks synchronised, e.g. NTP, for the
+    order across hosts; the analysis goes by step numbers, not by timestamps).  The run's custom
+    data (metadata, status) is the leading host's (the one that ran the simulator).  The sources are
+    left as they are."""
+    from lyapgrid.bag_reader import iter_raw
+    from lyapgrid.bag_writer import BagWriter
+    bags = []
+    for s in sources:
+        for d in source_bags(s):
+            if d not in bags:
+                bags.append(d)
+    if not bags:
+        raise MergeError("no bag parts to merge")
+    launchers = [(d, _part_info(d)) for d in bags if d.name == LAUNCHER_PART]
+    leaders = [(d, i) for d, i in launchers if i["leads"]]
+    if len(leaders) > 1:
+        raise MergeError(f"{len(leaders)} leading hosts' parts ({', '.join(str(d.parent.parent) for d, _ in leaders)}): "
+                         "these are several runs")
+    if not leaders:
+        raise MergeError("no leading host's part among the sources (the run folder of the host that ran the "
+                         "simulator, with its parts/launcher)")
+    lead_dir, lead = leaders[0]
+    others = {i["run_id"] for _, i in launchers if i["run_id"]} - {lead["run_id"]}
+    if others:
+        raise MergeError(f"parts of another run ({', '.join(sorted(others))}) among the sources; "
+                         f"the leading host's run is {lead['run_id']}")
+    out = Path(out_dir)
+    bag = out / "bag"
+    if bag.exists():
+        raise MergeError(f"{bag} exists (merge into a new folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".merging"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    w = BagWriter(tmp / "bag", storage=storage, checkpoint_s=1e9)
+    its = [((ts, i, topic, msgtype, raw) for topic, msgtype, ts, raw in iter_raw(d)) for i, d in enumerate(bags)]
+    conns, n, counts = {}, 0, {}
+    try:
+        for ts, _, topic, msgtype, raw in heapq.merge(*its, key=lambda x: (x[0], x[1])):
+            c = conns.get((topic, msgtype))
+            if c is None:
+                c = conns[(topic, msgtype)] = w.add_connection(topic, msgtype)
+            w.write(c, ts, raw)
+            n += 1
+            counts[topic] = counts.get(topic, 0) + 1
+        custom = dict(lead["custom"])
+        import json
+        custom["lyapgrid.merged_from"] = json.dumps([str(Path(s).resolve()) for s in sources])
+        w.close(custom)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    (tmp / "bag").rename(bag)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"bag": str(bag), "messages": n, "parts": len(bags), "topics": len(counts),
+            "status": custom.get("lyapgrid.status"), "run_id": lead["run_id"]}

@@ -66,6 +66,19 @@ def add_override_arguments(p):
                    help="fork (default): node processes forked from one process that imported everything; "
                         "exec: each a fresh python (slower start-up)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    g = p.add_argument_group("several hosts (docs/ros_graph.md, 'Several hosts')")
+    g.add_argument("--part", default=None,
+                   help="run only this part of the graph on this host: sim, dse, ctrl (the processes holding only "
+                        "the simulator / estimators / controllers) or process names, comma-separated; the host "
+                        "with sim leads the run. Needs --peers and --domain-id (the same on every host)")
+    g.add_argument("--peers", default=None,
+                   help="IPv4 addresses of every host of the run, comma-separated: discovery by unicast to these "
+                        "only (no multicast), DDS traffic bound to this host's one (UDP, no shared memory)")
+    g.add_argument("--interface", default=None,
+                   help="this host's address among --peers (default: the one address of the list this host has)")
+    g.add_argument("--netns", action="store_true",
+                   help="run the simulator, estimator and controller parts in three network namespaces of this "
+                        "host linked through a bridge (addresses in 198.18.0.0/15), as on three hosts; needs root")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty run folder (its content is deleted)")
 
 
@@ -124,6 +137,17 @@ def load_launch_file(path, launch_args: dict) -> LaunchDescription:
     p = Path(path)
     if not p.is_file():
         raise LaunchError(f"--file {path}: no such launch file")
+    if p.suffix == ".json":                   # a description written by the launcher (config/description.json)
+        if launch_args:
+            raise LaunchError(f"--file {p}: a JSON launch description takes no launch arguments")
+        try:
+            d = json.loads(p.read_text())
+        except ValueError as e:
+            raise LaunchError(f"--file {p}: not JSON ({e})") from None
+        try:
+            return LaunchDescription.from_dict(d, str(p))
+        except DescriptionError as e:
+            raise LaunchError(str(e)) from None
     spec = importlib.util.spec_from_file_location(f"lyapgrid_launch_file_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:
@@ -148,8 +172,9 @@ def options_from_args(args) -> LaunchOptions:
     pc = r["config"]
     if not math.isfinite(r["duration"]):
         raise LaunchError(f"--duration {r['duration']}: must be a finite number of seconds")
+    hs = host_settings(args)
     return LaunchOptions(
-        scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
+        **hs, scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
         record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
         plant={"dt": pc.dt, "exciter": exciter_name(pc.exciter), "governors": bool(pc.governors)},
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
@@ -190,11 +215,34 @@ def override(desc: LaunchDescription, args) -> LaunchDescription:
     d = desc.with_overrides(record=args.record, domain_id=args.domain_id, transport=args.transport, spawn=args.spawn,
                             connect_timeout_s=args.connect_timeout, overwrite=args.overwrite or None,
                             quiet=getattr(args, "json", False) or None,
-                            progress=not getattr(args, "no_progress", False))
+                            progress=not getattr(args, "no_progress", False), **host_settings(args))
     if args.storage and d.record is not None:
         from dataclasses import replace
         d = replace(d, record=replace(d.record, storage=args.storage))
     return d
+
+
+def host_settings(args) -> dict:
+    """--part, --peers, --interface, --netns as Settings fields (only those given)."""
+    from .dds import PeerError, parse_peers
+    out = {}
+    try:
+        if getattr(args, "part", None):
+            out["part"] = tuple(s.strip() for s in args.part.split(",") if s.strip())
+            if not out["part"]:
+                raise LaunchError("--part: no part named (sim, dse, ctrl or process names)")
+        if getattr(args, "peers", None):
+            out["peers"] = parse_peers(args.peers)
+        if getattr(args, "interface", None):
+            out["interface"] = parse_peers(args.interface, "--interface")[0]
+    except PeerError as e:
+        raise LaunchError(str(e)) from None
+    if getattr(args, "netns", False):
+        if out:
+            raise LaunchError(f"--netns: runs every part itself (in namespaces of this host); it takes no "
+                              f"--{next(iter(out))}")
+        out["netns"] = True
+    return out
 
 
 def launch_from_args(args) -> dict:

@@ -69,6 +69,8 @@ DSE_PARAMETERS = {"generator": ((int,), "1..16"), "model": ((str,), "sixth, thir
 CTRL_PARAMETERS = {"generator": ((int,), "1..16"), "controller_type": ((str,), "law name")}
 PARAMETERS = {SIM: SIM_PARAMETERS, DSE: DSE_PARAMETERS, CTRL: CTRL_PARAMETERS}
 MODELS = ("sixth", "third", "true")
+PART_ROLES = {"sim": "sim", "dse": "dse", "ctrl": "controller"}
+PART_LABELS = {"sim": "the simulator", "dse": "estimator nodes", "ctrl": "controller nodes"}
 STORAGES = ("mcap", "sqlite3")
 TRANSPORTS = ("udp", "default")
 SPAWNS = ("fork", "exec")
@@ -144,6 +146,10 @@ class Settings:
     overwrite: bool = False
     quiet: bool = False                  # no [launch] log lines on stderr
     progress: bool = False               # a progress bar on stderr while the run goes
+    part: tuple = ()                     # run only these processes here (role names sim/dse/ctrl or process names)
+    peers: tuple = ()                    # IPv4 addresses of every host of the run: unicast discovery, no multicast
+    interface: str | None = None         # this host's address among the peers (None: the one that is local)
+    netns: bool = False                  # run the parts in three network namespaces of this host (launch/netns.py)
 
 
 @dataclass
@@ -284,6 +290,68 @@ class LaunchDescription:
         for k in ("connect_timeout_s", "grace_s"):
             if not getattr(st, k) > 0:
                 raise err(f"launch description: settings.{k} must be > 0")
+        if st.part:
+            self.part_processes(st.part)
+        if st.part and not st.peers:
+            raise err("--part: say where the other parts run with --peers ADDR,... (every host's address)")
+
+    # ---------------------------------------------------------------- parts (several hosts)
+    def part_processes(self, part) -> list:
+        """The processes of ``part`` (a tuple of names): ``sim``, ``dse``, ``ctrl`` take every process
+        holding only nodes of that kind (the simulator's process for ``sim``); any other name is a
+        process name.  DescriptionError (one line) for a name that selects nothing."""
+        procs = self.process_list()
+        role_of = {n.fqn: n.role for n in self.nodes}
+        out = []
+        for name in part:
+            role = PART_ROLES.get(name)
+            if role is not None:
+                got = [p.name for p in procs if p.nodes and all(role_of.get(f) == role for f in p.nodes)]
+                if not got:
+                    raise DescriptionError(
+                        f"--part {name}: no process of this description holds only {PART_LABELS[name]} (its "
+                        f"processes: {', '.join(p.name for p in procs[:6])}{' ...' if len(procs) > 6 else ''}); "
+                        "name processes instead, or use a layout that separates them (per-node, grouped)")
+            elif any(p.name == name for p in procs):
+                got = [name]
+            else:
+                raise DescriptionError(f"--part {name}: not sim, dse, ctrl or a process of this description "
+                                       f"({', '.join(p.name for p in procs[:6])}{' ...' if len(procs) > 6 else ''})")
+            out += [g for g in got if g not in out]
+        return out
+
+    # ---------------------------------------------------------------- as JSON (the same run on another host)
+    def to_dict(self) -> dict:
+        """Plain data (JSON): nodes, processes, record, settings; a Scenario parameter becomes its dict.
+        ``LaunchDescription.from_dict`` gives the description back (``lyapgrid launch --file run.json``)."""
+        def value(v):
+            return v.to_dict() if hasattr(v, "to_dict") else v
+        return {"lyapgrid_launch_description": 1,
+                "nodes": [{"package": n.package, "executable": n.executable, "name": n.name, "namespace": n.namespace,
+                           "parameters": {k: value(v) for k, v in n.parameters.items()}} for n in self.nodes],
+                "processes": None if self.processes is None else
+                [{"name": p.name, "nodes": list(p.nodes), "batch_estimators": bool(p.batch_estimators)}
+                 for p in self.processes],
+                "record": None if self.record is None else {"path": self.record.path, "storage": self.record.storage},
+                "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(self.settings).items()},
+                "layout": self.layout, "separate": list(self.separate), "source": self.source}
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "launch description") -> "LaunchDescription":
+        if not isinstance(d, dict) or d.get("lyapgrid_launch_description") != 1:
+            raise DescriptionError(f"{where}: not a lyapgrid launch description (JSON written by lyapgrid launch)")
+        try:
+            nodes = [Node(n["package"], n["executable"], n.get("name"), n.get("namespace"), dict(n.get("parameters") or {}))
+                     for n in d["nodes"]]
+            procs = None if d.get("processes") is None else [
+                Process(p["name"], list(p["nodes"]), bool(p.get("batch_estimators", True))) for p in d["processes"]]
+            rec = None if d.get("record") is None else Record(d["record"]["path"], d["record"].get("storage", "mcap"))
+            known = set(Settings.__dataclass_fields__)
+            st = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (d.get("settings") or {}).items() if k in known}
+            return cls(nodes, processes=procs, record=rec, settings=Settings(**st), layout=d.get("layout", "custom"),
+                       separate=tuple(d.get("separate") or ()), source=d.get("source", ""))
+        except (KeyError, TypeError) as e:
+            raise DescriptionError(f"{where}: malformed launch description ({type(e).__name__}: {e})") from None
 
     def _validate_processes(self, names: dict):
         if self.processes is None:

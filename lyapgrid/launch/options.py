@@ -38,6 +38,10 @@ class LaunchOptions:
     spawn: str = "fork"              # fork: children forked by a zygote that imported everything once; exec
     dse_batch: bool = True           # batch the UKF updates of the DSE nodes sharing a process (dse_node.group)
     progress: bool = False           # a progress bar on stderr
+    part: tuple = ()                 # several hosts: the processes this host runs (sim, dse, ctrl or process names)
+    peers: tuple = ()                # several hosts: every host's IPv4 address (unicast discovery, no multicast)
+    interface: str | None = None     # this host's address (default: the peer address that is local)
+    netns: bool = False              # the parts in three network namespaces of this host (lyapgrid.launch.netns)
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -68,4 +72,5 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         nodes, processes=procs, record=Record(o.record, o.storage), layout=o.layout, separate=tuple(o.separate),
         settings=Settings(transport=o.transport, domain_id=o.domain_id, spawn=o.spawn,
                           connect_timeout_s=o.connect_timeout_s, grace_s=o.grace_s, wall_timeout_s=o.wall_timeout_s,
-                          overwrite=o.overwrite, quiet=o.quiet, progress=o.progress))
+                          overwrite=o.overwrite, quiet=o.quiet, progress=o.progress, part=tuple(o.part),
+                          peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns)))

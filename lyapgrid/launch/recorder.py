@@ -34,6 +34,8 @@ class Recorder:
         self.last_step = -1
         self.last_t = 0.0
         self.finished = None
+        self.metadata = None                   # a follower: the leading host's /run/metadata (dict)
+        self.stop = None                       # a follower: the leading host's stop (the run_control dict)
         self.events = []
         self.closed = False
 
@@ -98,6 +100,14 @@ class Recorder:
                 self.events.append(d)
                 if d.get("kind") == "finished":
                     self.finished = d
+            elif topic == ms.RUN_METADATA_TOPIC:
+                d = json.loads(self.ts.deserialize_cdr(bytes(raw), ms.STRING_TYPE).data)
+                if d.get("kind") == "run_metadata" and d.get("run_id"):
+                    self.metadata = d
+            elif topic == ms.RUN_CONTROL_TOPIC:
+                d = json.loads(self.ts.deserialize_cdr(bytes(raw), ms.STRING_TYPE).data)
+                if d.get("command") == "stop" and self.metadata is not None and d.get("run_id") == self.metadata["run_id"]:
+                    self.stop = d
         except Exception:                       # a malformed message is recorded as it is, not interpreted
             pass
 

@@ -19,6 +19,15 @@ Phases of :meth:`Launch.run` (each a method):
 Status: ``ok``; ``degraded`` (the run completed but a node process died during it; the reasons in
 ``degraded``); ``interrupted`` (SIGINT) / ``terminated`` (SIGTERM); ``wall timeout``;
 ``simulator exited (RC) before finishing``; ``error: ...``.
+
+**Several hosts** (``settings.part`` / ``peers``): each host runs the processes of its part with a
+Fast DDS profile of unicast peers (:mod:`.dds`).  The part with the simulator *leads*: it publishes
+the run metadata, waits for the whole graph, starts and stops the run (``stop`` on ``/run/control``
+at its end) and records the foreign topics.  Any other part *follows*: it waits for the leader's
+``/run/metadata``, checks that its own description gives the same run (scenario, laws, seed, layout,
+each generator's context, ...), takes the leader's run id, starts its processes and ends with the
+leader's ``finished`` event or ``stop`` (or when the leader has left the graph).  A part keeps its
+bag parts (``RUN/parts``); ``lyapgrid bag merge`` makes one bag of the hosts' folders.
 """
 from __future__ import annotations
 
@@ -70,6 +79,10 @@ class Launch:
         self.timings: dict = {}
         self.run_id = new_run_id()
         self.run_dir = None
+        self.local: list | None = None          # names of the processes this host runs (None: not resolved yet)
+        self.leads = True                       # this host runs the simulator (and so leads the run)
+        self.profile = None                     # the Fast DDS profile of a run over several hosts
+        self.own_address = None
 
     @property
     def settings(self) -> Settings:
@@ -136,10 +149,39 @@ class Launch:
             self.contexts = local_contexts(sim)
             for ctx in self.contexts:
                 make_law(self.cfg["controllers"][ctx.gen - 1], ctx)   # a law that cannot build fails here
+            self._resolve_hosts()
             self.domain = D.DomainLock(self.settings.domain_id, {"run_id": self.run_id, "run_dir": str(self.run_dir),
                                                                   "transport": self.settings.transport})
         except (DescriptionError, D.DomainError, ScenarioError, UnknownControllerError, FileNotFoundError) as e:
             raise LaunchError(e.args[0] if e.args else str(e)) from None
+
+    def _resolve_hosts(self):
+        """Which processes run here, who leads, this host's address among the peers."""
+        from .dds import PeerError, own_address
+        st, d = self.settings, self.desc
+        allp = [p.name for p in d.process_list()]
+        self.local = d.part_processes(st.part) if st.part else allp
+        sim_proc = next(p.name for p in d.process_list() if d.sim.fqn in p.nodes)
+        self.leads = sim_proc in self.local
+        if st.peers:
+            try:
+                self.own_address = own_address(st.peers, st.interface)
+            except PeerError as e:
+                raise LaunchError(str(e)) from None
+        if st.part and st.domain_id is None:
+            raise LaunchError("--part: every host of a run must use the same ROS domain: give --domain-id N")
+        if st.netns:
+            raise LaunchError("--netns is run by lyapgrid.launch.netns (Launch.run delegates to it)")
+
+    @property
+    def whole_graph_here(self) -> bool:
+        return self.local is not None and len(self.local) == len(self.desc.process_list())
+
+    def contexts_digest(self) -> str:
+        """sha256 of every generator's context record: two hosts of one run must compute the same."""
+        import hashlib
+        return hashlib.sha256(json.dumps([ms.context_record(c) for c in self.contexts], sort_keys=True)
+                              .encode()).hexdigest()
 
     def _common_model(self) -> str:
         models = {n.parameters.get("model", "sixth") for n in self.desc.by_role("dse")}
@@ -159,9 +201,24 @@ class Launch:
         (rd / "config" / "run_config.json").write_text(json.dumps(self.cfg, indent=1))
         for ctx in self.contexts:
             (rd / "config" / f"g{ctx.gen:02d}.json").write_text(json.dumps(ms.context_record(ctx)))
+        (rd / "config" / "description.json").write_text(json.dumps(self.desc.to_dict(), indent=1, default=str))
+        if self.settings.peers:
+            from .dds import write_profile
+            # every process of the graph may share one host: the discovery ports of that many participants
+            n_part = len(self.desc.process_list()) + 8
+            self.profile = write_profile(rd / "config" / "fastdds.xml", self.own_address, self.settings.peers, n_part)
+        self.all_processes = {p.name: list(p.nodes) for p in self.desc.process_list()}
         self.manifests = {}
+        if self.leads:
+            self.write_manifests()
+
+    def write_manifests(self):
+        """One manifest per process this host runs (the followers once they know the leader's run id)."""
+        rd = self.run_dir
         by_fqn = {n.fqn: n for n in self.desc.nodes}
         for proc in self.desc.process_list():
+            if proc.name not in self.local:
+                continue
             nodes = [by_fqn[f] for f in proc.nodes]
             n_est = sum(1 for n in nodes if n.role == "dse" and n.parameters.get("model", "sixth") != "true")
             group = proc.name if proc.batch_estimators and n_est >= 2 else ""
@@ -177,7 +234,8 @@ class Launch:
             "run_id": self.run_id, "layout": self.desc.layout, "source": self.desc.source,
             "processes": {name: fqns for name, (_, fqns) in self.manifests.items()},
             "record": {"path": str(rd), "storage": self.desc.record.storage},
-            "settings": vars(self.settings)}, indent=1, default=str))
+            "settings": vars(self.settings), "part": list(self.local), "leads": self.leads,
+            "own_address": self.own_address}, indent=1, default=str))
 
     def node_parameters(self, n, batch_group: str) -> dict:
         """A node's parameters as its process manifest gives them (what only the launcher knows added)."""
@@ -194,15 +252,29 @@ class Launch:
         return {**base, "controller_type": n.parameters.get("controller_type", "AVR")}
 
     def env(self) -> dict:
+        from .dds import PROFILE_ENV, PROFILE_UNSET, profile_env
         e = dict(os.environ)
         e.update(ROS_DOMAIN_ID=str(self.domain.id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                  ROS_HOME=str(self.run_dir / "ros_home"), ROS_LOG_DIR=str(self.run_dir / "ros_home" / "log"),
                  OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1",
                  PYTHONPATH=os.pathsep.join([str(P.REPO)] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else [])))
         e.pop("ROS_LOCALHOST_ONLY", None)
-        if self.settings.transport == "udp":
+        for k in PROFILE_ENV:                    # a profile of an earlier run in this process is not this run's
+            e.pop(k, None)
+        if self.profile is not None:             # several hosts: the peers profile decides, nothing else
+            for k in PROFILE_UNSET:
+                e.pop(k, None)
+            e.update(profile_env(self.profile))
+        elif self.settings.transport == "udp":
             e["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
         return e
+
+    def network(self) -> dict:
+        """How the graph's participants find each other (metadata, graph.json)."""
+        if self.profile is None:
+            return {"discovery": "localhost", "transport": self.settings.transport}
+        return {"discovery": "unicast peers", "peers": list(self.settings.peers), "transport": "udp (profile)",
+                "multicast": False}
 
     def metadata(self) -> dict:
         c, d = self.cfg, self.desc
@@ -221,8 +293,8 @@ class Launch:
                 "n_steps": int(round(c["duration"] / c["exchange_dt"])), "plant_state_rows": list(ms.PLANT_STATE_ROWS),
                 "law_codes": list(ms.law_codes()), "modes": list(ms.MODES), "domain_id": self.domain.id,
                 "started_unix": time.time(), "run_id": self.run_id, "storage": d.record.storage,
-                "dse_models": list(models), "processes": {n: f for n, (_, f) in self.manifests.items()},
-                "launch_file": d.source}
+                "dse_models": list(models), "processes": dict(self.all_processes),
+                "launch_file": d.source, "network": self.network(), "contexts_sha256": self.contexts_digest()}
 
     # ================================================================ 3. start
     def _start_janitor(self, env):
@@ -256,39 +328,54 @@ class Launch:
         from ros_runtime import make_executor
 
         from .recorder import Recorder
-        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_HOME", "ROS_LOG_DIR",
-                  "FASTDDS_BUILTIN_TRANSPORTS"):
-            if k in env:
+        from .dds import PROFILE_ENV, PROFILE_UNSET
+        for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_HOME", "ROS_LOG_DIR") + PROFILE_UNSET + PROFILE_ENV:
+            if k in env:                          # this process's own participant sees what the children see
                 os.environ[k] = env[k]
+            else:
+                os.environ.pop(k, None)
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
         self.context = rclpy.Context()
         # args: not sys.argv, whose launch arguments (NAME:=VALUE) rcl would take for remapping rules
         rclpy.init(args=[sys.argv[0]], context=self.context, domain_id=self.domain.id,
                    signal_handler_options=SignalHandlerOptions.NO)
         self.executor = make_executor(self.context)
-        self.node = Node(ms.RECORDER_NODE[1], namespace=ms.RECORDER_NODE[0], context=self.context)
+        ns, name = ms.RECORDER_NODE if self.leads else ("/run", self.follower_node_name())
+        self.node = Node(name, namespace=ns, context=self.context)
         self.executor.add_node(self.node)
         meta = self.metadata()
-        self.meta_json = json.dumps(meta)
+        self.meta_json = json.dumps(meta) if self.leads else None
         from ros_runtime.recording import RecordingPublisher
         sink = BagWriter(parts_dir(self.run_dir) / LAUNCHER_PART, self.desc.record.storage)
-        sink.custom["lyapgrid.metadata"] = self.meta_json
-        sink.custom["lyapgrid.run_id"] = self.run_id
+        if self.leads:
+            sink.custom["lyapgrid.metadata"] = self.meta_json
+            sink.custom["lyapgrid.run_id"] = self.run_id
         self.recorder = rec = Recorder(self.node, sink)
-        rec.watch(ms.STEP_STATS_TOPIC, ms.ARRAY_TYPE)          # the node processes record these
-        rec.watch(ms.EVENTS_TOPIC, ms.STRING_TYPE)
-        rec.add("/rosout", "rcl_interfaces/msg/Log")
-        rec.add("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
+        rec.watch(ms.EVENTS_TOPIC, ms.STRING_TYPE)              # the node processes record these
+        if self.leads:
+            rec.watch(ms.STEP_STATS_TOPIC, ms.ARRAY_TYPE)
+            rec.add("/rosout", "rcl_interfaces/msg/Log")        # foreign topics: recorded once, by the leader
+            rec.add("/parameter_events", "rcl_interfaces/msg/ParameterEvent")
+        else:                                                   # a follower: the leader's metadata and stop
+            rec.watch(ms.RUN_METADATA_TOPIC, ms.STRING_TYPE)
+            rec.watch(ms.RUN_CONTROL_TOPIC, ms.STRING_TYPE)
 
         def pub(topic, qos):
             return RecordingPublisher(self.node.create_publisher(String, topic, qos), rec, topic, ms.STRING_TYPE)
+        self.events_pub = pub(ms.EVENTS_TOPIC, ms.qos_events())
+        self.t_spawn = time.perf_counter()
+        if not self.leads:                        # children once the leader's run id is known (wait_connected)
+            self._env = env
+            return
         self.ctl_pub = pub(ms.RUN_CONTROL_TOPIC, ms.qos_latched())
         self.meta_pub = pub(ms.RUN_METADATA_TOPIC, ms.qos_latched())
-        self.events_pub = pub(ms.EVENTS_TOPIC, ms.qos_events())
         self.meta_pub.publish(String(data=self.meta_json))
-        self.t_spawn = time.perf_counter()
         self.start_children(env)
         self.write_graph()
+
+    def follower_node_name(self) -> str:
+        import re
+        return "part_" + re.sub(r"[^A-Za-z0-9_]", "_", "_".join(self.settings.part or self.local))[:60]
 
     def start_children(self, env):
         logs = self.run_dir / "logs"
@@ -317,7 +404,9 @@ class Launch:
                  "processes": {n: {"pid": p.pid, "manifest": self.manifests[n][0].name, "nodes": self.manifests[n][1]}
                                for n, p in self.procs.items()},
                  "zygote_pid": self.zygote.proc.pid if self.zygote is not None else None,
-                 "janitor_pid": self.janitor.pid if self.janitor is not None else None}
+                 "janitor_pid": self.janitor.pid if self.janitor is not None else None,
+                 "network": self.network(), "part": list(self.local), "leads": self.leads,
+                 "dds_profile": str(self.profile) if self.profile is not None else None}
         (self.run_dir / "graph.json").write_text(json.dumps(graph, indent=1))
         cur = current_pointer()
         cur.parent.mkdir(parents=True, exist_ok=True)
@@ -344,7 +433,61 @@ class Launch:
                     return False, f"{topic} not connected"
         return True, "connected"
 
+    # the fields a follower's own description must give as the leader's did (the same run)
+    SAME_RUN = ("scenario", "controllers", "seed", "tve_pct", "exchange_dt", "duration", "plant", "mode", "states",
+                "dse_models", "layout", "processes", "command_timeout_s", "dse_batch", "layout_versions",
+                "json_version", "law_codes", "n_steps", "contexts_sha256")
+
+    def follow_connect(self):
+        """A follower: the leader's metadata (its run id), the same run checked, then this host's processes."""
+        deadline = time.monotonic() + self.settings.connect_timeout_s
+        self.log(f"domain {self.domain.id}: part {','.join(self.local)} waits for the leading host's /run/metadata "
+                 f"(peers {','.join(self.settings.peers)})")
+        rec = self.recorder
+        while rec.metadata is None:
+            self.spin(0.05)
+            if time.monotonic() > deadline:
+                raise LaunchError(f"no run metadata from the leading host (the part with the simulator) after "
+                                  f"{self.settings.connect_timeout_s} s in ROS domain {self.domain.id}: is it "
+                                  f"running, with the same --domain-id and --peers {','.join(self.settings.peers)}?")
+        theirs = rec.metadata
+        mine = self.metadata()
+        for k in self.SAME_RUN:
+            if theirs.get(k) != mine.get(k):
+                a, b = json.dumps(theirs.get(k), default=str), json.dumps(mine.get(k), default=str)
+                raise LaunchError(f"part {','.join(self.local)}: not the leading host's run: {k} is "
+                                  f"{a[:80]}{'...' if len(a) > 80 else ''} there and {b[:80]}{'...' if len(b) > 80 else ''} "
+                                  "here (run every part with the same options, or --file RUN/config/description.json)")
+        if theirs.get("code_version") != mine.get("code_version"):
+            self.log(f"note: the leading host runs code {theirs.get('code_version')}, this host {mine.get('code_version')}")
+        self.run_id = theirs["run_id"]
+        self.meta_json = json.dumps(theirs)
+        self.recorder.sink.custom.update({"lyapgrid.metadata": self.meta_json, "lyapgrid.run_id": self.run_id})
+        self.domain.set_info({"run_id": self.run_id, "run_dir": str(self.run_dir), "transport": self.settings.transport})
+        self.write_manifests()
+        self.start_children(self._env)
+        self.write_graph()
+        mine_nodes = {f for n in self.local for f in self.all_processes[n]}
+        while True:
+            self.spin(0.05)
+            have = {(ns.rstrip("/") + "/" + n) for n, ns in self.node.get_node_names_and_namespaces()}
+            if mine_nodes <= have:
+                break
+            dead = {n: p.poll() for n, p in self.procs.items() if p.poll() is not None}
+            if dead:
+                raise LaunchError(f"process(es) exited before their nodes came up: {dead} (see {self.run_dir}/logs)")
+            if time.monotonic() > deadline:
+                miss = sorted(mine_nodes - have)
+                raise LaunchError(f"{len(miss)} nodes of this part not up after {self.settings.connect_timeout_s} s "
+                                  f"({', '.join(miss[:4])})")
+        self.timings["startup_s"] = time.perf_counter() - self.t_spawn
+        self.sample_shm()
+        self.log(f"run {self.run_id}: {len(self.procs)} processes of part {','.join(self.local)} up in "
+                 f"{self.timings['startup_s']:.1f} s; following the leading host")
+
     def wait_connected(self):
+        if not self.leads:
+            return self.follow_connect()
         self.log(f"domain {self.domain.id}, run {self.run_id}: {len(self.procs)} processes ({self.desc.layout}), "
                  "waiting for the graph")
         deadline = time.monotonic() + self.settings.connect_timeout_s
@@ -357,7 +500,10 @@ class Launch:
             if dead:
                 raise LaunchError(f"process(es) exited before the graph connected: {dead} (see {self.run_dir}/logs)")
             if time.monotonic() > deadline:
-                raise LaunchError(f"graph not connected after {self.settings.connect_timeout_s} s: {why}")
+                hint = "" if self.whole_graph_here else (
+                    f" (this host runs {', '.join(self.local)}; are the other parts running, with --domain-id "
+                    f"{self.domain.id} and --peers {','.join(self.settings.peers)}?)")
+                raise LaunchError(f"graph not connected after {self.settings.connect_timeout_s} s: {why}{hint}")
         self.timings["startup_s"] = time.perf_counter() - self.t_spawn
         self.sample_shm()
         self.recorder.discover()
@@ -396,7 +542,63 @@ class Launch:
                 return name, self.procs[name]
         raise LaunchError(f"no process runs {node_id}")
 
+    LEADER_GONE_S = 10.0        # a follower ends when the leader's node has been gone this long
+
+    def follow_loop(self) -> str:
+        """A follower: watch this host's processes until the leader's ``finished``/``stop`` (or its absence)."""
+        rec, cfg = self.recorder, self.cfg
+        dur = cfg["duration"]
+        wall_to = self.settings.wall_timeout_s or (self.settings.connect_timeout_s + 60.0 + 20.0 * dur
+                                                   + (dur if cfg["mode"] == "realtime" else 0))
+        t_run = time.perf_counter()
+        leader = "/".join(ms.RECORDER_NODE)
+        seen = last_poll = time.monotonic()
+        status = None
+        while status is None:
+            self.spin(0.05)
+            now = time.monotonic()
+            if now - last_poll < 0.1:
+                continue
+            last_poll = now
+            self._watch_children()
+            if rec.stop is not None:
+                theirs = rec.stop.get("status", "ok")
+                status = "ok" if theirs in ("ok", "degraded") else f"leading host: {theirs}"
+            elif rec.finished is not None:
+                status = "ok"
+            elif self.procs and all(n in self.exit_codes for n in self.procs):
+                status = "error: every process of this part exited"
+            elif now - seen > 1.0:
+                names = {(ns.rstrip("/") + "/" + n) for n, ns in self.node.get_node_names_and_namespaces()}
+                if leader in names:
+                    seen = now
+                elif now - seen > self.LEADER_GONE_S:
+                    status = f"error: the leading host's launcher ({leader}) left the graph {self.LEADER_GONE_S:.0f} s ago"
+            if status is None and time.perf_counter() - t_run > wall_to:
+                status = "wall timeout"
+        end = time.monotonic() + 0.5             # the last answers go out before the processes stop
+        while time.monotonic() < end:
+            self.spin(0.05)
+        self.timings["run_wall_s"] = time.perf_counter() - t_run
+        if status == "ok" and self.degraded:
+            status = "degraded"
+        return status
+
+    def _watch_children(self, skip=None):
+        rec = self.recorder
+        for n, p in self.procs.items():
+            if p is not skip and n not in self.exit_codes and p.poll() is not None:
+                self.exit_codes[n] = p.returncode
+                nodes = self.manifests[n][1]
+                why = f"process {n} ({', '.join(nodes[:3])}{' ...' if len(nodes) > 3 else ''}) exited with " \
+                      f"{p.returncode} at step {max(rec.last_step, 0)}"
+                self.degraded.append(why)
+                self.log(why)
+                self.event("child_exited", process=n, nodes=nodes, returncode=p.returncode)
+
     def run_loop(self) -> str:
+        if not self.leads:
+            return self.follow_loop()
         from .progress import RunProgress
         rec, cfg = self.recorder, self.cfg
         self.log(f"graph connected in {self.timings['startup_s']:.1f} s; starting")
@@ -425,15 +627,7 @@ class Launch:
                     from .shm import mapped_by
                     self.shm_used |= mapped_by([os.getpid()])
                     last_own = now
-                for n, p in self.procs.items():
-                    if p is not sim_proc and n not in self.exit_codes and p.poll() is not None:
-                        self.exit_codes[n] = p.returncode
-                        nodes = self.manifests[n][1]
-                        why = f"process {n} ({', '.join(nodes[:3])}{' ...' if len(nodes) > 3 else ''}) exited with " \
-                              f"{p.returncode} at step {max(rec.last_step, 0)}"
-                        self.degraded.append(why)
-                        self.log(why)
-                        self.event("child_exited", process=n, nodes=nodes, returncode=p.returncode)
+                self._watch_children(skip=sim_proc)
                 if rec.finished is not None or sim_proc.poll() is not None:
                     break
                 if time.perf_counter() - t_run > wall_to:
@@ -470,6 +664,15 @@ class Launch:
             self.sample_shm()
         except Exception:
             pass
+        if (self.leads and not self.whole_graph_here and self.node is not None
+                and getattr(self, "ctl_pub", None) is not None):
+            try:                                  # the other hosts' parts end with this (latched: late ones too)
+                self.control("stop", status=status)
+                end = time.monotonic() + 0.2
+                while time.monotonic() < end:
+                    self.spin(0.05)
+            except Exception:
+                pass
         P.stop(self.procs, self.settings.grace_s, self.log)
         if self.zygote is not None:
             self.zygote.close()
@@ -481,18 +684,24 @@ class Launch:
             except Exception:
                 pass
         if self.recorder is not None:
-            custom = {"lyapgrid.metadata": self.meta_json, "lyapgrid.status": status, "lyapgrid.run_id": self.run_id}
+            custom = {"lyapgrid.metadata": self.meta_json or "", "lyapgrid.status": status, "lyapgrid.run_id": self.run_id,
+                      "lyapgrid.part": json.dumps({"processes": self.local, "leads": self.leads,
+                                                   "address": self.own_address})}
             try:
                 self.recorder.close(custom)
             except Exception as e:
                 self.log(f"bag close failed: {e}")
             t0 = time.perf_counter()
-            try:                                  # the node processes' parts and the launcher's: one bag
-                self.n_recorded = merge(self.run_dir, custom, self.desc.record.storage)
-                self.timings["merge_s"] = time.perf_counter() - t0
-            except Exception as e:
-                self.log(f"merging the bag parts failed ({e}); they stay in {parts_dir(self.run_dir)}: "
-                         "run `lyapgrid bag repair` to merge them")
+            if not self.whole_graph_here:         # the other hosts hold the rest: lyapgrid bag merge
+                self.log(f"bag parts of this host kept in {parts_dir(self.run_dir)} (lyapgrid bag merge makes one bag "
+                         "of every host's run folder)")
+            else:
+                try:                              # the node processes' parts and the launcher's: one bag
+                    self.n_recorded = merge(self.run_dir, custom, self.desc.record.storage)
+                    self.timings["merge_s"] = time.perf_counter() - t0
+                except Exception as e:
+                    self.log(f"merging the bag parts failed ({e}); they stay in {parts_dir(self.run_dir)}: "
+                             "run `lyapgrid bag repair` to merge them")
         if self.node is not None:
             import rclpy
             try:
@@ -509,6 +718,14 @@ class Launch:
     def run(self) -> dict:
         from ros_runtime.shutdown import Interrupted
         from .shm import clean_shm, shm_entries
+        if self.desc is None:
+            try:
+                self.desc = description_from_options(self._what)
+            except DescriptionError as e:
+                raise LaunchError(str(e)) from None
+        if self.desc.settings.netns:              # the parts in network namespaces of this host
+            from .netns import NetnsLaunch
+            return NetnsLaunch(self.desc, hooks=self.hooks).run()
         t_launch = time.perf_counter()
         self.resolve()                            # LaunchError: nothing written, nothing held
         main_thread = threading.current_thread() is threading.main_thread()
@@ -574,7 +791,8 @@ class Launch:
              "mode": self.cfg["mode"], "processes": len(self.procs), **self.timings,
              "total_wall_s": time.perf_counter() - t_launch,
              "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "degraded": list(self.degraded),
-             "messages_recorded": getattr(self, "n_recorded", 0),
+             "messages_recorded": getattr(self, "n_recorded", 0), "network": self.network(),
+             "part": list(self.local or ()), "leads": self.leads,
              "shm_removed": removed, "shm_kept_in_use": getattr(self, "shm_kept", []), "sim": sim_summary}
         (self.run_dir / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
         return s
