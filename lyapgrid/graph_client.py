@@ -7,13 +7,14 @@ import time
 
 
 def set_controller(gens, law: str, domain_id: int, transport: str = "udp", timeout: float = 10.0,
-                   context=None, run_id: str | None = None, node_names=None) -> list:
+                   context=None, run_id: str | None = None, node_names=None, dds_profile: str | None = None) -> list:
     """Call each controller node's set_parameters service; one result dict per generator.
 
     With ``run_id`` each node's read-only ``run_id`` parameter is read first and a node of another run
     is left alone (its result says whose it is).  ``node_names``: the controller nodes by generator
     (from the run's graph.json; default ``/gNN/controller``).  With ``context`` (an initialised rclpy
-    Context in the right domain) no new ROS context is made."""
+    Context in the right domain) no new ROS context is made.  ``dds_profile``: the Fast DDS profile of a
+    run over several hosts (graph.json's ``dds_profile``: unicast peers, this host's interface)."""
     import rclpy
     from rcl_interfaces.msg import Parameter as ParamMsg, ParameterType, ParameterValue
     from rcl_interfaces.srv import GetParameters, SetParameters
@@ -22,10 +23,16 @@ def set_controller(gens, law: str, domain_id: int, transport: str = "udp", timeo
     import msgs_schema as ms
     own = context is None
     if own:
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        if transport == "udp":
-            os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+        if dds_profile:
+            from lyapgrid.launch.dds import PROFILE_UNSET, profile_env
+            for k in PROFILE_UNSET:
+                os.environ.pop(k, None)
+            os.environ.update(profile_env(dds_profile))
+        else:
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+            if transport == "udp":
+                os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
         from rclpy.signals import SignalHandlerOptions
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=int(domain_id), signal_handler_options=SignalHandlerOptions.NO)

@@ -74,7 +74,8 @@ def run(args):
     g = _graph(args)
     from ..graph_client import set_controller
     results = set_controller(gens, law, g["domain_id"], g.get("transport", "udp"), args.timeout,
-                             run_id=g.get("run_id"), node_names=g.get("controller_nodes"))
+                             run_id=g.get("run_id"), node_names=g.get("controller_nodes"),
+                             dds_profile=g.get("dds_profile"))
     out = {"domain_id": g["domain_id"], "run_id": g.get("run_id"), "law": law, "results": results,
            "ok": all(r["successful"] for r in results)}
     if not args.json:

@@ -76,6 +76,17 @@ def kill_namespace(ns: str):
     _run(["ip", "netns", "del", ns], check=False)
 
 
+def dropped_packets(ns: str, dev: str = "eth0") -> int:
+    """Packets the peer filter (:meth:`NetLab.allow_only`) of namespace ``ns`` dropped so far."""
+    r = _run(["tc", "-s", "-n", ns, "filter", "show", "dev", dev, "ingress"], check=False)
+    n = 0
+    for line in r.stdout.splitlines():
+        parts = line.split()
+        if parts[:1] == ["Sent"] and "pkt" in parts:
+            n += int(parts[parts.index("pkt") - 1])
+    return n
+
+
 class NetLab:
     """Namespaces linked through a bridge: ``add_host(name)`` gives ``name`` a namespace, a link and
     an address; ``exec_prefix(name)`` runs a command in it; ``destroy()`` removes everything."""
@@ -90,6 +101,14 @@ class NetLab:
         self.filtered: dict = {}
         self._janitor = None
         self._made: list = []
+
+    @classmethod
+    def joining(cls, info: dict) -> "NetLab":
+        """A lab that adds hosts to the bridge of another one (``RUN/netns.json``); it removes only its own."""
+        lab = cls(info["prefix"])
+        lab.subnet = ipaddress.ip_network(info["subnet"])
+        lab.bridge = info["bridge_namespace"]
+        return lab
 
     def create(self):
         self._start_janitor()
@@ -148,13 +167,7 @@ class NetLab:
 
     def dropped(self, name: str) -> int:
         """Packets the peer filter of ``name`` dropped so far."""
-        r = _run(["tc", "-s", "-n", self.ns[name], "filter", "show", "dev", "eth0", "ingress"], check=False)
-        n = 0
-        for line in r.stdout.splitlines():
-            parts = line.split()
-            if parts[:1] == ["Sent"] and "pkt" in parts:
-                n += int(parts[parts.index("pkt") - 1])
-        return n
+        return dropped_packets(self.ns[name])
 
     def exec_prefix(self, name: str) -> list:
         return ["ip", "netns", "exec", self.ns[name]]
@@ -277,7 +290,7 @@ class NetnsLaunch:
         cmd = self.lab.exec_prefix(host) + [
             sys.executable, "-m", "lyapgrid.launcher", "--file", str(desc_file), "--part", host,
             "--peers", ",".join(peers), "--interface", self.lab.addr[host], "--domain-id", str(self.domain.id),
-            "--record", str(rd / "hosts" / host), "--json", "--no-progress",
+            "--record", str(rd / "hosts" / host), "--no-progress",
             "--connect-timeout", str(st.connect_timeout_s)]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(P.REPO)] + ([os.environ["PYTHONPATH"]]
                                                                              if os.environ.get("PYTHONPATH") else [])),
@@ -401,8 +414,8 @@ class NetnsLaunch:
     def part_summary(self, host: str) -> dict:
         try:
             text = (self.run_dir / "logs" / f"part_{host}.json").read_text().strip()
-            return json.loads(text.splitlines()[-1]) if text else {}
-        except (OSError, ValueError, IndexError):
+            return json.loads(text) if text else {}
+        except (OSError, ValueError):
             return {}
 
     def finish(self, status: str, interrupted, t_launch) -> dict:

@@ -347,6 +347,7 @@ class Launch:
         self.meta_json = json.dumps(meta) if self.leads else None
         from ros_runtime.recording import RecordingPublisher
         sink = BagWriter(parts_dir(self.run_dir) / LAUNCHER_PART, self.desc.record.storage)
+        sink.custom["lyapgrid.part"] = self.part_info()          # at every checkpoint: a killed host's parts merge
         if self.leads:
             sink.custom["lyapgrid.metadata"] = self.meta_json
             sink.custom["lyapgrid.run_id"] = self.run_id
@@ -372,6 +373,9 @@ class Launch:
         self.meta_pub.publish(String(data=self.meta_json))
         self.start_children(env)
         self.write_graph()
+
+    def part_info(self) -> str:
+        return json.dumps({"processes": self.local, "leads": self.leads, "address": self.own_address})
 
     def follower_node_name(self) -> str:
         import re
@@ -685,8 +689,7 @@ class Launch:
                 pass
         if self.recorder is not None:
             custom = {"lyapgrid.metadata": self.meta_json or "", "lyapgrid.status": status, "lyapgrid.run_id": self.run_id,
-                      "lyapgrid.part": json.dumps({"processes": self.local, "leads": self.leads,
-                                                   "address": self.own_address})}
+                      "lyapgrid.part": self.part_info()}
             try:
                 self.recorder.close(custom)
             except Exception as e:

@@ -82,7 +82,8 @@ def live_run(run_dir=None, domain_id=None) -> dict:
         if domain_id is not None and int(domain_id) != int(g["domain_id"]):
             raise RunNotLive(f"run {run_dir} uses ROS domain {g['domain_id']}, not {domain_id}")
         return {"run_id": g.get("run_id"), "domain_id": int(g["domain_id"]), "transport": g.get("transport", "udp"),
-                "run_dir": str(run_dir), "controller_nodes": g.get("controller_nodes")}
+                "run_dir": str(run_dir), "controller_nodes": g.get("controller_nodes"),
+                "dds_profile": g.get("dds_profile")}
     d = D.check_domain_id(domain_id)
     h = D.holder(d)
     if h is None:
