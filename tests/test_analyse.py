@@ -89,6 +89,8 @@ def test_every_metadata_field(recorded):
     from lyapgrid.bag_analysis import analyse
     from lyapgrid.bag_reader import read_bag
     from lyapgrid.bag_repair import read_metadata
+    from lyapgrid.closed_loop import local_contexts
+    import hashlib
     run_dir, o, out = recorded
     b = read_bag(run_dir)
     meta = b.metadata
@@ -109,7 +111,9 @@ def test_every_metadata_field(recorded):
         "domain_id": out["domain_id"], "run_id": out["run_id"], "storage": "mcap", "dse_models": ["true"] * 16,
         "processes": {"sim": ["/grid/sim"], "dse_group": [f"/g{g:02d}/dse" for g in range(1, 17)],
                       "ctrl_group": [f"/g{g:02d}/controller" for g in range(1, 17)]},
-        "launch_file": ""}
+        "launch_file": "", "network": {"discovery": "localhost", "transport": "udp"},
+        "contexts_sha256": hashlib.sha256(json.dumps([ms.context_record(c) for c in local_contexts(sim)],
+                                                     sort_keys=True).encode()).hexdigest()}
     measured = {"started_unix"}
     assert set(meta) == set(expected) | measured, f"missing {set(expected) - set(meta)}, extra {set(meta) - set(expected) - measured}"
     for k, v in expected.items():
