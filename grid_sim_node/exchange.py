@@ -21,7 +21,9 @@ Modes:
   command for the current step from it later ends the fallback (event ``recovered``).
 * ``realtime``: step k's frame is due at t0 + k*T; its commands are awaited until ``deadline_frac``*T
   after the frame, then the latest command of each generator is applied (the missing ones counted
-  late); a generator without any command for ``command_timeout_s`` falls back to its AVR.
+  late); a generator without any command for ``command_timeout_s`` falls back to its AVR, and comes
+  back with the first command that answers a frame published after its fallback (over a link slower
+  than T, no command is ever for the current step: requiring one would keep it on its AVR for good).
 
 Pause (``pause()`` / ``resume()``) takes effect at the next step boundary; real time restarts from
 the moment of the resume.  Events for the node to publish collect in ``events`` as (kind, fields).
@@ -63,6 +65,7 @@ class ExchangeScheduler:
         self.latest = [None] * self.n            # latest accepted command per generator (has .step)
         self.latest_wall = [None] * self.n       # wall time it arrived
         self.fallback = np.zeros(self.n, dtype=bool)
+        self.fallback_step = [None] * self.n     # the step at which each generator fell back
         self.events: list = []
         self.n_late = self.n_missing = self.n_retransmit = self.n_fallback_events = self.n_future = 0
         self.t0 = None
@@ -178,6 +181,9 @@ class ExchangeScheduler:
             if self.have(i):
                 self._clear_fallback(i)
                 continue
+            d = self.latest[i]
+            if self.fallback[i] and d is not None and d.step > self.fallback_step[i]:
+                self._clear_fallback(i)                            # answering frames sent after the fallback
             self.n_late += 1
             lw = self.latest_wall[i]
             if lw is None and now - self.t0 > grace or lw is not None and now - lw > self.timeout:
@@ -190,6 +196,7 @@ class ExchangeScheduler:
     def _set_fallback(self, i, why):
         if not self.fallback[i]:
             self.fallback[i] = True
+            self.fallback_step[i] = self.k
             self.n_fallback_events += 1
             self.events.append(("fallback", {"gen": i + 1, "reason": why,
                                              "text": f"G{i + 1:02d}: no command for step {self.k} ({why}); "

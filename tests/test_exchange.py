@@ -133,6 +133,31 @@ def test_realtime_pacing_deadline_and_fallback():
     assert [k for k, _ in s.drain_events()] == ["fallback"]
 
 
+def test_realtime_recovery_over_a_link_slower_than_T():
+    """Commands that always arrive two steps late: a generator that fell back (nothing for 0.2 s) comes
+    back with the first command answering a frame sent after its fallback, not only with one for the
+    current step (which a link slower than T never delivers)."""
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=0.2, deadline_frac=0.9, first_step_timeout_s=0.5)
+    s.start(0.0)
+    g = N - 1
+    for k in range(40):
+        s.next_step(k)
+        assert s.poll(k * 0.02).kind == "publish"
+        s.published(k * 0.02)
+        answer(s, k, k * 0.02 + 0.001, gens=range(N - 1))
+        if k >= 30:                                           # G16 answers again, two steps late
+            assert s.offer(g, cmd(k - 2, 0.5), k * 0.02 + 0.002) is None
+        assert s.poll(k * 0.02 + 0.019).kind == "apply"
+        if k == 29:
+            assert s.fallback[g] and s.applied()[g] is None
+            fell = s.fallback_step[g]
+        if k == 30:                                           # step 28's answer is older than the fallback
+            assert s.fallback[g] == (28 <= fell)
+    assert not s.fallback[g] and s.applied()[g].step == 37
+    kinds = [k for k, _ in s.drain_events()]
+    assert kinds == ["fallback", "recovered"]
+
+
 def test_pause_resume_and_stop():
     s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=5.0, first_step_timeout_s=5.0)
     s.start(0.0)

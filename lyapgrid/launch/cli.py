@@ -79,6 +79,9 @@ def add_override_arguments(p):
     g.add_argument("--netns", action="store_true",
                    help="run the simulator, estimator and controller parts in three network namespaces of this "
                         "host linked through a bridge (addresses in 198.18.0.0/15), as on three hosts; needs root")
+    g.add_argument("--link", action="append", default=None, metavar="FROM:TO:delay=S,jitter=S,loss=P",
+                   help="--netns: impair the direction FROM -> TO (sim, dse, ctrl) like tc netem: constant delay, "
+                        "uniform jitter, independent loss (a switch in user space: this kernel has no netem); repeat")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty run folder (its content is deleted)")
 
 
@@ -242,6 +245,15 @@ def host_settings(args) -> dict:
             raise LaunchError(f"--netns: runs every part itself (in namespaces of this host); it takes no "
                               f"--{next(iter(out))}")
         out["netns"] = True
+    if getattr(args, "link", None):
+        if not out.get("netns"):
+            raise LaunchError("--link: impairs a link between the namespaces of --netns")
+        from .netns import parse_links
+        try:
+            parse_links(args.link)
+        except ValueError as e:
+            raise LaunchError(str(e)) from None
+        out["links"] = tuple(args.link)
     return out
 
 

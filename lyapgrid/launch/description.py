@@ -150,6 +150,7 @@ class Settings:
     peers: tuple = ()                    # IPv4 addresses of every host of the run: unicast discovery, no multicast
     interface: str | None = None         # this host's address among the peers (None: the one that is local)
     netns: bool = False                  # run the parts in three network namespaces of this host (launch/netns.py)
+    links: tuple = ()                    # --netns: impaired directions "FROM:TO:delay=S,jitter=S,loss=P" (linkemu.py)
 
 
 @dataclass

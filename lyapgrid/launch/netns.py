@@ -44,6 +44,22 @@ class NetnsError(RuntimeError):
     """A namespace operation that failed; one-line reason."""
 
 
+def parse_links(items) -> dict:
+    """["sim:dse:delay=0.02,jitter=0.005,loss=0.01", ...] -> {("sim", "dse"): LinkSpec}; ValueError (one line)."""
+    from .linkemu import LinkSpec
+    out = {}
+    for item in items or ():
+        src, sep, rest = str(item).partition(":")
+        dst, sep2, spec = rest.partition(":")
+        if not (sep and sep2) or src not in HOSTS or dst not in HOSTS or src == dst:
+            raise ValueError(f"--link {item}: FROM:TO:delay=S,jitter=S,loss=P with FROM, TO two of {', '.join(HOSTS)}")
+        try:
+            out[(src, dst)] = LinkSpec.parse(spec)
+        except ValueError as e:
+            raise ValueError(f"--link {item}: {e}") from None
+    return out
+
+
 def _run(args, check=True) -> subprocess.CompletedProcess:
     try:
         r = subprocess.run(args, capture_output=True, text=True, timeout=30)
@@ -101,6 +117,7 @@ class NetLab:
         self.filtered: dict = {}
         self._janitor = None
         self._made: list = []
+        self.switch = None                        # the user-space switch (links with impairments), a Popen
 
     @classmethod
     def joining(cls, info: dict) -> "NetLab":
@@ -118,6 +135,51 @@ class NetLab:
         _run(["ip", "-n", b, "link", "add", "br0", "type", "bridge"])
         _run(["ip", "-n", b, "link", "set", "br0", "up"])
         return self
+
+    def start_switch(self, links: dict, stats: Path, seed: int = 0, timeout: float = 30.0):
+        """Impaired directions (``links``: {(from, to): LinkSpec}) through :mod:`.linkemu`: on FROM's
+        bridge port, IPv4 frames for TO's address are redirected (tc ingress, u32 + mirred) into a veth
+        pair read by the delay lines, which write them into TO's port.  Returns once they run."""
+        ready = stats.with_suffix(".ready")
+        cmd = ["ip", "netns", "exec", self.bridge, sys.executable, "-m", "lyapgrid.launch.linkemu", "--seed", str(seed),
+               "--stats", str(stats), "--ready", str(ready)]
+        b = self.bridge
+        ingress = set()
+        for (src, dst), spec in links.items():
+            x, y = f"x{src}{dst}"[:15], f"y{src}{dst}"[:15]
+            _run(["ip", "-n", b, "link", "add", x, "type", "veth", "peer", "name", y])
+            _run(["ip", "-n", b, "link", "set", x, "up"])
+            _run(["ip", "-n", b, "link", "set", y, "up"])
+            port = f"v{src}"
+            if port not in ingress:
+                _run(["tc", "-n", b, "qdisc", "add", "dev", port, "ingress"])
+                ingress.add(port)
+            _run(["tc", "-n", b, "filter", "add", "dev", port, "parent", "ffff:", "protocol", "ip", "prio", "1", "u32",
+                  "match", "ip", "dst", f"{self.addr[dst]}/32", "action", "mirred", "egress", "redirect", "dev", x])
+            cmd.append(f"--line={src}:{dst}:{y}:v{dst}:{spec}")
+        self.emulated = True
+        self.switch = subprocess.Popen(cmd, cwd=str(P.REPO), env=dict(os.environ, PYTHONPATH=str(P.REPO)),
+                                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                       stderr=open(stats.with_suffix(".log"), "w"), preexec_fn=P.preexec)
+        end = time.monotonic() + timeout
+        while not ready.exists():
+            if self.switch.poll() is not None or time.monotonic() > end:
+                raise NetnsError(f"the link emulator did not start (see {stats.with_suffix('.log')})")
+            time.sleep(0.05)
+
+    def stop_switch(self) -> dict:
+        """Stop the switch; what it counted per direction (its stats file)."""
+        if self.switch is None:
+            return {}
+        if self.switch.poll() is None:
+            self.switch.send_signal(signal.SIGINT)
+            try:
+                self.switch.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.switch.kill()
+                self.switch.wait()
+        self.switch = None
+        return {}
 
     def _netns_add(self, ns: str):
         if ns in namespaces():
@@ -174,9 +236,15 @@ class NetLab:
 
     def as_dict(self) -> dict:
         return {"prefix": self.prefix, "bridge_namespace": self.bridge, "subnet": str(self.subnet),
-                "namespaces": dict(self.ns), "addresses": dict(self.addr), "peer_filter": dict(self.filtered)}
+                "namespaces": dict(self.ns), "addresses": dict(self.addr), "peer_filter": dict(self.filtered),
+                "switch": "kernel bridge" + (", impaired directions through linkemu delay lines"
+                                             if getattr(self, "emulated", False) else "")}
 
     def destroy(self):
+        try:
+            self.stop_switch()
+        except Exception:
+            pass
         for ns in reversed(self._made):
             kill_namespace(ns)
         left = [ns for ns in self._made if ns in namespaces()]
@@ -265,6 +333,10 @@ class NetnsLaunch:
                               "namespaces take the simulator, the estimators and the controllers apart (per-node or "
                               "grouped layout)")
         self.split = split
+        try:
+            self.links = parse_links(d.settings.links)
+        except ValueError as e:
+            raise LaunchError(str(e)) from None
         rd = Path(d.record.path).resolve()
         if rd.exists() and not rd.is_dir():
             raise LaunchError(f"--record {rd}: exists and is not a folder")
@@ -277,7 +349,7 @@ class NetnsLaunch:
         from dataclasses import replace
         d = self.desc
         st = replace(d.settings, netns=False, part=(), peers=(), interface=None, domain_id=None, quiet=False,
-                     progress=False, overwrite=False)
+                     progress=False, overwrite=False, links=())
         pd = replace(d, settings=st)
         p = self.run_dir / "config" / "description.json"
         p.write_text(json.dumps(pd.to_dict(), indent=1, default=str))
@@ -374,6 +446,9 @@ class NetnsLaunch:
                 peers = [self.lab.addr[h] for h in HOSTS]
                 for h in HOSTS:
                     self.lab.allow_only(h, peers)
+                if self.links:
+                    seed = int(self.desc.sim.parameters.get("seed", 0))
+                    self.lab.start_switch(self.links, self.run_dir / "logs" / "links.json", seed=seed)
                 (self.run_dir / "netns.json").write_text(json.dumps({**self.lab.as_dict(), "domain_id": self.domain.id,
                                                                      "pid": os.getpid()}, indent=1))
                 self.log(f"namespaces {', '.join(self.lab.ns.values())} on {self.lab.subnet} (bridge in "
@@ -396,6 +471,8 @@ class NetnsLaunch:
             finally:
                 ignore_signals()
                 self.stop_parts(self.desc.settings.grace_s + 20.0)
+                if self.lab is not None:
+                    self.lab.stop_switch()
             summary = self.finish(status, interrupted, t_launch)
         finally:
             try:
@@ -444,6 +521,11 @@ class NetnsLaunch:
         except (MergeError, OSError, ValueError) as e:
             self.log(f"merging the hosts' bag parts failed ({e}); they stay in {rd}/hosts/*/parts "
                      "(lyapgrid bag merge)")
+        links = {}
+        try:
+            links = json.loads((rd / "logs" / "links.json").read_text()) if self.links else {}
+        except (OSError, ValueError):
+            pass
         for f in ("sim_summary.json", "sim_trajectory.npz"):
             if (rd / "hosts" / "sim" / f).exists():
                 shutil.copy2(rd / "hosts" / "sim" / f, rd / f)
@@ -459,6 +541,7 @@ class NetnsLaunch:
                          "multicast": False, "namespaces": True},
              "parts": {h: {k: p.get(k) for k in ("status", "processes", "startup_s", "degraded", "leads")}
                        for h, p in parts.items()},
+             "links": links,
              "sim": lead.get("sim", {})}
         (rd / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
         return s

@@ -42,6 +42,7 @@ class LaunchOptions:
     peers: tuple = ()                # several hosts: every host's IPv4 address (unicast discovery, no multicast)
     interface: str | None = None     # this host's address (default: the peer address that is local)
     netns: bool = False              # the parts in three network namespaces of this host (lyapgrid.launch.netns)
+    links: tuple = ()                # --netns: "FROM:TO:delay=S,jitter=S,loss=P" per impaired direction
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -73,4 +74,5 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         settings=Settings(transport=o.transport, domain_id=o.domain_id, spawn=o.spawn,
                           connect_timeout_s=o.connect_timeout_s, grace_s=o.grace_s, wall_timeout_s=o.wall_timeout_s,
                           overwrite=o.overwrite, quiet=o.quiet, progress=o.progress, part=tuple(o.part),
-                          peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns)))
+                          peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns),
+                          links=tuple(o.links)))
