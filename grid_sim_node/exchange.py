@@ -19,8 +19,8 @@ Modes:
   ``command_timeout_s`` (step 0: at least ``first_step_timeout_s``, links between other nodes may
   still be matching) falls back to its AVR (event ``fallback``) and is not waited for any more; a
   command for the current step from it later ends the fallback (event ``recovered``).
-* ``realtime``: step k's frame is due at t0 + k*T; its commands are awaited until ``deadline_frac``*T
-  after the frame, then the latest command of each generator is applied (the missing ones counted
+* ``realtime``: step k's frame is due at t0 + k*T; its commands are awaited until t0 + (k +
+  ``deadline_frac``)*T (the tick's deadline, also when the frame went out late), then the latest command of each generator is applied (the missing ones counted
   late); a generator without any command for ``command_timeout_s`` falls back to its AVR, and comes
   back with the first command that answers a frame published after its fallback (over a link slower
   than T, no command is ever for the current step: requiring one would keep it on its AVR for good).
@@ -173,7 +173,9 @@ class ExchangeScheduler:
         return Action("apply")
 
     def _collect_realtime(self, now):
-        deadline = self.ts + self.deadline_frac * self.T
+        # the deadline is the tick's, not the publication's: a frame that went out late (the step before
+        # overran) gets less time, so the loop keeps to the wall clock instead of drifting behind it
+        deadline = self.due(self.k) + self.deadline_frac * self.T
         if now < deadline and not all(self.have(i) for i in range(self.n)):
             return Action("wait", max(0.0, min(REALTIME_POLL_S, deadline - now)))
         grace = max(self.timeout, self.first_step_timeout_s)       # start-up: links still matching

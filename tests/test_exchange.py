@@ -133,6 +133,24 @@ def test_realtime_pacing_deadline_and_fallback():
     assert [k for k, _ in s.drain_events()] == ["fallback"]
 
 
+def test_realtime_deadline_is_the_ticks():
+    """A frame that goes out late (the step before overran) is waited for until its tick's deadline,
+    t0 + (k + 0.9) T, not 0.9 T after it went out: the loop keeps to the wall clock."""
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=5.0, deadline_frac=0.9, first_step_timeout_s=5.0)
+    s.start(0.0)
+    s.next_step(3)
+    assert s.poll(0.07).kind == "publish"                     # due at 0.06, 10 ms late
+    s.published(0.07)
+    assert s.poll(0.0779).kind == "wait"
+    assert s.poll(0.0781).kind == "apply" and s.n_late == N   # 0.06 + 0.018, not 0.07 + 0.018
+    s.next_step(4)
+    assert s.poll(0.0785).kind == "wait"                      # due at 0.08
+    assert s.poll(0.085).kind == "publish"
+    s.published(0.085)
+    answer(s, 4, 0.0951, gens=range(N - 1))
+    assert s.poll(0.0975).kind == "wait" and s.poll(0.0985).kind == "apply" and s.n_late == N + 1
+
+
 def test_realtime_recovery_over_a_link_slower_than_T():
     """Commands that always arrive two steps late: a generator that fell back (nothing for 0.2 s) comes
     back with the first command answering a frame sent after its fallback, not only with one for the
