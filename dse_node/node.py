@@ -170,8 +170,12 @@ class DSENode:
         timeout = declare(node, "batch_timeout_s", 0.05, "a batched step that is not complete is flushed when no "
                           "frame of it came for this long (s)", read_only=True, float_range=(1e-4, 10.0))
         self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
+        stream_qos = declare(node, "stream_qos", "reliable", "QoS of its input and estimate streams: reliable or "
+                             "best_effort (the run's setting)", read_only=True, constraints="reliable or best_effort")
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
+        if stream_qos not in ms.STREAM_QOS:
+            raise SystemExit(f"dse node G{self.gen}: stream_qos must be reliable or best_effort, got {stream_qos!r}")
         from dse_node.factory import estimator_names
         if self.model not in ("", "true") + estimator_names():
             raise SystemExit(f"dse node G{self.gen}: model must be one of sixth, third, true or a plugin estimator "
@@ -186,10 +190,11 @@ class DSENode:
         else:
             self.estimator, self.no_estimator_reason = _make_estimator(self.ctx, self.model, float(tve))
             self.in_topic, self.in_schema = ms.pmu_topic(self.gen), ms.PMU
-        self.pub = ctx.publisher(node, Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_stream())
+        self.pub = ctx.publisher(node, Float64MultiArray, ms.estimate_topic(self.gen), ms.qos_generator_stream(stream_qos))
         self.events = ctx.publisher(node, String, ms.EVENTS_TOPIC, ms.qos_events())
         self.node_ctx, self._array_cls = ctx, Float64MultiArray
-        self.sub = node.create_subscription(Float64MultiArray, self.in_topic, self._on_pmu, ms.qos_stream(), raw=True)
+        self.sub = node.create_subscription(Float64MultiArray, self.in_topic, self._on_pmu,
+                                            ms.qos_generator_stream(stream_qos), raw=True)
         self.last_step = -1
         self.last_msg = None
         self.n_rejected = 0

@@ -92,8 +92,9 @@ class SimNode:
         self.relay = np.zeros(n, dtype=bool)
         self.relay[[g - 1 for g in tg]] = True
         q = ms.qos_stream()
-        self.pmu_pub = [ctx.publisher(node, Float64MultiArray, ms.pmu_topic(g), q) for g in range(1, n + 1)]
-        self.true_pub = {i: ctx.publisher(node, Float64MultiArray, ms.true_state_topic(i + 1), q)
+        qg = ms.qos_generator_stream(str(self.cfg.get("stream_qos", "reliable")))   # the per-generator streams
+        self.pmu_pub = [ctx.publisher(node, Float64MultiArray, ms.pmu_topic(g), qg) for g in range(1, n + 1)]
+        self.true_pub = {i: ctx.publisher(node, Float64MultiArray, ms.true_state_topic(i + 1), qg)
                          for i in range(n) if self.relay[i]}
         self._true_rows = [pl.row[s] for s in ms.SIXTH_STATES]
         self.bus_pub = ctx.publisher(node, Float64MultiArray, ms.BUS_PHASORS_TOPIC, q)
@@ -105,7 +106,7 @@ class SimNode:
         self.node_ctx, self._array_cls = ctx, Float64MultiArray
         # raw subscriptions: the CDR bytes are decoded by msgs_schema (fast path, same checks)
         self.subs = [node.create_subscription(Float64MultiArray, ms.excitation_topic(g),
-                                              lambda m, i=g - 1: self._on_cmd(i, m), q, raw=True)
+                                              lambda m, i=g - 1: self._on_cmd(i, m), qg, raw=True)
                      for g in range(1, n + 1)]
         self.ctl_sub = node.create_subscription(String, ms.RUN_CONTROL_TOPIC, self._on_control, ms.qos_latched())
         cfg = self.cfg

@@ -56,17 +56,22 @@ class ControllerNode:
                                 "(the new law computes from the next step)",
                                 constraints="one of " + ", ".join(controller_names()))
         self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
+        stream_qos = declare(node, "stream_qos", "reliable", "QoS of its estimate and excitation streams: reliable "
+                             "or best_effort (the run's setting)", read_only=True, constraints="reliable or best_effort")
         if not 1 <= self.gen <= ms.N_GEN:
             raise SystemExit(f"controller node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
+        if stream_qos not in ms.STREAM_QOS:
+            raise SystemExit(f"controller node G{self.gen}: stream_qos must be reliable or best_effort, "
+                             f"got {stream_qos!r}")
         self.ctx = load_context(path)
         self.law = self._contained(make_law(self.law_name, self.ctx))      # a bad start-up value is an error
-        self.pub = ctx.publisher(node, Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_stream())
+        self.pub = ctx.publisher(node, Float64MultiArray, ms.excitation_topic(self.gen), ms.qos_generator_stream(stream_qos))
         self.type_pub = ctx.publisher(node, String, ms.controller_type_topic(self.gen), ms.qos_latched())
         self.events = ctx.publisher(node, String, ms.EVENTS_TOPIC, ms.qos_events())
         self.node_ctx, self._array_cls = ctx, Float64MultiArray
         # raw subscription: serialized bytes decoded by msgs_schema (same checks, no message objects)
         self.sub_est = node.create_subscription(Float64MultiArray, ms.estimate_topic(self.gen), self._on_est,
-                                                ms.qos_stream(), raw=True)
+                                                ms.qos_generator_stream(stream_qos), raw=True)
         self.last_step = -1
         self.last_msg = None
         self.t = 0.0

@@ -24,7 +24,7 @@ from .errors import SchemaError  # noqa: F401
 from .layouts import (APPLIED, BUS_PHASORS, ESTIMATE, EXCITATION, LAYOUT_VERSIONS, MODES, PLANT_STATE,  # noqa: F401
                       PLANT_STATE_ROWS, PMU, SCHEMAS, STEP_STATS, TRUE_STATE, ArraySchema, as_dict, check_values,
                       encode, law_code, law_codes, pack, parse_label, schema_for_topic, unpack, validate)
-from .qos import qos_events, qos_latched, qos_recorder, qos_stream  # noqa: F401
+from .qos import STREAM_QOS, qos_events, qos_generator_stream, qos_latched, qos_recorder, qos_stream  # noqa: F401
 from .signals import (command, command_values, decode_command, decode_estimate, decode_pmu, estimate,  # noqa: F401
                       estimate_values, measurement, pmu_values)
 from .strings import JSON_VERSION, decode_json, encode_json, jsonable  # noqa: F401

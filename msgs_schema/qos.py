@@ -11,6 +11,22 @@ def qos_stream(depth: int = 100):
                       durability=DurabilityPolicy.VOLATILE)
 
 
+STREAM_QOS = ("reliable", "best_effort")
+
+
+def qos_generator_stream(kind: str = "reliable"):
+    """The per-generator streams (``pmu``, ``true_state``, ``state_estimate``, ``excitation``):
+    ``reliable`` (default; what lock-step equality is shown with) or ``best_effort`` (keep-last 10: a
+    lost sample is lost, later ones are not held back behind it; real time over a lossy link)."""
+    if kind == "reliable":
+        return qos_stream()
+    if kind != "best_effort":
+        raise ValueError(f"stream QoS {kind!r}; choose {' or '.join(STREAM_QOS)}")
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def qos_latched(depth: int = 10):
     """Run control, metadata and controller type: reliable, transient-local (late joiners get it)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

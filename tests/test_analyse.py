@@ -111,7 +111,7 @@ def test_every_metadata_field(recorded):
         "domain_id": out["domain_id"], "run_id": out["run_id"], "storage": "mcap", "dse_models": ["true"] * 16,
         "processes": {"sim": ["/grid/sim"], "dse_group": [f"/g{g:02d}/dse" for g in range(1, 17)],
                       "ctrl_group": [f"/g{g:02d}/controller" for g in range(1, 17)]},
-        "launch_file": "", "network": {"discovery": "localhost", "transport": "udp"},
+        "launch_file": "", "network": {"discovery": "localhost", "transport": "udp"}, "stream_qos": "reliable",
         "contexts_sha256": hashlib.sha256(json.dumps([ms.context_record(c) for c in local_contexts(sim)],
                                                      sort_keys=True).encode()).hexdigest()}
     measured = {"started_unix"}

@@ -43,6 +43,9 @@ def add_launch_arguments(p):
     p.add_argument("--command-timeout", type=float, default=None,
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
     p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
+    p.add_argument("--stream-qos", choices=["reliable", "best-effort"], default="reliable",
+                   help="QoS of the per-generator streams (PMU frames, estimates, commands): reliable (default) or "
+                        "best-effort (a lost sample is not waited for: real time over a lossy link)")
     p.add_argument("--no-dse-batch", action="store_true",
                    help="step each DSE node's filter on its own even when several share a process (default: one "
                         "batched bank update per complete step; same estimates)")
@@ -184,11 +187,13 @@ def options_from_args(args) -> LaunchOptions:
         storage=args.storage or "mcap", transport=args.transport or "udp", command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout or 60.0, domain_id=args.domain_id, model=args.dse_model or "",
         overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=args.spawn or "fork",
-        dse_batch=not args.no_dse_batch, progress=not getattr(args, "no_progress", False))
+        dse_batch=not args.no_dse_batch, progress=not getattr(args, "no_progress", False),
+        stream_qos=args.stream_qos.replace("-", "_"))
 
 
 _RUN_OPTIONS = ("scenario", "duration", "controller", "states", "tve", "seed", "exchange_dt", "dt", "exciter",
                 "fault_start", "fault_duration", "command_timeout", "dse_model")
+# --stream-qos has a default (reliable): with --file it is the launch file's business (the sim's stream_qos)
 _RUN_FLAGS = ("efd_limits", "no_governor", "no_dse_batch")
 
 
@@ -204,8 +209,9 @@ def description_from_args(args) -> LaunchDescription:
         except DescriptionError as e:
             raise LaunchError(str(e)) from None
     given = [o for o in _RUN_OPTIONS if getattr(args, o, None) is not None] + [o for o in _RUN_FLAGS if getattr(args, o, False)]
-    if args.layout != "per-node" or args.separate or args.mode != "lockstep":
-        given.append("layout" if args.layout != "per-node" else "separate" if args.separate else "mode")
+    if args.layout != "per-node" or args.separate or args.mode != "lockstep" or args.stream_qos != "reliable":
+        given.append("layout" if args.layout != "per-node" else "separate" if args.separate else
+                     "mode" if args.mode != "lockstep" else "stream_qos")
     if given:
         raise LaunchError(f"--{given[0].replace('_', '-')}: not used with --file (the launch file sets the simulator's "
                           "parameters; give its launch arguments as NAME:=VALUE)")

@@ -63,6 +63,7 @@ SIM_PARAMETERS = {
     "first_step_timeout_s": ((int, float), "grace for step 0's commands while the links between nodes still match, s"),
     "deadline_frac": ((int, float), "real time: commands awaited this fraction of the interval"),
     "stop_on_loss_of_sync": ((bool,), "end the run when synchronism is lost"),
+    "stream_qos": ((str,), "QoS of the per-generator streams: reliable (default) or best_effort"),
 }
 DSE_PARAMETERS = {"generator": ((int,), "1..16"), "model": ((str,), "sixth, third or true"),
                   "tve_pct": ((int, float), "TVE class the filter assumes, percent (default: the simulator's)")}
@@ -243,6 +244,8 @@ class LaunchDescription:
         from grid_sim_node.plant import EXCITERS
         if sp.get("exciter", "st1a") not in EXCITERS:
             raise err(f"launch description: {sims[0].fqn}: exciter {sp['exciter']!r}; choose {', '.join(EXCITERS)}")
+        if sp.get("stream_qos", "reliable") not in ms.STREAM_QOS:
+            raise err(f"launch description: {sims[0].fqn}: stream_qos {sp['stream_qos']!r}; choose reliable or best_effort")
         if sp.get("mode", "lockstep") not in ("lockstep", "realtime"):
             raise err(f"launch description: {sims[0].fqn}: mode {sp['mode']!r}; choose lockstep or realtime")
         for k in ("tve_pct",):

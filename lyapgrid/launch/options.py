@@ -43,6 +43,7 @@ class LaunchOptions:
     interface: str | None = None     # this host's address (default: the peer address that is local)
     netns: bool = False              # the parts in three network namespaces of this host (lyapgrid.launch.netns)
     links: tuple = ()                # --netns: "FROM:TO:delay=S,jitter=S,loss=P" per impaired direction
+    stream_qos: str = "reliable"     # the per-generator streams: reliable or best_effort
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -59,7 +60,7 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         exchange_dt=float(o.exchange_dt), dt=float(plant["dt"]), exciter=str(plant["exciter"]),
         governors=bool(plant["governors"]), mode=o.mode, command_timeout_s=o.command_timeout_s,
         retransmit_s=float(o.retransmit_s), first_step_timeout_s=float(o.first_step_timeout_s),
-        stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync)))
+        stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync), stream_qos=str(o.stream_qos)))
     model = "true" if o.states == "true" else (o.model or "sixth")
     nodes = [sim]
     for g in range(1, ms.N_GEN + 1):

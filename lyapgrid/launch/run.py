@@ -141,7 +141,8 @@ class Launch:
                 dse_models=[d.node_of("dse", g).parameters.get("model", "sixth") for g in range(1, ms.N_GEN + 1)],
                 model=self._common_model(), dse_batch=any(p.batch_estimators for p in d.process_list()),
                 dse_batch_timeout_s=DSE_BATCH_TIMEOUT_S[mode],
-                stop_on_loss_of_sync=bool(sp.get("stop_on_loss_of_sync", True)), run_id=self.run_id)
+                stop_on_loss_of_sync=bool(sp.get("stop_on_loss_of_sync", True)), run_id=self.run_id,
+                stream_qos=str(sp.get("stream_qos", "reliable")))
             sim = build_simulation(dict(self.cfg))
             self.bus_numbers = [int(b) for b in sim.grid.bus_numbers]
             self.gen_bus = [int(b) for b in sim.grid.gen_bus]
@@ -243,7 +244,8 @@ class Launch:
         if n.role == "sim":
             return {"run_config": str(rd / "config" / "run_config.json"), "run_id": self.run_id}
         g = n.generator
-        base = {"generator": g, "context_file": str(rd / "config" / f"g{g:02d}.json"), "run_id": self.run_id}
+        base = {"generator": g, "context_file": str(rd / "config" / f"g{g:02d}.json"), "run_id": self.run_id,
+                "stream_qos": cfg["stream_qos"]}
         if n.role == "dse":
             model = n.parameters.get("model", "sixth")
             return {**base, "model": model, "tve_pct": float(n.parameters.get("tve_pct", cfg["tve_pct"])),
@@ -294,7 +296,8 @@ class Launch:
                 "law_codes": list(ms.law_codes()), "modes": list(ms.MODES), "domain_id": self.domain.id,
                 "started_unix": time.time(), "run_id": self.run_id, "storage": d.record.storage,
                 "dse_models": list(models), "processes": dict(self.all_processes),
-                "launch_file": d.source, "network": self.network(), "contexts_sha256": self.contexts_digest()}
+                "launch_file": d.source, "network": self.network(), "contexts_sha256": self.contexts_digest(),
+                "stream_qos": c["stream_qos"]}
 
     # ================================================================ 3. start
     def _start_janitor(self, env):
@@ -440,7 +443,7 @@ class Launch:
     # the fields a follower's own description must give as the leader's did (the same run)
     SAME_RUN = ("scenario", "controllers", "seed", "tve_pct", "exchange_dt", "duration", "plant", "mode", "states",
                 "dse_models", "layout", "processes", "command_timeout_s", "dse_batch", "layout_versions",
-                "json_version", "law_codes", "n_steps", "contexts_sha256")
+                "json_version", "law_codes", "n_steps", "contexts_sha256", "stream_qos")
 
     def follow_connect(self):
         """A follower: the leader's metadata (its run id), the same run checked, then this host's processes."""
