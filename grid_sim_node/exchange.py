@@ -214,3 +214,21 @@ class ExchangeScheduler:
     def drain_events(self) -> list:
         ev, self.events = self.events, []
         return ev
+
+
+def excitation_commands(applied: list):
+    """The settled commands (:meth:`ExchangeScheduler.applied`: a command or None = AVR per generator)
+    as the simulation's ExcitationCommands (AVR: vss 0, no direct Efd, PSS off)."""
+    from .simulation import ExcitationCommands
+    n = len(applied)
+    vss, direct, efd, pss = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n, dtype=bool)
+    for i, cmd in enumerate(applied):
+        if cmd is None:
+            continue
+        if cmd.mode == "efd":
+            direct[i], efd[i] = True, cmd.value
+        elif cmd.mode == "pss":
+            pss[i] = True
+        else:
+            vss[i] = cmd.value
+    return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss)

@@ -220,21 +220,10 @@ class SimNode:
 
     def _commands(self):
         """The scheduler's settled commands as the simulation's ExcitationCommands (and law codes)."""
-        from .simulation import ExcitationCommands
-        n = self.n
-        vss, direct, efd, pss = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n, dtype=bool)
-        law = np.zeros(n)
-        for i, cmd in enumerate(self.sched.applied()):
-            if cmd is None:
-                continue                      # AVR: vss 0, no direct Efd, PSS off
-            law[i] = ms.law_code(cmd.law)
-            if cmd.mode == "efd":
-                direct[i], efd[i] = True, cmd.value
-            elif cmd.mode == "pss":
-                pss[i] = True
-            else:
-                vss[i] = cmd.value
-        return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss), law
+        from .exchange import excitation_commands
+        applied = self.sched.applied()
+        law = np.array([0.0 if c is None else ms.law_code(c.law) for c in applied])   # None: AVR
+        return excitation_commands(applied), law
 
     def _publish_sim_events(self):
         while self._events_sent < len(self.sim.event_log):

@@ -149,3 +149,56 @@ def new_steady_state(run: dict, window=2.0) -> dict:
     efd = np.asarray(run["efd"])
     return {"freq_hz": float(60.0 * (1.0 + wc[m].mean())),
             "efd_shift": (efd[m].mean(axis=0) - efd[0]).tolist()}
+
+
+def oscillation_modes(run: dict, t0: float, t1: float, fmin=0.1, fmax=2.5, fs=20.0, rel_tol=1e-3,
+                      max_order=40) -> list:
+    """Electromechanical modes in a window of a run, by the matrix pencil method on the 16 machines'
+    speeds relative to the centre of inertia (all channels share the modes; the COI removes the common
+    frequency drift of the governors).  The signals are resampled to ``fs`` Hz (0.1-2.5 Hz modes), the
+    pencil parameter is a third of the samples, the model order the singular values above ``rel_tol``
+    of the largest.  Returns modes with ``fmin <= f <= fmax`` sorted by amplitude (largest first):
+    ``freq_hz``, ``damping_ratio`` (-sigma/|s|), ``sigma`` (1/s; > 0 grows), ``amplitude`` (norm over
+    the channels of the mode's complex amplitude at t0, pu)."""
+    t = np.asarray(run["t"], dtype=float)
+    m = window_mask(t, t0, t1)
+    _, wc = coi(run)
+    y = block(run, "omega")[m] - wc[m][:, None]
+    tw = t[m]
+    if len(tw) < 20 or not np.all(np.isfinite(y)):
+        return []
+    step = max(1, int(round(1.0 / (fs * np.median(np.diff(tw))))))
+    y = y[::step]
+    dt = float(np.median(np.diff(tw[::step])))
+    y = y - y.mean(axis=0)
+    N = len(y)
+    L = N // 3
+    H = np.vstack([np.lib.stride_tricks.sliding_window_view(y[:, c], L + 1) for c in range(y.shape[1])])
+    _, S, Vh = np.linalg.svd(H, full_matrices=False)
+    M = int(min(max_order, np.sum(S > rel_tol * S[0])))
+    if M < 2:
+        return []
+    V = Vh[:M].T
+    z = np.linalg.eigvals(np.linalg.pinv(V[:-1]) @ V[1:])
+    z = z[np.abs(z) > 1e-9]
+    s = np.log(z) / dt
+    Z = z[None, :] ** np.arange(N)[:, None]
+    B, *_ = np.linalg.lstsq(Z, y.astype(complex), rcond=None)
+    amp = np.linalg.norm(B, axis=1) * 2.0               # a real oscillation is a conjugate pair
+    out = []
+    for si, ai in zip(s, amp):
+        f = si.imag / (2 * np.pi)
+        if fmin <= f <= fmax:
+            out.append({"freq_hz": float(f), "damping_ratio": float(-si.real / abs(si)), "sigma": float(si.real),
+                        "amplitude": float(ai)})
+    return sorted(out, key=lambda d: -d["amplitude"])
+
+
+def oscillation_damping(run: dict, t0: float, t1: float, significant=0.1, **kw) -> dict:
+    """The dominant mode (largest amplitude) and the least damped significant mode (amplitude at least
+    ``significant`` of the dominant one) of :func:`oscillation_modes`; None entries when no mode is found."""
+    modes = oscillation_modes(run, t0, t1, **kw)
+    if not modes:
+        return {"dominant": None, "least_damped": None, "n_modes": 0}
+    big = [d for d in modes if d["amplitude"] >= significant * modes[0]["amplitude"]]
+    return {"dominant": modes[0], "least_damped": min(big, key=lambda d: d["damping_ratio"]), "n_modes": len(modes)}

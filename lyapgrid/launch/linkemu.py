@@ -184,10 +184,11 @@ def main(argv=None) -> int:
         src, dst, dev_in, dev_out, spec = item.split(":", 4)
         lines.append((f"{src}>{dst}", dev_in, dev_out, LinkSpec.parse(spec)))
     dl = DelayLines(lines, a.seed)
-    try:                                        # a delay line late by a scheduler tick delays every frame
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    except (OSError, AttributeError):
-        pass
+    if os.environ.get("LYAPGRID_LINKEMU_FIFO", "1") != "0":
+        try:                                    # a delay line late by a scheduler tick delays every frame
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except (OSError, AttributeError):
+            pass
 
     def stop(signum, frame):
         dl.running = False

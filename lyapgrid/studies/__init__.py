@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 
 STUDY_MODULES = ("cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "modes", "compat", "computation",
-                 "atlas")
+                 "atlas", "netem")
 
 
 def study(name: str):
