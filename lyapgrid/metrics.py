@@ -152,14 +152,18 @@ def new_steady_state(run: dict, window=2.0) -> dict:
 
 
 def oscillation_modes(run: dict, t0: float, t1: float, fmin=0.1, fmax=2.5, fs=20.0, rel_tol=1e-3,
-                      max_order=40) -> list:
+                      max_order=40, max_zeta=0.6) -> list:
     """Electromechanical modes in a window of a run, by the matrix pencil method on the 16 machines'
     speeds relative to the centre of inertia (all channels share the modes; the COI removes the common
     frequency drift of the governors).  The signals are resampled to ``fs`` Hz (0.1-2.5 Hz modes), the
     pencil parameter is a third of the samples, the model order the singular values above ``rel_tol``
-    of the largest.  Returns modes with ``fmin <= f <= fmax`` sorted by amplitude (largest first):
-    ``freq_hz``, ``damping_ratio`` (-sigma/|s|), ``sigma`` (1/s; > 0 grows), ``amplitude`` (norm over
-    the channels of the mode's complex amplitude at t0, pu)."""
+    of the largest.  Kept: the oscillatory modes, ``fmin <= f <= fmax`` and damping ratio below
+    ``max_zeta`` (more damped ones are not oscillations one watches, and their amplitudes are
+    ill-conditioned: fitted with them, a fast decay and its neighbours cancel at huge amplitudes).
+    Their complex amplitudes are fitted together by least squares.  Returns them sorted by
+    amplitude (largest first): ``freq_hz``, ``damping_ratio`` (-sigma/|s|), ``sigma`` (1/s; > 0 grows),
+    ``amplitude`` (norm over the channels of the mode's amplitude at t0, pu).  Checked against the
+    linearized loop's modes in ``tests/test_link_loop.py`` (small disturbance, PSS)."""
     t = np.asarray(run["t"], dtype=float)
     m = window_mask(t, t0, t1)
     _, wc = coi(run)
@@ -182,21 +186,24 @@ def oscillation_modes(run: dict, t0: float, t1: float, fmin=0.1, fmax=2.5, fs=20
     z = np.linalg.eigvals(np.linalg.pinv(V[:-1]) @ V[1:])
     z = z[np.abs(z) > 1e-9]
     s = np.log(z) / dt
-    Z = z[None, :] ** np.arange(N)[:, None]
+    f = s.imag / (2 * np.pi)
+    zeta = -s.real / np.abs(s)
+    keep = (f >= fmin) & (f <= fmax) & (zeta < max_zeta)
+    if not keep.any():
+        return []
+    zk = np.concatenate([z[keep], np.conj(z[keep])])           # each oscillation with its conjugate
+    Z = zk[None, :] ** np.arange(N)[:, None]
     B, *_ = np.linalg.lstsq(Z, y.astype(complex), rcond=None)
-    amp = np.linalg.norm(B, axis=1) * 2.0               # a real oscillation is a conjugate pair
-    out = []
-    for si, ai in zip(s, amp):
-        f = si.imag / (2 * np.pi)
-        if fmin <= f <= fmax:
-            out.append({"freq_hz": float(f), "damping_ratio": float(-si.real / abs(si)), "sigma": float(si.real),
-                        "amplitude": float(ai)})
+    amp = 2.0 * np.linalg.norm(B[:keep.sum()], axis=1)
+    out = [{"freq_hz": float(fi), "damping_ratio": float(zi), "sigma": float(si.real), "amplitude": float(ai)}
+           for fi, zi, si, ai in zip(f[keep], zeta[keep], s[keep], amp)]
     return sorted(out, key=lambda d: -d["amplitude"])
 
 
 def oscillation_damping(run: dict, t0: float, t1: float, significant=0.1, **kw) -> dict:
     """The dominant mode (largest amplitude) and the least damped significant mode (amplitude at least
-    ``significant`` of the dominant one) of :func:`oscillation_modes`; None entries when no mode is found."""
+    ``significant`` of the dominant one) of :func:`oscillation_modes`; None entries when no oscillatory
+    mode is found (every oscillation damped beyond ``max_zeta``)."""
     modes = oscillation_modes(run, t0, t1, **kw)
     if not modes:
         return {"dominant": None, "least_damped": None, "n_modes": 0}
