@@ -69,6 +69,13 @@ def add_override_arguments(p):
                    help="fork (default): node processes forked from one process that imported everything; "
                         "exec: each a fresh python (slower start-up)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    lv = p.add_argument_group("watching a live run (docs/ros_graph.md, 'Watching a live run')")
+    lv.add_argument("--live", action="store_true",
+                    help="serve per-generator speed, terminal voltage, Efd, estimates and the law in use over a "
+                         "Foxglove WebSocket while the run goes (open ws://HOST:PORT in the Foxglove app)")
+    lv.add_argument("--live-host", default=None, help="address the WebSocket listens on (default 127.0.0.1)")
+    lv.add_argument("--live-port", type=int, default=None, help="its port (default 8765; 0: any free one)")
+    lv.add_argument("--live-every", type=int, default=None, help="send every N-th step (default 1: every step)")
     g = p.add_argument_group("several hosts (docs/ros_graph.md, 'Several hosts')")
     g.add_argument("--part", default=None,
                    help="run only this part of the graph on this host: sim, dse, ctrl (the processes holding only "
@@ -251,6 +258,13 @@ def host_settings(args) -> dict:
             raise LaunchError(f"--netns: runs every part itself (in namespaces of this host); it takes no "
                               f"--{next(iter(out))}")
         out["netns"] = True
+    if getattr(args, "live", False):
+        out["live"] = True
+        for k in ("live_host", "live_port", "live_every"):
+            if getattr(args, k, None) is not None:
+                out[k] = getattr(args, k)
+    elif any(getattr(args, k, None) is not None for k in ("live_host", "live_port", "live_every")):
+        raise LaunchError("--live-host/--live-port/--live-every go with --live")
     if getattr(args, "link", None):
         if not out.get("netns"):
             raise LaunchError("--link: impairs a link between the namespaces of --netns")

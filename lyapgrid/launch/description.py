@@ -152,6 +152,10 @@ class Settings:
     interface: str | None = None         # this host's address among the peers (None: the one that is local)
     netns: bool = False                  # run the parts in three network namespaces of this host (launch/netns.py)
     links: tuple = ()                    # --netns: impaired directions "FROM:TO:delay=S,jitter=S,loss=P" (linkemu.py)
+    live: bool = False                   # serve the run's signals over a Foxglove WebSocket (launch/live.py)
+    live_host: str = "127.0.0.1"
+    live_port: int = 8765                # 0: any free port (graph.json says which)
+    live_every: int = 1                  # log every N-th step
 
 
 @dataclass
@@ -296,6 +300,10 @@ class LaunchDescription:
                 raise err(f"launch description: settings.{k} must be > 0")
         if st.part:
             self.part_processes(st.part)
+        if st.live and not (isinstance(st.live_port, int) and 0 <= st.live_port <= 65535):
+            raise err(f"--live-port {st.live_port}: not a port number (0..65535)")
+        if st.live and not (isinstance(st.live_every, int) and st.live_every >= 1):
+            raise err(f"--live-every {st.live_every}: a whole number >= 1")
         if st.part and not st.peers:
             raise err("--part: say where the other parts run with --peers ADDR,... (every host's address)")
 

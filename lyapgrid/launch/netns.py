@@ -318,6 +318,9 @@ class NetnsLaunch:
         d = self.desc
         if self.hooks:
             raise LaunchError("--netns: hooks need the launcher's own node, which runs in the simulator's namespace")
+        if d.settings.live:
+            raise LaunchError("--netns: --live would listen inside the simulator's namespace; run --live on a host "
+                              "of its own (--part sim)")
         if os.geteuid() != 0:
             raise LaunchError("--netns: needs root (it creates network namespaces)")
         if shutil.which("ip") is None:

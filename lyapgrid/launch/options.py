@@ -44,6 +44,10 @@ class LaunchOptions:
     netns: bool = False              # the parts in three network namespaces of this host (lyapgrid.launch.netns)
     links: tuple = ()                # --netns: "FROM:TO:delay=S,jitter=S,loss=P" per impaired direction
     stream_qos: str = "reliable"     # the per-generator streams: reliable or best_effort
+    live: bool = False               # a Foxglove WebSocket with the run's signals (lyapgrid.launch.live)
+    live_host: str = "127.0.0.1"
+    live_port: int = 8765
+    live_every: int = 1
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -76,4 +80,5 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
                           connect_timeout_s=o.connect_timeout_s, grace_s=o.grace_s, wall_timeout_s=o.wall_timeout_s,
                           overwrite=o.overwrite, quiet=o.quiet, progress=o.progress, part=tuple(o.part),
                           peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns),
-                          links=tuple(o.links)))
+                          links=tuple(o.links), live=bool(o.live), live_host=o.live_host, live_port=int(o.live_port),
+                          live_every=int(o.live_every)))

@@ -83,6 +83,7 @@ class Launch:
         self.leads = True                       # this host runs the simulator (and so leads the run)
         self.profile = None                     # the Fast DDS profile of a run over several hosts
         self.own_address = None
+        self.live = None                        # the Foxglove bridge (--live)
 
     @property
     def settings(self) -> Settings:
@@ -173,6 +174,8 @@ class Launch:
             raise LaunchError("--part: every host of a run must use the same ROS domain: give --domain-id N")
         if st.netns:
             raise LaunchError("--netns is run by lyapgrid.launch.netns (Launch.run delegates to it)")
+        if st.live and not self.leads:
+            raise LaunchError("--live: serve it from the leading host (the part with the simulator)")
 
     @property
     def whole_graph_here(self) -> bool:
@@ -374,8 +377,19 @@ class Launch:
         self.ctl_pub = pub(ms.RUN_CONTROL_TOPIC, ms.qos_latched())
         self.meta_pub = pub(ms.RUN_METADATA_TOPIC, ms.qos_latched())
         self.meta_pub.publish(String(data=self.meta_json))
+        if self.settings.live:
+            self.start_live(meta)
         self.start_children(env)
         self.write_graph()
+
+    def start_live(self, meta):
+        from .live import LiveBridge
+        st = self.settings
+        try:
+            self.live = LiveBridge(self.node, meta, host=st.live_host, port=st.live_port, every=st.live_every)
+        except Exception as e:                    # a taken port, a bad address: say so before anything runs
+            raise LaunchError(f"--live: cannot serve on {st.live_host}:{st.live_port} ({e})") from None
+        self.log(f"live: Foxglove WebSocket at {self.live.url} (channels {', '.join(self.live.info()['channels'])})")
 
     def part_info(self) -> str:
         return json.dumps({"processes": self.local, "leads": self.leads, "address": self.own_address})
@@ -413,7 +427,8 @@ class Launch:
                  "zygote_pid": self.zygote.proc.pid if self.zygote is not None else None,
                  "janitor_pid": self.janitor.pid if self.janitor is not None else None,
                  "network": self.network(), "part": list(self.local), "leads": self.leads,
-                 "dds_profile": str(self.profile) if self.profile is not None else None}
+                 "dds_profile": str(self.profile) if self.profile is not None else None,
+                 "live": self.live.info() if self.live is not None else None}
         (self.run_dir / "graph.json").write_text(json.dumps(graph, indent=1))
         cur = current_pointer()
         cur.parent.mkdir(parents=True, exist_ok=True)
@@ -708,6 +723,9 @@ class Launch:
                 except Exception as e:
                     self.log(f"merging the bag parts failed ({e}); they stay in {parts_dir(self.run_dir)}: "
                              "run `lyapgrid bag repair` to merge them")
+        if self.live is not None:
+            self.live_info = self.live.info()
+            self.live.close()
         if self.node is not None:
             import rclpy
             try:
@@ -798,7 +816,7 @@ class Launch:
              "total_wall_s": time.perf_counter() - t_launch,
              "exit_codes": {n: p.returncode for n, p in self.procs.items()}, "degraded": list(self.degraded),
              "messages_recorded": getattr(self, "n_recorded", 0), "network": self.network(),
-             "part": list(self.local or ()), "leads": self.leads,
+             "part": list(self.local or ()), "leads": self.leads, "live": getattr(self, "live_info", None),
              "shm_removed": removed, "shm_kept_in_use": getattr(self, "shm_kept", []), "sim": sim_summary}
         (self.run_dir / "launch_summary.json").write_text(json.dumps(s, indent=1, default=str))
         return s
