@@ -26,8 +26,8 @@ unimpaired run on the same engine; beside them the in-process run of the law (th
 The fault is moved to ``--fault-start`` (2 s): in the real graph the first half second after the
 start has no commands while the last links match (the generators stay on their AVR meanwhile), and
 the disturbance should find the loop settled.  Needs root for ``netns``.  The default is small:
-model sweep of 5 laws x 7 points and 2 laws x 2 points on the real graph, 12 s each (about 4
-minutes on 2 cores).  ``table(result)`` gives the table as (header, rows).
+a model sweep of 5 laws x 6 points and 2 laws x 2 points on the real graph, 12 s each (about 5
+minutes on 2 cores, 6-7 under load).  ``table(result)`` gives the table as (header, rows).
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ OUT_HELP = "folder for netem.md, netem.json, the figure and runs/ (the graph's r
 NETNS_LAWS = ("PSS", "LYPF2")
 LINKS = {"pmu": [("sim", "dse")], "cmd": [("ctrl", "sim")], "both": [("sim", "dse"), ("ctrl", "sim")]}
 MODEL_POINTS = ("none", "both:delay=0.005,jitter=0.00125", "both:delay=0.01,jitter=0.0025",
-                "both:delay=0.025,jitter=0.00625", "both:loss=0.02", "both:loss=0.05", "both:loss=0.1")
+                "both:delay=0.025,jitter=0.00625", "both:loss=0.05", "both:loss=0.1")
 NETNS_POINTS = ("none", "both:delay=0.02,jitter=0.005")
 
 
@@ -305,11 +305,16 @@ def COMMENT(res) -> str:
         laws = dict.fromkeys(r["law"] for r in res["rows"] if r["engine"] == eng)
         for law in laws:
             rs = [r for r in res["rows"] if r["law"] == law and r["engine"] == eng]
-            sync = [r["point"] for r in rs if r.get("loses_synchronism")]
-            damp = [r["point"] for r in rs if r.get("loses_damping") and not r.get("loses_synchronism")]
+            name = (lambda p: "the unimpaired run" if p == "none" else p)
+            sync = [name(r["point"]) for r in rs if r.get("loses_synchronism")]
+            damp = [name(r["point"]) for r in rs if r.get("loses_damping") and not r.get("loses_synchronism")]
             base = next((r for r in rs if r["point"] == "none"), None)
             b = (f" (unimpaired: {100 * (base.get('late_fraction') or 0):.1f} % late commands, least damped "
                  f"{_pct(base.get('zeta_min'))})") if base else ""
+            if res["reference"].get(law, {}).get("in_synchronism") is False:
+                lines.append(f"* {eng}, {law}: loses synchronism in process already (no network): this fault is "
+                             "beyond the law's critical clearing time; the points say nothing about the links.")
+                continue
             lines.append(f"* {eng}, {law}{b}: loses synchronism at " + (", ".join(sync) or "none of the points")
                          + "; loses damping (in synchronism) at " + (", ".join(damp) or "none of the points") + ".")
     return "\n".join(lines)
@@ -339,8 +344,9 @@ def figures(res, out):
                 z = [100 * r["zeta_min"] if r.get("zeta_min") is not None else np.nan for r in rs]
                 ln, = ax.plot(x, z, "o-", label=law)
                 lost = [xi for xi, r in zip(x, rs) if r.get("loses_synchronism")]
-                if lost:
-                    ax.plot(lost, [0] * len(lost), "x", color=ln.get_color(), ms=11, mew=3)
+                if lost:                        # staggered so that several laws' marks stay visible
+                    j = list(dict.fromkeys(r["law"] for r in model)).index(law)
+                    ax.plot(lost, [-1.0 - 1.2 * j] * len(lost), "x", color=ln.get_color(), ms=9, mew=2.5)
             ax.set_xlabel("delay around the loop, ms (both links)" if panel == "delay" else "loss per link, %")
             ax.set_title(f"model: {panel} (x: synchronism lost)")
         else:
@@ -355,11 +361,12 @@ def figures(res, out):
                 for i, p in enumerate(points):
                     r = by.get(p)
                     if r is not None:
+                        top = z[i] if z[i] == z[i] and z[i] > 0 else 0.0
                         ax.annotate(f"{100 * (r.get('late_fraction') or 0):.0f} % late" +
                                     (", sync lost" if r.get("loses_synchronism") else ""),
-                                    (xs[i] + (j - (len(laws) - 1) / 2) * w, 0), rotation=90, fontsize=7,
+                                    (xs[i] + (j - (len(laws) - 1) / 2) * w, top), rotation=90, fontsize=7,
                                     xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
-                                    color=bars.patches[0].get_facecolor())
+                                    color="k")
             ax.set_xticks(xs)
             ax.set_xticklabels(points, rotation=15, ha="right", fontsize=7)
             ax.set_title("the graph over namespaces")
