@@ -61,6 +61,7 @@ class LiveBridge:
             "law": ch("/live/law", schema={"type": "object", "title": "law in use"}, context=self.ctx),
         }
         self.pending: dict = {}            # step -> {gen index: (omega, delta, valid)}
+        self.last: dict = {}               # channel -> the last step logged
         self.n_logged = 0
         q = ms.qos_stream(100)
         qg = ms.qos_generator_stream(str(metadata.get("stream_qos", "reliable")))
@@ -79,6 +80,9 @@ class LiveBridge:
         return step % self.every == 0
 
     def _log(self, key, msg):
+        if msg["step"] <= self.last.get(key, -1):
+            return                          # a repeat (lock-step re-sends a frame; its answers come twice)
+        self.last[key] = msg["step"]
         self.ch[key].log(msg)
         self.n_logged += 1
 
@@ -123,7 +127,7 @@ class LiveBridge:
         except ms.SchemaError:
             return                          # the controller node rejects (and records) it; nothing to show
         k = int(d["step"])
-        if not self._take(k):
+        if not self._take(k) or k <= self.last.get("est", -1):
             return
         x = d["x"]
         row = self.pending.setdefault(k, {})
