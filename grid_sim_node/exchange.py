@@ -19,9 +19,11 @@ Modes:
   ``command_timeout_s`` (step 0: at least ``first_step_timeout_s``, links between other nodes may
   still be matching) falls back to its AVR (event ``fallback``) and is not waited for any more; a
   command for the current step from it later ends the fallback (event ``recovered``).
-* ``realtime``: step k's frame is due at t0 + k*T; its commands are awaited until ``deadline_frac``*T
-  after the frame, then the latest command of each generator is applied (the missing ones counted
-  late); a generator without any command for ``command_timeout_s`` falls back to its AVR.
+* ``realtime``: step k's frame is due at t0 + k*T; its commands are awaited until t0 + (k +
+  ``deadline_frac``)*T (the tick's deadline, also when the frame went out late), then the latest command of each generator is applied (the missing ones counted
+  late); a generator without any command for ``command_timeout_s`` falls back to its AVR, and comes
+  back with the first command that answers a frame published after its fallback (over a link slower
+  than T, no command is ever for the current step: requiring one would keep it on its AVR for good).
 
 Pause (``pause()`` / ``resume()``) takes effect at the next step boundary; real time restarts from
 the moment of the resume.  Events for the node to publish collect in ``events`` as (kind, fields).
@@ -63,6 +65,7 @@ class ExchangeScheduler:
         self.latest = [None] * self.n            # latest accepted command per generator (has .step)
         self.latest_wall = [None] * self.n       # wall time it arrived
         self.fallback = np.zeros(self.n, dtype=bool)
+        self.fallback_step = [None] * self.n     # the step at which each generator fell back
         self.events: list = []
         self.n_late = self.n_missing = self.n_retransmit = self.n_fallback_events = self.n_future = 0
         self.t0 = None
@@ -170,7 +173,9 @@ class ExchangeScheduler:
         return Action("apply")
 
     def _collect_realtime(self, now):
-        deadline = self.ts + self.deadline_frac * self.T
+        # the deadline is the tick's, not the publication's: a frame that went out late (the step before
+        # overran) gets less time, so the loop keeps to the wall clock instead of drifting behind it
+        deadline = self.due(self.k) + self.deadline_frac * self.T
         if now < deadline and not all(self.have(i) for i in range(self.n)):
             return Action("wait", max(0.0, min(REALTIME_POLL_S, deadline - now)))
         grace = max(self.timeout, self.first_step_timeout_s)       # start-up: links still matching
@@ -178,6 +183,9 @@ class ExchangeScheduler:
             if self.have(i):
                 self._clear_fallback(i)
                 continue
+            d = self.latest[i]
+            if self.fallback[i] and d is not None and d.step > self.fallback_step[i]:
+                self._clear_fallback(i)                            # answering frames sent after the fallback
             self.n_late += 1
             lw = self.latest_wall[i]
             if lw is None and now - self.t0 > grace or lw is not None and now - lw > self.timeout:
@@ -190,6 +198,7 @@ class ExchangeScheduler:
     def _set_fallback(self, i, why):
         if not self.fallback[i]:
             self.fallback[i] = True
+            self.fallback_step[i] = self.k
             self.n_fallback_events += 1
             self.events.append(("fallback", {"gen": i + 1, "reason": why,
                                              "text": f"G{i + 1:02d}: no command for step {self.k} ({why}); "
@@ -205,3 +214,21 @@ class ExchangeScheduler:
     def drain_events(self) -> list:
         ev, self.events = self.events, []
         return ev
+
+
+def excitation_commands(applied: list):
+    """The settled commands (:meth:`ExchangeScheduler.applied`: a command or None = AVR per generator)
+    as the simulation's ExcitationCommands (AVR: vss 0, no direct Efd, PSS off)."""
+    from .simulation import ExcitationCommands
+    n = len(applied)
+    vss, direct, efd, pss = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n, dtype=bool)
+    for i, cmd in enumerate(applied):
+        if cmd is None:
+            continue
+        if cmd.mode == "efd":
+            direct[i], efd[i] = True, cmd.value
+        elif cmd.mode == "pss":
+            pss[i] = True
+        else:
+            vss[i] = cmd.value
+    return ExcitationCommands(vss=vss, efd_direct=direct, efd_cmd=efd, pss_on=pss)

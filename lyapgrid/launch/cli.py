@@ -43,6 +43,9 @@ def add_launch_arguments(p):
     p.add_argument("--command-timeout", type=float, default=None,
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
     p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
+    p.add_argument("--stream-qos", choices=["reliable", "best-effort"], default="reliable",
+                   help="QoS of the per-generator streams (PMU frames, estimates, commands): reliable (default) or "
+                        "best-effort (a lost sample is not waited for: real time over a lossy link)")
     p.add_argument("--no-dse-batch", action="store_true",
                    help="step each DSE node's filter on its own even when several share a process (default: one "
                         "batched bank update per complete step; same estimates)")
@@ -66,6 +69,29 @@ def add_override_arguments(p):
                    help="fork (default): node processes forked from one process that imported everything; "
                         "exec: each a fresh python (slower start-up)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    lv = p.add_argument_group("watching a live run (docs/ros_graph.md, 'Watching a live run')")
+    lv.add_argument("--live", action="store_true",
+                    help="serve per-generator speed, terminal voltage, Efd, estimates and the law in use over a "
+                         "Foxglove WebSocket while the run goes (open ws://HOST:PORT in the Foxglove app)")
+    lv.add_argument("--live-host", default=None, help="address the WebSocket listens on (default 127.0.0.1)")
+    lv.add_argument("--live-port", type=int, default=None, help="its port (default 8765; 0: any free one)")
+    lv.add_argument("--live-every", type=int, default=None, help="send every N-th step (default 1: every step)")
+    g = p.add_argument_group("several hosts (docs/ros_graph.md, 'Several hosts')")
+    g.add_argument("--part", default=None,
+                   help="run only this part of the graph on this host: sim, dse, ctrl (the processes holding only "
+                        "the simulator / estimators / controllers) or process names, comma-separated; the host "
+                        "with sim leads the run. Needs --peers and --domain-id (the same on every host)")
+    g.add_argument("--peers", default=None,
+                   help="IPv4 addresses of every host of the run, comma-separated: discovery by unicast to these "
+                        "only (no multicast), DDS traffic bound to this host's one (UDP, no shared memory)")
+    g.add_argument("--interface", default=None,
+                   help="this host's address among --peers (default: the one address of the list this host has)")
+    g.add_argument("--netns", action="store_true",
+                   help="run the simulator, estimator and controller parts in three network namespaces of this "
+                        "host linked through a bridge (addresses in 198.18.0.0/15), as on three hosts; needs root")
+    g.add_argument("--link", action="append", default=None, metavar="FROM:TO:delay=S,jitter=S,loss=P",
+                   help="--netns: impair the direction FROM -> TO (sim, dse, ctrl) like tc netem: constant delay, "
+                        "uniform jitter, independent loss (a switch in user space: this kernel has no netem); repeat")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty run folder (its content is deleted)")
 
 
@@ -124,6 +150,17 @@ def load_launch_file(path, launch_args: dict) -> LaunchDescription:
     p = Path(path)
     if not p.is_file():
         raise LaunchError(f"--file {path}: no such launch file")
+    if p.suffix == ".json":                   # a description written by the launcher (config/description.json)
+        if launch_args:
+            raise LaunchError(f"--file {p}: a JSON launch description takes no launch arguments")
+        try:
+            d = json.loads(p.read_text())
+        except ValueError as e:
+            raise LaunchError(f"--file {p}: not JSON ({e})") from None
+        try:
+            return LaunchDescription.from_dict(d, str(p))
+        except DescriptionError as e:
+            raise LaunchError(str(e)) from None
     spec = importlib.util.spec_from_file_location(f"lyapgrid_launch_file_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:
@@ -148,19 +185,22 @@ def options_from_args(args) -> LaunchOptions:
     pc = r["config"]
     if not math.isfinite(r["duration"]):
         raise LaunchError(f"--duration {r['duration']}: must be a finite number of seconds")
+    hs = host_settings(args)
     return LaunchOptions(
-        scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
+        **hs, scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
         record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
         plant={"dt": pc.dt, "exciter": exciter_name(pc.exciter), "governors": bool(pc.governors)},
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
         storage=args.storage or "mcap", transport=args.transport or "udp", command_timeout_s=args.command_timeout,
         connect_timeout_s=args.connect_timeout or 60.0, domain_id=args.domain_id, model=args.dse_model or "",
         overwrite=args.overwrite, quiet=getattr(args, "json", False), spawn=args.spawn or "fork",
-        dse_batch=not args.no_dse_batch, progress=not getattr(args, "no_progress", False))
+        dse_batch=not args.no_dse_batch, progress=not getattr(args, "no_progress", False),
+        stream_qos=args.stream_qos.replace("-", "_"))
 
 
 _RUN_OPTIONS = ("scenario", "duration", "controller", "states", "tve", "seed", "exchange_dt", "dt", "exciter",
                 "fault_start", "fault_duration", "command_timeout", "dse_model")
+# --stream-qos has a default (reliable): with --file it is the launch file's business (the sim's stream_qos)
 _RUN_FLAGS = ("efd_limits", "no_governor", "no_dse_batch")
 
 
@@ -176,8 +216,9 @@ def description_from_args(args) -> LaunchDescription:
         except DescriptionError as e:
             raise LaunchError(str(e)) from None
     given = [o for o in _RUN_OPTIONS if getattr(args, o, None) is not None] + [o for o in _RUN_FLAGS if getattr(args, o, False)]
-    if args.layout != "per-node" or args.separate or args.mode != "lockstep":
-        given.append("layout" if args.layout != "per-node" else "separate" if args.separate else "mode")
+    if args.layout != "per-node" or args.separate or args.mode != "lockstep" or args.stream_qos != "reliable":
+        given.append("layout" if args.layout != "per-node" else "separate" if args.separate else
+                     "mode" if args.mode != "lockstep" else "stream_qos")
     if given:
         raise LaunchError(f"--{given[0].replace('_', '-')}: not used with --file (the launch file sets the simulator's "
                           "parameters; give its launch arguments as NAME:=VALUE)")
@@ -190,11 +231,50 @@ def override(desc: LaunchDescription, args) -> LaunchDescription:
     d = desc.with_overrides(record=args.record, domain_id=args.domain_id, transport=args.transport, spawn=args.spawn,
                             connect_timeout_s=args.connect_timeout, overwrite=args.overwrite or None,
                             quiet=getattr(args, "json", False) or None,
-                            progress=not getattr(args, "no_progress", False))
+                            progress=not getattr(args, "no_progress", False), **host_settings(args))
     if args.storage and d.record is not None:
         from dataclasses import replace
         d = replace(d, record=replace(d.record, storage=args.storage))
     return d
+
+
+def host_settings(args) -> dict:
+    """--part, --peers, --interface, --netns as Settings fields (only those given)."""
+    from .dds import PeerError, parse_peers
+    out = {}
+    try:
+        if getattr(args, "part", None):
+            out["part"] = tuple(s.strip() for s in args.part.split(",") if s.strip())
+            if not out["part"]:
+                raise LaunchError("--part: no part named (sim, dse, ctrl or process names)")
+        if getattr(args, "peers", None):
+            out["peers"] = parse_peers(args.peers)
+        if getattr(args, "interface", None):
+            out["interface"] = parse_peers(args.interface, "--interface")[0]
+    except PeerError as e:
+        raise LaunchError(str(e)) from None
+    if getattr(args, "netns", False):
+        if out:
+            raise LaunchError(f"--netns: runs every part itself (in namespaces of this host); it takes no "
+                              f"--{next(iter(out))}")
+        out["netns"] = True
+    if getattr(args, "live", False):
+        out["live"] = True
+        for k in ("live_host", "live_port", "live_every"):
+            if getattr(args, k, None) is not None:
+                out[k] = getattr(args, k)
+    elif any(getattr(args, k, None) is not None for k in ("live_host", "live_port", "live_every")):
+        raise LaunchError("--live-host/--live-port/--live-every go with --live")
+    if getattr(args, "link", None):
+        if not out.get("netns"):
+            raise LaunchError("--link: impairs a link between the namespaces of --netns")
+        from .netns import parse_links
+        try:
+            parse_links(args.link)
+        except ValueError as e:
+            raise LaunchError(str(e)) from None
+        out["links"] = tuple(args.link)
+    return out
 
 
 def launch_from_args(args) -> dict:

@@ -38,6 +38,16 @@ class LaunchOptions:
     spawn: str = "fork"              # fork: children forked by a zygote that imported everything once; exec
     dse_batch: bool = True           # batch the UKF updates of the DSE nodes sharing a process (dse_node.group)
     progress: bool = False           # a progress bar on stderr
+    part: tuple = ()                 # several hosts: the processes this host runs (sim, dse, ctrl or process names)
+    peers: tuple = ()                # several hosts: every host's IPv4 address (unicast discovery, no multicast)
+    interface: str | None = None     # this host's address (default: the peer address that is local)
+    netns: bool = False              # the parts in three network namespaces of this host (lyapgrid.launch.netns)
+    links: tuple = ()                # --netns: "FROM:TO:delay=S,jitter=S,loss=P" per impaired direction
+    stream_qos: str = "reliable"     # the per-generator streams: reliable or best_effort
+    live: bool = False               # a Foxglove WebSocket with the run's signals (lyapgrid.launch.live)
+    live_host: str = "127.0.0.1"
+    live_port: int = 8765
+    live_every: int = 1
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -54,7 +64,7 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         exchange_dt=float(o.exchange_dt), dt=float(plant["dt"]), exciter=str(plant["exciter"]),
         governors=bool(plant["governors"]), mode=o.mode, command_timeout_s=o.command_timeout_s,
         retransmit_s=float(o.retransmit_s), first_step_timeout_s=float(o.first_step_timeout_s),
-        stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync)))
+        stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync), stream_qos=str(o.stream_qos)))
     model = "true" if o.states == "true" else (o.model or "sixth")
     nodes = [sim]
     for g in range(1, ms.N_GEN + 1):
@@ -68,4 +78,7 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         nodes, processes=procs, record=Record(o.record, o.storage), layout=o.layout, separate=tuple(o.separate),
         settings=Settings(transport=o.transport, domain_id=o.domain_id, spawn=o.spawn,
                           connect_timeout_s=o.connect_timeout_s, grace_s=o.grace_s, wall_timeout_s=o.wall_timeout_s,
-                          overwrite=o.overwrite, quiet=o.quiet, progress=o.progress))
+                          overwrite=o.overwrite, quiet=o.quiet, progress=o.progress, part=tuple(o.part),
+                          peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns),
+                          links=tuple(o.links), live=bool(o.live), live_host=o.live_host, live_port=int(o.live_port),
+                          live_every=int(o.live_every)))
