@@ -23,6 +23,10 @@ from lyapgrid.studies import atlas
 REPO = Path(__file__).resolve().parent.parent
 TINY = ["--buses", "54", "60", "--lines", "53-54", "60-61", "--controllers", "PSS", "AVR", "--tol-ms", "16"]
 TINY_OPTS = {"buses": ["54", "60"], "lines": ["53-54", "60-61"], "controllers": ["PSS", "AVR"], "tol_ms": 16.0}
+# The kill and resume tests need cases that last (a compiled plant bisects a tiny case in well under a second):
+# two laws that survive the fault, so that every case is a full 1 ms bisection of about 12 simulations.
+SLOW = ["--buses", "54", "60", "--lines", "53-54", "60-61", "--controllers", "PSS", "LYPF2", "--tol-ms", "1"]
+SLOW_OPTS = {"buses": ["54", "60"], "lines": ["53-54", "60-61"], "controllers": ["PSS", "LYPF2"], "tol_ms": 1.0}
 CCT_COLS = ("bus", "line", "circuit", "controller", "seed", "cct_ms", "bracket_lo_ms", "bracket_hi_ms",
             "simulations", "note")
 RESULT_COLS = CCT_COLS + ("W_tk", "wtk_stable")
@@ -195,13 +199,22 @@ def reference(tmp_path_factory):
     return res, read_csv(out / "atlas.csv")
 
 
+@pytest.fixture(scope="module")
+def slow_reference(tmp_path_factory):
+    """The SLOW atlas computed in this process, without W_tk (one worker: no Dask at all)."""
+    out = tmp_path_factory.mktemp("ref_slow")
+    res = atlas.run({**SLOW_OPTS, "workers": 1, "out": str(out), "no_wtk": True}, lambda m: None)
+    assert res["computed"] == 4 and all(c["cct_ms"] is not None for c in res["cases"])
+    return res, read_csv(out / "atlas.csv")
+
+
 def read_csv(path) -> list:
     with open(path) as f:
         return list(csv.DictReader(f))
 
 
-def lyapgrid_atlas(out, *extra, env=None, wait=True):
-    cmd = [sys.executable, "-m", "lyapgrid", "study", "atlas", *TINY, "--out", str(out), "--json", *extra]
+def lyapgrid_atlas(out, *extra, env=None, wait=True, case=TINY):
+    cmd = [sys.executable, "-m", "lyapgrid", "study", "atlas", *case, "--out", str(out), "--json", *extra]
     p = subprocess.Popen(cmd, env=env or _env(), cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, start_new_session=True)
     if not wait:
@@ -237,9 +250,9 @@ def test_atlas_on_a_real_cluster_equals_the_one_computed_in_process(cluster, req
     assert (tmp_path / "atlas_cct_distribution.png").stat().st_size > 5000
 
 
-def test_killing_a_worker_mid_atlas_loses_and_repeats_no_case(cluster, reference, tmp_path):
-    _, rows = reference
-    p = lyapgrid_atlas(tmp_path, "--scheduler", cluster.address, "--no-wtk", wait=False)
+def test_killing_a_worker_mid_atlas_loses_and_repeats_no_case(cluster, slow_reference, tmp_path):
+    _, rows = slow_reference
+    p = lyapgrid_atlas(tmp_path, "--scheduler", cluster.address, "--no-wtk", wait=False, case=SLOW)
     try:
         victim = None
         t0 = time.time()
@@ -249,7 +262,7 @@ def test_killing_a_worker_mid_atlas_loses_and_repeats_no_case(cluster, reference
             if len(busy) == 2 and (tmp_path / "atlas.csv").exists():   # one case in, both workers busy
                 victim = sorted(busy)[0]
             else:
-                time.sleep(0.2)
+                time.sleep(0.05)
         assert victim is not None, "the atlas never kept both workers busy"
         os.kill(cluster.pids()[victim], signal.SIGKILL)
         out, err = p.communicate(timeout=600)
@@ -276,11 +289,11 @@ def test_a_worker_with_other_code_is_refused(cluster):
             eng.map(abs, [-3])
 
 
-def test_interrupted_atlas_resumes_and_computes_only_the_missing_cases(reference, tmp_path):
-    _, rows = reference
+def test_interrupted_atlas_resumes_and_computes_only_the_missing_cases(slow_reference, tmp_path):
+    _, rows = slow_reference
     mark = uuid.uuid4().hex
     env = {**_env(mark), "LYAPGRID_WORKERS": "2"}
-    p = lyapgrid_atlas(tmp_path, "--no-wtk", env=env, wait=False)
+    p = lyapgrid_atlas(tmp_path, "--no-wtk", env=env, wait=False, case=SLOW)
     try:
         t0 = time.time()
         while time.time() - t0 < 300 and p.poll() is None:
@@ -301,7 +314,7 @@ def test_interrupted_atlas_resumes_and_computes_only_the_missing_cases(reference
     while _marked(mark) and time.time() - t0 < 10:       # the embedded cluster went with the command
         time.sleep(0.2)
     assert not _marked(mark)
-    got, err = lyapgrid_atlas(tmp_path, "--no-wtk", env=env)
+    got, err = lyapgrid_atlas(tmp_path, "--no-wtk", env=env, case=SLOW)
     assert got["resumed"] == k and got["computed"] == 4 - k and f"{k} already in" in err
     final = read_csv(tmp_path / "atlas.csv")
     keys = [(r["bus"], r["line"], r["controller"]) for r in final]
@@ -312,9 +325,9 @@ def test_interrupted_atlas_resumes_and_computes_only_the_missing_cases(reference
     assert all(r == before[(r["bus"], r["line"], r["controller"])] for r in final if
                (r["bus"], r["line"], r["controller"]) in before)
     # a third run has nothing to do
-    got, _ = lyapgrid_atlas(tmp_path, "--no-wtk", env=env)
+    got, _ = lyapgrid_atlas(tmp_path, "--no-wtk", env=env, case=SLOW)
     assert got["computed"] == 0 and got["resumed"] == 4
     # other settings in the same folder are refused, not mixed
-    p = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "atlas", *TINY[:-1], "8", "--no-wtk",
+    p = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "atlas", *SLOW[:-1], "8", "--no-wtk",
                         "--out", str(tmp_path)], env=env, cwd=str(REPO), capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "tol_ms" in p.stderr and len(p.stderr.strip().splitlines()) == 1
