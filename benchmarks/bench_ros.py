@@ -83,9 +83,9 @@ def _live_client(gj: Path, out: dict, stop):
 
 
 def one_run(repo: Path, layout: str, duration: float, states: str, mode: str = "lockstep", controller="PSS",
-            extra=(), watch_live=False) -> dict:
+            extra=(), watch_live=False, prefix=()) -> dict:
     rd = Path(tempfile.mkdtemp(prefix=f"bench_{layout}_", dir=os.environ.get("BENCH_DIR", "/tmp")))
-    cmd = [sys.executable, "-m", "lyapgrid.launcher", "--scenario", "fault54", "--duration", str(duration),
+    cmd = [*prefix, sys.executable, "-m", "lyapgrid.launcher", "--scenario", "fault54", "--duration", str(duration),
            "--controller", controller, "--record", str(rd / "run"), "--layout", layout, "--mode", mode, "--json"]
     if states:
         cmd += ["--states", states]
