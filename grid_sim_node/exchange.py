@@ -24,6 +24,11 @@ Modes:
   late); a generator without any command for ``command_timeout_s`` falls back to its AVR, and comes
   back with the first command that answers a frame published after its fallback (over a link slower
   than T, no command is ever for the current step: requiring one would keep it on its AVR for good).
+  With ``handshake`` (the simulator node's default), step 0 is settled as in lock-step (every
+  generator answers, retransmitting, for at most ``first_step_timeout_s``) and, if step 1's tick has
+  passed by the time it comes, the clock restarts with step 1 due then: real time begins once
+  every PMU -> estimator -> controller -> simulator path has carried a message, instead of counting
+  the seconds in which DDS is still matching the links between the other nodes as late commands.
 
 Pause (``pause()`` / ``resume()``) takes effect at the next step boundary; real time restarts from
 the moment of the resume.  Events for the node to publish collect in ``events`` as (kind, fields).
@@ -53,7 +58,8 @@ class ExchangeScheduler:
     counters.  Pure Python; the wall time is always passed in (``now``, seconds)."""
 
     def __init__(self, n: int, T: float, mode: str = "lockstep", command_timeout_s: float = 1.0,
-                 retransmit_s: float = 0.25, deadline_frac: float = 0.9, first_step_timeout_s: float = 10.0):
+                 retransmit_s: float = 0.25, deadline_frac: float = 0.9, first_step_timeout_s: float = 10.0,
+                 handshake: bool = False):
         if mode not in MODES:
             raise ValueError(f"unknown exchange mode {mode!r}; choose {' or '.join(MODES)}")
         if not (T > 0 and command_timeout_s > 0 and retransmit_s > 0 and 0 < deadline_frac <= 1):
@@ -62,6 +68,8 @@ class ExchangeScheduler:
         self.realtime = mode == "realtime"
         self.timeout, self.retransmit_s = float(command_timeout_s), float(retransmit_s)
         self.deadline_frac, self.first_step_timeout_s = float(deadline_frac), float(first_step_timeout_s)
+        self.handshake = bool(handshake) and self.realtime
+        self._handshake_s = None                 # set when step 0 was settled by the handshake
         self.latest = [None] * self.n            # latest accepted command per generator (has .step)
         self.latest_wall = [None] * self.n       # wall time it arrived
         self.fallback = np.zeros(self.n, dtype=bool)
@@ -127,6 +135,8 @@ class ExchangeScheduler:
         if self.phase == "before":
             return self._before(now)
         if self.phase == "collecting":
+            if self.handshake and self.k == 0:
+                return self._handshake(now)
             return self._collect_realtime(now) if self.realtime else self._collect_lockstep(now)
         if self.phase == "settled":
             return Action("apply")
@@ -146,10 +156,29 @@ class ExchangeScheduler:
         if self.stop_requested:
             return Action("stop")
         if self.realtime:
+            if self._handshake_s is not None and self.k == 1:
+                self._start_after_handshake(now)
             tick = self.due(self.k)
             if now < tick:
                 return Action("wait", max(0.0, min(PRE_FRAME_POLL_S, tick - now)))
         return Action("publish")
+
+    def _handshake(self, now):
+        a = self._collect_lockstep(now)
+        if a.kind == "apply":
+            self._handshake_s = now - self.ts
+        return a
+
+    def _start_after_handshake(self, now):
+        """Step 1 after the handshake: if its tick has passed (step 0 waited for the links, and the
+        first apply and plant step pay one-off costs), the clock restarts with step 1 due now."""
+        hs, self._handshake_s = self._handshake_s, None
+        if now > self.due(1):
+            self.t0 = now - self.T
+            self.events.append(("realtime_start", {
+                "handshake_s": hs,
+                "text": f"real time starts after the step-0 handshake ({1e3 * hs:.0f} ms: every "
+                        "generator's path answered)"}))
 
     def _collect_lockstep(self, now):
         k = self.k

@@ -40,6 +40,7 @@ from ros_runtime.executor import spin_for
 from .exchange import ExchangeScheduler
 
 DEFAULTS = dict(mode="lockstep", states="estimated", command_timeout_s=1.0, first_step_timeout_s=10.0, retransmit_s=0.25, deadline_frac=0.9,
+                realtime_handshake=True,
                 expected_pmu_subscribers=1, start_timeout_s=120.0, stop_on_loss_of_sync=True,
                 output_dir=".", tve_pct=0.1, seed=0, exchange_dt=0.01, duration=1.0,
                 plant={"dt": 0.005, "exciter": "st1a", "governors": True})
@@ -112,10 +113,11 @@ class SimNode:
         cfg = self.cfg
         self.sched = ExchangeScheduler(n, self.sim.T, cfg["mode"], float(cfg["command_timeout_s"]),
                                        float(cfg["retransmit_s"]), float(cfg["deadline_frac"]),
-                                       float(cfg["first_step_timeout_s"]))
+                                       float(cfg["first_step_timeout_s"]), bool(cfg["realtime_handshake"]))
         self.started = False
         self.n_rejected = 0
         self.roundtrip = []
+        self.frame_lag = []              # real time: frame published this long after its tick, s
         self._events_sent = 0
         self.t0_wall = None
         self._applied_log = []
@@ -166,6 +168,8 @@ class SimNode:
                 log.error(kw["text"])
             elif kind == "recovered":
                 log.warning(kw["text"])
+            elif kind == "realtime_start":
+                log.info(kw["text"])
             self.event(kind, **kw)
 
     # ------------------------------------------------------------------ frames and commands
@@ -301,6 +305,8 @@ class SimNode:
                 break
             rt = time.perf_counter() - ts
             self.roundtrip.append(rt)
+            if sched.realtime:
+                self.frame_lag.append(ts - sched.due(k))
             cmd, law = self._commands()
             sim.apply(cmd)
             self.applied_pub.publish(ms.encode_values_raw(ms.APPLIED, {
@@ -331,6 +337,8 @@ class SimNode:
             a = sim.trajectory.arrays()
             a["fallback"] = fallback_log
             a["roundtrip_s"] = np.array(self.roundtrip)
+            if self.frame_lag:
+                a["frame_lag_s"] = np.array(self.frame_lag)
             np.savez_compressed(out / "sim_trajectory.npz", **a)
         rt = np.array(self.roundtrip) if self.roundtrip else np.zeros(1)
         sc = self.sched

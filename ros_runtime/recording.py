@@ -19,6 +19,8 @@ import queue
 import threading
 import time
 
+BATCH_S = 0.02       # the writer thread's pause between batches
+
 
 def msgtype_of(cls) -> str:
     """'std_msgs/msg/Float64MultiArray' of a generated rclpy message class."""
@@ -46,31 +48,44 @@ class PartRecorder:
             self.q.put((topic, msgtype, time.time_ns() if stamp_ns is None else stamp_ns, bytes(raw)))
 
     def _loop(self):
+        """Writes in batches: after a batch the thread sleeps ``BATCH_S`` and then takes everything
+        queued meanwhile, so a busy process wakes its writer about 50 times a second instead of once
+        per message (each wake-up also wants the GIL the executor's thread is using)."""
         w = self.writer
         dirty = False
         while True:
             try:
-                item = self.q.get(timeout=self.checkpoint_s)
+                batch = [self.q.get(timeout=self.checkpoint_s)]
             except queue.Empty:                 # idle: make what was written readable
                 if dirty:
                     w.checkpoint()
                     dirty = False
                 continue
-            if item is None:
-                return
-            topic, msgtype, stamp, raw = item
-            try:
-                key = (topic, msgtype)
-                c = self.conns.get(key)
-                if c is None:
-                    c = self.conns[key] = w.add_connection(topic, msgtype)
-                w.write(c, stamp, raw)
-                self.n_messages += 1
+            while True:
+                try:
+                    batch.append(self.q.get_nowait())
+                except queue.Empty:
+                    break
+            for item in batch:
+                if item is None:                # close(): everything before it is written
+                    return
+                self._write(w, item)
                 dirty = True
-            except Exception as e:              # a part that cannot be written must not stop the node
-                if self.error is None:
-                    self.error = f"{topic}: {e}"
-                    print(f"ros_runtime: bag part: {self.error}", flush=True)
+            time.sleep(BATCH_S)
+
+    def _write(self, w, item):
+        topic, msgtype, stamp, raw = item
+        try:
+            key = (topic, msgtype)
+            c = self.conns.get(key)
+            if c is None:
+                c = self.conns[key] = w.add_connection(topic, msgtype)
+            w.write(c, stamp, raw)
+            self.n_messages += 1
+        except Exception as e:              # a part that cannot be written must not stop the node
+            if self.error is None:
+                self.error = f"{topic}: {e}"
+                print(f"ros_runtime: bag part: {self.error}", flush=True)
 
     def close(self, custom: dict | None = None):
         if self._closed:

@@ -162,7 +162,7 @@ def test_realtime_recovery_over_a_link_slower_than_T():
         s.next_step(k)
         assert s.poll(k * 0.02).kind == "publish"
         s.published(k * 0.02)
-        answer(s, k, k * 0.02 + 0.001, gens=range(N - 1))
+        answer(s, k, k * 0.02 + 0.001, gens=range(N if k == 0 else N - 1))   # G16 silent after step 0
         if k >= 30:                                           # G16 answers again, two steps late
             assert s.offer(g, cmd(k - 2, 0.5), k * 0.02 + 0.002) is None
         assert s.poll(k * 0.02 + 0.019).kind == "apply"
@@ -204,3 +204,38 @@ def test_bad_settings_refused():
         ExchangeScheduler(N, T, "sometimes")
     with pytest.raises(ValueError):
         ExchangeScheduler(N, 0.0)
+
+
+def test_realtime_handshake_starts_the_clock_when_every_path_answered():
+    """With ``handshake``, step 0 is settled as in lock-step (retransmitting to the silent generators),
+    and the clock restarts from its end: the start-up, while DDS still matches links, costs no late
+    commands; afterwards the pacing is the real-time one."""
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=0.2, deadline_frac=0.9, first_step_timeout_s=5.0,
+                          handshake=True)
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    answer(s, 0, 0.005, gens=range(N - 1))
+    assert s.poll(0.1).kind == "wait"                          # past the real-time deadline: still waiting
+    a = s.poll(0.3)
+    assert a.kind == "retransmit" and a.gens == [N - 1]
+    answer(s, 0, 1.0, gens=[N - 1])
+    assert s.poll(1.0).kind == "apply" and s.n_late == 0 and s.n_missing == 0 and not s.fallback.any()
+    assert s.drain_events() == []
+    s.next_step(1)                                             # the first plant step took 30 ms
+    assert s.poll(1.03).kind == "publish" and s.due(1) == pytest.approx(1.03)   # step 1 due when it came
+    ev = s.drain_events()
+    assert [k for k, _ in ev] == ["realtime_start"] and ev[0][1]["handshake_s"] == pytest.approx(1.0)
+    s.published(s.due(1))
+    answer(s, 1, s.due(1) + 0.001, gens=range(N - 1))
+    assert s.poll(s.due(1) + 0.0181).kind == "apply" and s.n_late == 1   # from step 1 on: real time
+    # a generator that never answers step 0 falls back after first_step_timeout_s, and the run goes on
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=0.2, first_step_timeout_s=0.5, handshake=True)
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    answer(s, 0, 0.001, gens=range(N - 1))
+    assert s.poll(0.4).kind in ("wait", "retransmit") and s.poll(0.51).kind == "apply" and s.fallback[N - 1]
+    # without the handshake (in-process link studies), step 0 is a real-time step like any other
+    s = ExchangeScheduler(N, 0.02, "realtime", command_timeout_s=0.2, first_step_timeout_s=0.5)
+    s.start(0.0)
+    publish(s, 0, 0.0)
+    assert s.poll(0.0181).kind == "apply" and s.n_late == N

@@ -62,6 +62,7 @@ SIM_PARAMETERS = {
     "retransmit_s": ((int, float), "lock-step re-send interval, s"),
     "first_step_timeout_s": ((int, float), "grace for step 0's commands while the links between nodes still match, s"),
     "deadline_frac": ((int, float), "real time: commands awaited this fraction of the interval"),
+    "realtime_handshake": ((bool,), "real time: settle step 0 as in lock-step, then start the clock (default true)"),
     "stop_on_loss_of_sync": ((bool,), "end the run when synchronism is lost"),
     "stream_qos": ((str,), "QoS of the per-generator streams: reliable (default) or best_effort"),
 }
@@ -156,6 +157,7 @@ class Settings:
     live_host: str = "127.0.0.1"
     live_port: int = 8765                # 0: any free port (graph.json says which)
     live_every: int = 1                  # log every N-th step
+    rt_priority: int = 0                 # > 0: the node processes run SCHED_FIFO at this priority (ros_runtime.host)
 
 
 @dataclass

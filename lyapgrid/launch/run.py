@@ -133,7 +133,8 @@ class Launch:
                        "governors": bool(sp.get("governors", True))},
                 mode=mode, command_timeout_s=float(timeout), retransmit_s=float(sp.get("retransmit_s", 0.25)),
                 first_step_timeout_s=float(sp.get("first_step_timeout_s", 10.0)),
-                deadline_frac=float(sp.get("deadline_frac", 0.9)), states=d.states(), true_state_gens=relay,
+                deadline_frac=float(sp.get("deadline_frac", 0.9)),
+                realtime_handshake=bool(sp.get("realtime_handshake", True)), states=d.states(), true_state_gens=relay,
                 expected_subscribers={"pmu": [0 if g in relay else 1 for g in range(1, ms.N_GEN + 1)],
                                       "true_state": [1] * ms.N_GEN},
                 expected_pmu_subscribers=0 if not est else 1, output_dir=str(self.run_dir),
@@ -232,7 +233,7 @@ class Launch:
             path = rd / "config" / "processes" / f"{proc.name}.json"
             rec = {"path": str(parts_dir(rd) / proc.name), "storage": self.desc.record.storage}
             path.write_text(json.dumps({"process": proc.name, "run_id": self.run_id, "nodes": entries,
-                                        "record": rec}, indent=1))
+                                        "record": rec, "rt_priority": int(self.settings.rt_priority)}, indent=1))
             self.manifests[proc.name] = (path, [n.fqn for n in nodes])
         (rd / "config" / "launch.json").write_text(json.dumps({
             "run_id": self.run_id, "layout": self.desc.layout, "source": self.desc.source,
