@@ -121,19 +121,7 @@ def host_main(manifest: dict, argv=None) -> int:
         pr.dump_stats(str(Path(prof_dir) / f"{os.getpid()}.prof"))
 
 
-def set_realtime_priority(prio: int):
-    """SCHED_FIFO at ``prio`` for this process, before rclpy starts its threads (DDS threads inherit
-    it): the loop's wake-ups preempt everything else on the machine, as in a real-time deployment."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(prio)))
-        print(f"ros_runtime: this process runs SCHED_FIFO at priority {prio}", flush=True)
-    except (PermissionError, OSError) as e:
-        print(f"ros_runtime: SCHED_FIFO priority {prio} refused ({e}); running with the normal scheduler", flush=True)
-
-
 def _host(manifest: dict, argv=None) -> int:
-    if manifest.get("rt_priority"):
-        set_realtime_priority(manifest["rt_priority"])
     import rclpy
     from rclpy.executors import ExternalShutdownException
 

@@ -128,13 +128,6 @@ def test_non_finite_duration_is_a_one_line_error(tmp_path, value):
     assert not out.exists()
 
 
-def test_rt_priority_out_of_range_is_a_one_line_error(tmp_path):
-    rec = tmp_path / "bag"
-    one_line_error(cli("launch", "--rt-priority", "150", "--duration", "2", "--record", str(rec),
-                       env={"LYAPGRID_STATE_DIR": str(tmp_path / "state")}), "--rt-priority 150", "1..99")
-    assert not rec.exists()
-
-
 def test_bad_values_name_the_option(tmp_path):
     out = str(tmp_path / "o")
     one_line_error(cli("simulate", "--duration", "0", "--out", out), "--duration", "> 0")

@@ -776,7 +776,7 @@ def test_realtime_mode_paces_to_the_wall_clock(tmp_path):
     """50 Hz real time, grouped: the run is paced (never faster than the wall clock), every step's
     commands are applied (on time or the latest one), late ones are counted, the bag is complete."""
     from lyapgrid.bag_reader import read_bag
-    ln, out = launch(options(tmp_path, "rt", duration=2.0, mode="realtime", exchange_dt=0.02, rt_priority=5))
+    ln, out = launch(options(tmp_path, "rt", duration=2.0, mode="realtime", exchange_dt=0.02))
     assert out["status"] == "ok"
     s = out["sim"]
     assert s["steps"] == 100 and s["mode"] == "realtime"
@@ -788,11 +788,6 @@ def test_realtime_mode_paces_to_the_wall_clock(tmp_path):
     # step k starts no earlier than k*T after the first (wall time since the start, per step)
     assert np.all(st["wall"] >= st["step"] * 0.02 - 1e-3)
     assert b.metadata["mode"] == "realtime" and b.finished
-    # --rt-priority: every node process ran SCHED_FIFO (the launcher does not); the frames' lag behind
-    # their ticks is kept with the trajectory
-    logs = sorted((Path(out["run_dir"]) / "logs").glob("*.log"))
-    fifo = [p.stem for p in logs if "SCHED_FIFO at priority 5" in p.read_text()]
-    assert sorted(fifo) == sorted(ln.manifests), (fifo, list(ln.manifests))
-    assert os.sched_getscheduler(0) != os.SCHED_FIFO
+    # the frames' lag behind their ticks is kept with the trajectory
     lag = np.load(Path(out["run_dir"]) / "sim_trajectory.npz")["frame_lag_s"]
     assert lag.shape == (100,) and np.all(lag[1:] >= 0)

@@ -69,9 +69,6 @@ def add_override_arguments(p):
                    help="fork (default): node processes forked from one process that imported everything; "
                         "exec: each a fresh python (slower start-up)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
-                   help="run the node processes under SCHED_FIFO at priority N (1-99), as real-time deployments "
-                        "do: cuts the late commands of --mode realtime (needs root or CAP_SYS_NICE)")
     lv = p.add_argument_group("watching a live run (docs/ros_graph.md, 'Watching a live run')")
     lv.add_argument("--live", action="store_true",
                     help="serve per-generator speed, terminal voltage, Efd, estimates and the law in use over a "
@@ -241,22 +238,6 @@ def override(desc: LaunchDescription, args) -> LaunchDescription:
     return d
 
 
-def check_rt_priority(prio: int) -> int:
-    """``prio`` if this process may run SCHED_FIFO at it (tried on the launcher itself, then undone)."""
-    import os
-    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
-    if not lo <= prio <= hi:
-        raise LaunchError(f"--rt-priority {prio}: SCHED_FIFO priorities are {lo}..{hi}")
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-    except PermissionError:
-        raise LaunchError(f"--rt-priority {prio}: this user may not use SCHED_FIFO (run as root, give python "
-                          "CAP_SYS_NICE, or raise 'rtprio' in /etc/security/limits.conf)") from None
-    os.sched_setscheduler(0, policy, param)
-    return prio
-
-
 def host_settings(args) -> dict:
     """--part, --peers, --interface, --netns as Settings fields (only those given)."""
     from .dds import PeerError, parse_peers
@@ -277,8 +258,6 @@ def host_settings(args) -> dict:
             raise LaunchError(f"--netns: runs every part itself (in namespaces of this host); it takes no "
                               f"--{next(iter(out))}")
         out["netns"] = True
-    if getattr(args, "rt_priority", None):
-        out["rt_priority"] = check_rt_priority(args.rt_priority)
     if getattr(args, "live", False):
         out["live"] = True
         for k in ("live_host", "live_port", "live_every"):

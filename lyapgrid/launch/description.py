@@ -157,7 +157,6 @@ class Settings:
     live_host: str = "127.0.0.1"
     live_port: int = 8765                # 0: any free port (graph.json says which)
     live_every: int = 1                  # log every N-th step
-    rt_priority: int = 0                 # > 0: the node processes run SCHED_FIFO at this priority (ros_runtime.host)
 
 
 @dataclass

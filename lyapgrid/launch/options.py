@@ -48,7 +48,6 @@ class LaunchOptions:
     live_host: str = "127.0.0.1"
     live_port: int = 8765
     live_every: int = 1
-    rt_priority: int = 0             # > 0: SCHED_FIFO priority of the node processes (real-time runs)
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
@@ -82,4 +81,4 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
                           overwrite=o.overwrite, quiet=o.quiet, progress=o.progress, part=tuple(o.part),
                           peers=tuple(o.peers), interface=o.interface, netns=bool(o.netns),
                           links=tuple(o.links), live=bool(o.live), live_host=o.live_host, live_port=int(o.live_port),
-                          live_every=int(o.live_every), rt_priority=int(o.rt_priority)))
+                          live_every=int(o.live_every)))

@@ -233,7 +233,7 @@ class Launch:
             path = rd / "config" / "processes" / f"{proc.name}.json"
             rec = {"path": str(parts_dir(rd) / proc.name), "storage": self.desc.record.storage}
             path.write_text(json.dumps({"process": proc.name, "run_id": self.run_id, "nodes": entries,
-                                        "record": rec, "rt_priority": int(self.settings.rt_priority)}, indent=1))
+                                        "record": rec}, indent=1))
             self.manifests[proc.name] = (path, [n.fqn for n in nodes])
         (rd / "config" / "launch.json").write_text(json.dumps({
             "run_id": self.run_id, "layout": self.desc.layout, "source": self.desc.source,
