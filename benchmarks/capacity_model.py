@@ -280,6 +280,62 @@ def pinned_run(cores: int, mode: str, duration: float, rate_hz: float) -> dict:
     return one_run(REPO, "per-node", duration, "estimated", mode=mode, extra=extra, prefix=("taskset", "-c", cpus))
 
 
+def calibrated(m: dict, cpu: dict) -> dict:
+    """The model with each kind of process's CPU per step as measured in the running graph (a lock-step
+    run): the transport costs measured between two idle processes leave out what 34 processes on a few
+    cores pay per wake-up (cold caches, the DDS threads of every participant, the executor's own
+    timeouts), and that cost is the graph's, not the messages'."""
+    per = {"sim": cpu.get("sim"), "dse": (cpu.get("dse") or 0) / N_GEN,
+           "controller": (cpu.get("ctrl") or cpu.get("controller") or 0) / N_GEN, "launcher": cpu.get("launcher") or 0}
+    pp = {k: {"cpu_ms": float(v)} for k, v in per.items()}
+    total = pp["sim"]["cpu_ms"] + N_GEN * (pp["dse"]["cpu_ms"] + pp["controller"]["cpu_ms"]) + pp["launcher"]["cpu_ms"]
+    path = pp["sim"]["cpu_ms"] + pp["dse"]["cpu_ms"] + pp["controller"]["cpu_ms"]
+    return {"per_process": pp, "total_cpu_ms": total, "critical_path_ms": path,
+            "factor": total / m["total_cpu_ms"]}
+
+
+def check(a, m: dict) -> list:
+    """Lock-step runs pinned to each core count, then real-time runs at each rate.  The calibrated model
+    takes its per-process CPU from the lock-step run on the most cores and predicts the others."""
+    rows, lock = [], {}
+    cores_list = [int(c) for c in a.cores.split(",")]
+    for cores in cores_list:
+        print(f"[capacity] lock-step per-node pinned to {cores} core(s) ...", file=sys.stderr, flush=True)
+        r = pinned_run(cores, "lockstep", a.duration, 100.0)
+        lock[cores] = r
+    ref = max(cores_list)
+    cal = calibrated(m, lock[ref].get("cpu_ms_per_step") or {})
+    print(f"calibrated on the {ref}-core lock-step run: whole graph {cal['total_cpu_ms']:.2f} ms of CPU per step "
+          f"({cal['factor']:.2f} x the transport model), critical path {cal['critical_path_ms']:.2f} ms; per process "
+          + ", ".join(f"{k} {v['cpu_ms']:.3f}" for k, v in cal["per_process"].items()))
+    for f in (25, 50, 100):
+        c = cores_needed(cal, f)
+        print(f"  calibrated, real time {f} Hz: " + ("not reachable on any number of cores (critical path over 0.9 T)"
+                                                   if c is None else f"at least {c:.1f} cores"))
+    for cores in cores_list:
+        r = lock[cores]
+        wall_ms = 1e3 * 0.01 * (r["wall_per_sim_s"] or float("nan"))
+        pred, pc = step_ms(m, cores), step_ms(cal, cores)
+        rows.append({"cores": cores, "mode": "lockstep", "wall_ms_per_step": wall_ms, "predicted_ms": pred,
+                     "calibrated_ms": pc, "cpu_ms_per_step": r.get("cpu_ms_per_step"), "status": r["status"]})
+        print(f"lock-step, {cores} core(s): {wall_ms:.2f} ms per step measured; transport model {pred:.2f} "
+              f"(ratio {wall_ms / pred:.2f}), calibrated {pc:.2f} (ratio {wall_ms / pc:.2f})"
+              + (" (the calibration run)" if cores == ref else ""), flush=True)
+    for cores in cores_list:
+        for f in [float(x) for x in a.rates.split(",")]:
+            print(f"[capacity] real time {f:g} Hz per-node pinned to {cores} core(s) ...", file=sys.stderr, flush=True)
+            r = pinned_run(cores, "realtime", a.duration, f)
+            budget = 0.9 * 1e3 / f
+            fe, fc = step_ms(m, cores) <= budget, step_ms(cal, cores) <= budget
+            late = r.get("late_fraction")
+            rows.append({"cores": cores, "mode": "realtime", "rate_hz": f, "late_fraction": late,
+                         "predicted_feasible": fe, "calibrated_feasible": fc, "status": r["status"]})
+            print(f"real time {f:g} Hz, {cores} core(s): {100 * (late or 0):.2f} % late commands; deadline {budget:.1f} ms: "
+                  f"transport model {'keeps' if fe else 'misses'} it ({step_ms(m, cores):.2f} ms), calibrated "
+                  f"{'keeps' if fc else 'misses'} it ({step_ms(cal, cores):.2f} ms)", flush=True)
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--law", default="PSS")
@@ -312,31 +368,7 @@ def main(argv=None):
         print(f"  real time {f}: " + ("not reachable on any number of cores (the critical path exceeds 0.9 T)" if c is None
                                       else f"at least {c:.1f} cores (step {step_ms(m, c):.2f} ms within 0.9 T)"))
     if a.check:
-        rows = []
-        for cores in [int(c) for c in a.cores.split(",")]:
-            print(f"[capacity] lock-step per-node pinned to {cores} core(s) ...", file=sys.stderr, flush=True)
-            r = pinned_run(cores, "lockstep", a.duration, 100.0)
-            wall_ms = 1e3 * 0.01 * (r["wall_per_sim_s"] or float("nan"))
-            pred = step_ms(m, cores)
-            rows.append({"cores": cores, "mode": "lockstep", "wall_ms_per_step": wall_ms, "predicted_ms": pred,
-                         "cpu_ms_per_step": r.get("cpu_ms_per_step"), "status": r["status"]})
-            cpu = r.get("cpu_ms_per_step") or {}
-            meas = {"sim": cpu.get("sim"), "dse": (cpu.get("dse") or 0) / N_GEN, "controller": (cpu.get("ctrl") or cpu.get("controller") or 0) / N_GEN}
-            print(f"lock-step, {cores} core(s): {wall_ms:.2f} ms per step measured, {pred:.2f} predicted "
-                  f"(ratio {wall_ms / pred:.2f}); CPU per step measured / modelled: "
-                  + ", ".join(f"{k} {meas[k] or float('nan'):.3f}/{m['per_process'][k]['cpu_ms']:.3f}" for k in meas)
-                  + f"; total {r.get('cpu_ms_per_step_total', float('nan')):.2f}/{m['total_cpu_ms']:.2f}", flush=True)
-            for f in [float(x) for x in a.rates.split(",")]:
-                print(f"[capacity] real time {f:g} Hz per-node pinned to {cores} core(s) ...", file=sys.stderr, flush=True)
-                r = pinned_run(cores, "realtime", a.duration, f)
-                feasible = step_ms(m, cores) <= 0.9 * 1e3 / f
-                late = r.get("late_fraction")
-                rows.append({"cores": cores, "mode": "realtime", "rate_hz": f, "late_fraction": late,
-                             "predicted_feasible": feasible, "status": r["status"]})
-                print(f"real time {f:g} Hz, {cores} core(s): {100 * (late or 0):.2f} % late commands, model: "
-                      f"{'keeps' if feasible else 'misses'} the deadline (step {step_ms(m, cores):.2f} ms against "
-                      f"{0.9e3 / f:.1f})", flush=True)
-        out["check"] = rows
+        out["check"] = check(a, m)
     if a.json:
         print(json.dumps(out, default=float))
     return out
