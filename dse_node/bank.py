@@ -28,11 +28,11 @@ import math
 from collections import deque
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from machine_models.signals import LocalEstimate
 
 from . import kernels
+from .sigma import Julier, MerweScaled
 from .process_models import make_batch
 
 log = logging.getLogger("dse_node")
@@ -146,18 +146,14 @@ class UKFBank:
         self.tuning = t0
         self.gens = [f.gen for f in filters]
         self.Ts = float(f0.Ts)
-        self.points = f0.points                   # filterpy object: weights only (same for every member)
+        self.points = f0.points                   # dse_node.sigma set: weights and scale (same for every member)
         self.Wm = np.array(self.points.Wm, dtype=float)
         self.Wc = np.array(self.points.Wc, dtype=float)
         if self.Wc.shape != (2 * n + 1,):
             raise ValueError("the bank supports the 2n+1-point sigma sets (Julier, Merwe)")
-        if isinstance(self.points, MerweScaledSigmaPoints):
-            lambda_ = self.points.alpha ** 2 * (n + self.points.kappa) - n
-            self.c = lambda_ + n                  # U = sqrt((lambda + n) P), as filterpy
-        elif isinstance(self.points, JulierSigmaPoints):
-            self.c = n + self.points.kappa        # U = sqrt((n + kappa) P), as filterpy
-        else:
+        if not isinstance(self.points, (MerweScaled, Julier)):
             raise TypeError(f"unsupported sigma-point set {type(self.points).__name__}")
+        self.c = self.points.c                    # U = sqrt(c P), as filterpy
         self.m = 2 * n + 1
         self.x = np.array([f.x for f in filters], dtype=float)
         self.P = np.array([f.P for f in filters], dtype=float)

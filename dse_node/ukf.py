@@ -8,8 +8,8 @@ member with the one-generator interface (``update(meas, efd, efd_start) -> Local
 state, covariance and counters as attributes).  So a ROS DSE node's filter and the in-process
 bank's member for the same generator are the same code, not two codes kept equal by a test.
 
-Sigma points and weights come from filterpy (``JulierSigmaPoints`` or ``MerweScaledSigmaPoints``,
-their ``Wm``, ``Wc``); the cycle draws the points with filterpy's scheme from the Cholesky factor of
+Sigma points and weights are filterpy's (``JulierSigmaPoints`` or ``MerweScaledSigmaPoints``: their
+``Wm``, ``Wc``, computed by ``dse_node.sigma`` and tested equal to filterpy's); the cycle draws the points with filterpy's scheme from the Cholesky factor of
 (lambda + n) P (tests/test_ukf_cycle.py holds it against filterpy's ``UnscentedKalmanFilter``).
 
 Cycle on receipt of frame k (time t_k, measured V_k, I_k, and the locally measured Efd), see
@@ -34,12 +34,12 @@ import math
 from collections import deque
 
 import numpy as np
-from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
 
 from machine_models import wrap_angle
 from machine_models.signals import LocalEstimate, LocalMeasurement
 
 from .bank import FilterIntrospection, MemberSeed, UKFBank
+from .sigma import Julier, MerweScaled
 from .tuning import DSETuning
 
 __all__ = ["LocalUKF", "FilterIntrospection", "wrap_angle"]
@@ -71,9 +71,9 @@ class LocalUKF(FilterIntrospection):
         n = model.n
         self.n = n
         if tuning.sigma == "julier":
-            self.points = JulierSigmaPoints(n, kappa=tuning.kappa)
+            self.points = Julier(n, kappa=tuning.kappa)
         elif tuning.sigma == "merwe":
-            self.points = MerweScaledSigmaPoints(n, alpha=tuning.alpha, beta=tuning.beta, kappa=tuning.kappa)
+            self.points = MerweScaled(n, alpha=tuning.alpha, beta=tuning.beta, kappa=tuning.kappa)
         else:
             raise ValueError(f"unknown sigma-point set {tuning.sigma!r} (julier, merwe)")
         self.Wm, self.Wc = self.points.Wm, self.points.Wc

@@ -543,3 +543,24 @@ def test_estimates_under_the_exciter_ceilings():
     sim.run(2.0, loop)
     assert loop.bank.n_rejected.sum() < 0.15 * 16 * 200
     assert np.all(np.abs(loop.estimates_log[-1][:, 1] - sim.plant.X[1]) < 2e-3)
+
+
+def test_sigma_point_weights_equal_filterpy():
+    """dse_node.sigma's weights and scale are filterpy's, for both sets and the tunings in use (filterpy
+    is the yardstick; importing it at run time would import scipy.stats on every start)."""
+    from filterpy.kalman import JulierSigmaPoints, MerweScaledSigmaPoints
+    from dse_node.sigma import Julier, MerweScaled
+    for n in (3, 6, 15):
+        for alpha, beta, kappa in ((1e-3, 2.0, 0.0), (0.5, 2.0, 3.0 - n), (1.0, 0.0, 1.0)):
+            ours, ref = MerweScaled(n, alpha, beta, kappa), MerweScaledSigmaPoints(n, alpha, beta, kappa)
+            assert np.allclose(ours.Wm, ref.Wm, rtol=1e-15, atol=0) and np.allclose(ours.Wc, ref.Wc, rtol=1e-15, atol=0)
+            lam = alpha ** 2 * (n + kappa) - n
+            assert ours.c == pytest.approx(lam + n, rel=1e-15)
+        for kappa in (0.0, 1.0, 3.0 - n):
+            ours, ref = Julier(n, kappa), JulierSigmaPoints(n, kappa)
+            assert np.allclose(ours.Wm, ref.Wm, rtol=1e-15, atol=0) and np.allclose(ours.Wc, ref.Wc, rtol=1e-15, atol=0)
+    import subprocess, sys
+    r = subprocess.run([sys.executable, "-c", "import sys, dse_node, dse_node.ukf, dse_node.bank; "
+                        "print('filterpy' in sys.modules, 'scipy.stats' in sys.modules)"],
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.split() == ["False", "False"], r.stdout
