@@ -31,6 +31,8 @@ PY = sys.executable
 PROBE = REPO / "tests" / "netns_probe.py"
 CAN_NETNS = hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("ip") is not None and shutil.which("tc") is not None
 needs_netns = pytest.mark.skipif(not CAN_NETNS, reason="network namespaces need root, ip and tc")
+if os.environ.get("LYAPGRID_REQUIRE_NETNS") == "1" and not CAN_NETNS:   # CI sets it: there these must run
+    raise RuntimeError("LYAPGRID_REQUIRE_NETNS=1 but network namespaces are not available (root, ip, tc)")
 
 
 # ---------------------------------------------------------------------------- no root needed

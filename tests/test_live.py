@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parent.parent
 PY = sys.executable
 TOPICS = ["/live/speed", "/live/terminal_voltage", "/live/efd", "/live/estimate", "/live/law"]
 
-pytest.importorskip("foxglove", reason="foxglove-sdk is a dependency (pyproject.toml); install it")
+import foxglove  # noqa: E402,F401 - a dependency (pyproject.toml): missing, these tests fail, never skip
 
 
 @pytest.fixture(scope="module")
