@@ -255,6 +255,12 @@ def model(tr: dict, comp: dict, states="estimated") -> dict:
     for kind, c in cnt.items():
         comm = tr["rx_alone_us"] * c["rx"] + tr["tx_burst_us"] * c["tx"] + tr["rec_us"] * c["rec"]
         per[kind] = {"compute_ms": compute[kind] / 1e3, "comm_ms": comm / 1e3, "cpu_ms": (compute[kind] + comm) / 1e3}
+    return _graph(per)
+
+
+def _graph(per: dict) -> dict:
+    """The whole graph's CPU per step (1 simulator, 16 estimators, 16 controllers, the launcher) and the
+    critical path (simulator -> one estimator -> one controller) of per-process figures."""
     total = per["sim"]["cpu_ms"] + N_GEN * (per["dse"]["cpu_ms"] + per["controller"]["cpu_ms"]) + per["launcher"]["cpu_ms"]
     path = per["sim"]["cpu_ms"] + per["dse"]["cpu_ms"] + per["controller"]["cpu_ms"]
     return {"per_process": per, "total_cpu_ms": total, "critical_path_ms": path}
@@ -287,11 +293,8 @@ def calibrated(m: dict, cpu: dict) -> dict:
     timeouts), and that cost is the graph's, not the messages'."""
     per = {"sim": cpu.get("sim"), "dse": (cpu.get("dse") or 0) / N_GEN,
            "controller": (cpu.get("ctrl") or cpu.get("controller") or 0) / N_GEN, "launcher": cpu.get("launcher") or 0}
-    pp = {k: {"cpu_ms": float(v)} for k, v in per.items()}
-    total = pp["sim"]["cpu_ms"] + N_GEN * (pp["dse"]["cpu_ms"] + pp["controller"]["cpu_ms"]) + pp["launcher"]["cpu_ms"]
-    path = pp["sim"]["cpu_ms"] + pp["dse"]["cpu_ms"] + pp["controller"]["cpu_ms"]
-    return {"per_process": pp, "total_cpu_ms": total, "critical_path_ms": path,
-            "factor": total / m["total_cpu_ms"]}
+    g = _graph({k: {"cpu_ms": float(v)} for k, v in per.items()})
+    return {**g, "factor": g["total_cpu_ms"] / m["total_cpu_ms"]}
 
 
 def check(a, m: dict) -> list:

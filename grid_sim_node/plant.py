@@ -609,7 +609,6 @@ def _rk4_steps(X, h, count, limited, iters, on_ceiling, Zgg, C6, CX, CP, CG, row
     Xn[:, :] = X
     Xs = np.empty_like(X)
     _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)
-    h6 = h / 6.0
     for step in range(count):
         on = False
         for g in range(n):
@@ -628,16 +627,7 @@ def _rk4_steps(X, h, count, limited, iters, on_ceiling, Zgg, C6, CX, CP, CG, row
                 if abs(ks[1, g]) <= on_ceiling or abs(ks[2, g]) <= on_ceiling:
                     mode[g] = int(kend[0, g])
             kout[:, :] = ks
-        Y = S[4]
-        for j in range(1, 4):
-            a = 0.5 * h if j < 3 else h
-            for r in range(R):
-                for g in range(n):
-                    Y[r, g] = Xn[r, g] + a * S[j - 1, r, g]
-            _plant_rhs(Y, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[j], kend)
-        for r in range(R):
-            for g in range(n):
-                Xs[r, g] = Xn[r, g] + h6 * (S[0, r, g] + 2.0 * S[1, r, g] + 2.0 * S[2, r, g] + S[3, r, g])
+        _rk4(Xn, h, Zgg, C6, CX, CP, CG, rows, U, mode, 0, False, work, S, Xs, kout, kend)   # k1 in S[0]
         if not limited and step == count - 1:
             Xn[:, :] = Xs
             return

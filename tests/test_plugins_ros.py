@@ -32,21 +32,27 @@ def _spec(**per):
     return {"default": "PSS", "per_generator": per}
 
 
-def test_lockstep_with_demo_on_some_generators_equals_inprocess(demo_site, tmp_path):
+def _bag_equal_to(summary, X_ref, steps, what="in-process"):
+    """The run ended "ok" and its bag's plant states equal ``X_ref`` within 1e-9 over ``steps`` steps."""
     from lyapgrid.bag_reader import read_bag
+    assert summary["status"] == "ok", summary["status"]
+    b = read_bag(summary["run_dir"])
+    st = b.plant_state()
+    K = len(st["step"])
+    assert K == steps
+    diff = np.max(np.abs(st["X"].reshape(K, -1) - X_ref[:K]))
+    assert diff < 1e-9, f"max |ROS - {what}| = {diff:.3e}"
+    return b, K
+
+
+def test_lockstep_with_demo_on_some_generators_equals_inprocess(demo_site, tmp_path):
     spec = _spec(**{str(g): "DEMO" for g in DEMO_GENS})
     with on_path(demo_site):
         ln, summary = launch(options(tmp_path, "demo", controller=spec, duration=1.5))
         a = inprocess(spec, 1.5)
         demo_code, pss_code = ms.law_code("DEMO"), ms.law_code("PSS")
-    assert summary["status"] == "ok", summary["status"]
-    b = read_bag(summary["run_dir"])
+    b, K = _bag_equal_to(summary, a["X"], 150)
     assert "DEMO" in b.metadata["law_codes"] and b.metadata["law_codes"].index("DEMO") == demo_code
-    st = b.plant_state()
-    K = len(st["step"])
-    assert K == 150
-    diff = np.max(np.abs(st["X"].reshape(K, -1) - a["X"][:K]))
-    assert diff < 1e-9, f"max |ROS - in-process| = {diff:.3e}"
     for g in range(1, 17):
         e = b.excitation(g)
         assert len(e["step"]) == K and b.law_names[int(e["law"][0])] == ("DEMO" if g in DEMO_GENS else "PSS")
@@ -103,18 +109,10 @@ def test_plugin_estimator_in_the_graph_marks_every_estimate_invalid_and_the_run_
     """The DSE nodes run a plugin estimator named by their ``model`` parameter; one that raises on every frame
     leaves every estimate invalid, so every law is on its AVR from the first step: the lock-step plant equals
     the in-process AVR run, and the run ends "ok" with every message in the bag."""
-    from lyapgrid.bag_reader import read_bag
     with on_path(bad_site):
         ln, summary = launch(options(tmp_path, "badest", controller="LYPF2", states="estimated", model="BADEST",
                                      duration=1.0))
-    assert summary["status"] == "ok", summary["status"]
-    ref = inprocess("AVR", 1.0)
-    b = read_bag(summary["run_dir"])
-    st = b.plant_state()
-    K = len(st["step"])
-    assert K == 100
-    diff = np.max(np.abs(st["X"].reshape(K, -1) - ref["X"][:K]))
-    assert diff < 1e-9, f"max |ROS - in-process AVR| = {diff:.3e}"
+    b, K = _bag_equal_to(summary, inprocess("AVR", 1.0)["X"], 100, "in-process AVR")
     for g in range(1, 17):
         est, e = b.estimate(g), b.excitation(g)
         assert len(est["step"]) > 0 and not np.any(est["valid"]), g
@@ -125,19 +123,12 @@ def test_plugin_estimator_in_the_graph_equals_the_same_plugin_in_process(bad_sit
     """A working plugin estimator (the sixth-order UKF behind the plugin interface) in every DSE node: the
     lock-step graph with LYPF2 on its estimates equals the in-process run with the same plugin within 1e-9."""
     from grid_sim_node.scenario import load_scenario
-    from lyapgrid.bag_reader import read_bag
     from lyapgrid.closed_loop import build_run
     with on_path(bad_site):
         ln, summary = launch(options(tmp_path, "plainukf", controller="LYPF2", states="estimated", model="PLAINUKF",
                                      duration=1.0))
         sim, loop = build_run(load_scenario("fault54"), "LYPF2", states="estimated", estimator="PLAINUKF", seed=0)
         a = sim.run(1.0, loop).arrays()
-    assert summary["status"] == "ok", summary["status"]
-    b = read_bag(summary["run_dir"])
-    st = b.plant_state()
-    K = len(st["step"])
-    assert K == 100
-    diff = np.max(np.abs(st["X"].reshape(K, -1) - a["X"][:K]))
-    assert diff < 1e-9, f"max |ROS - in-process| = {diff:.3e}"
+    b, K = _bag_equal_to(summary, a["X"], 100)
     e = b.excitation(8)
     assert not np.any(e["fallback"][20:]) and np.ptp(e["value"]) > 1e-3     # LYPF2 acts on the plugin's estimates

@@ -34,7 +34,7 @@ def split_fields(text: str):
     """Fields of one PSS/E data line (before any ``/`` comment): comma- or blank-separated, quoted
     strings kept whole (quotes removed).  An empty field between two commas is ``None`` (the default).
     Returns (fields, comment) with comment the text after an unquoted ``/`` (or None)."""
-    fields, cur, i, n = [], None, 0, len(text)
+    fields, i, n = [], 0, len(text)
     had_comma = False
     comment = None
     while i < n:
@@ -43,17 +43,9 @@ def split_fields(text: str):
             j = text.find(c, i + 1)
             if j < 0:
                 raise ValueError("unterminated quoted string")
-            cur = text[i + 1:j]
-            fields.append(cur)
-            cur = None
-            i = j + 1
-            had_comma = False
+            fields.append(text[i + 1:j])
             # a quoted field must be followed by a separator, a comment or the end
-            while i < n and text[i] in " \t":
-                i += 1
-            if i < n and text[i] == ",":
-                had_comma = True
-                i += 1
+            i, had_comma = _past_separator(text, j + 1)
             continue
         if c == "/":
             comment = text[i + 1:]
@@ -71,14 +63,18 @@ def split_fields(text: str):
         while j < n and text[j] not in ", \t\r\n/'\"":
             j += 1
         fields.append(text[i:j])
-        had_comma = False
-        i = j
-        while i < n and text[i] in " \t":
-            i += 1
-        if i < n and text[i] == ",":
-            had_comma = True
-            i += 1
+        i, had_comma = _past_separator(text, j)
     return fields, comment
+
+
+def _past_separator(text: str, i: int) -> tuple:
+    """After a field: skip blanks and one comma; (the index after them, whether there was a comma)."""
+    n = len(text)
+    while i < n and text[i] in " \t":
+        i += 1
+    if i < n and text[i] == ",":
+        return i + 1, True
+    return i, False
 
 
 def _num(tok, default, where, name, kind=float):
