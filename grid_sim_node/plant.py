@@ -503,19 +503,32 @@ def _rk4(X, h, Zgg, C6, CX, CP, CG, rows, U, mode, k1_mode, end, work, S, Xn, ko
 
 
 @njit
-def _first_crossing(X, Xn, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX, CP, CG, rows,
-                    U, work, S, kout):
+def _at_hermite(X, c1, c2, c3, th, Zgg, C6, CX, CP, CG, rows, U, work, S, kout, Xt, nat0):
+    """The natural-branch switching functions (into ``kout``) at the state X(th) of the step's cubic
+    Hermite interpolant X + th s0 + th^2 (3 dX - 2 s0 - s1) + th^3 (s0 + s1 - 2 dX)."""
+    R, n = X.shape
+    for r in range(R):
+        for g in range(n):
+            Xt[r, g] = X[r, g] + th * (c1[r, g] + th * (c2[r, g] + th * c3[r, g]))
+    _plant_rhs(Xt, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
+
+
+@njit
+def _first_crossing(X, Xn, k1, fn, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg, C6, CX, CP, CG,
+                    rows, U, work, S, kout):
     """Earliest crossing among the ``changed`` machines within the step of length ``left`` from X to Xn on
     the frozen branches ``mode``: (fraction of ``left``, machine, its new branch).
 
     The crossing is searched on the cubic Hermite interpolant of the frozen-branch RK4 step (its end points
-    X, Xn and their slopes k1, f(Xn)): fourth-order accurate like the step itself, so the located instant
+    X, Xn and their slopes k1, fn = f(Xn) on the frozen branches): fourth-order accurate like the step itself, so the located instant
     is as good as re-integrating to every secant iterate, at one RHS evaluation per iterate (the switching
-    function at the interpolated state).  Per machine, the switching function that changed sign (leaving
-    or reaching the upper or the lower ceiling) is followed by an Illinois secant (``iters`` iterates)."""
+    function at the interpolated state).  The switching function that changed sign (leaving or reaching
+    the upper or the lower ceiling) is followed by an Illinois secant (``iters`` iterates) for one machine
+    at a time: the one whose linear estimate comes first; the switching functions of all machines at its
+    instant (one RHS) then confirm that no other crossed before it, or name those that did, which are
+    searched next.  So a step in which many machines reach their ceilings costs one search per machine
+    that actually switches, not one per machine per switch."""
     R, n = X.shape
-    fn = np.empty_like(X)
-    _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, mode, work, fn, kout)   # slope at the end, frozen branches
     c1, c2, c3 = np.empty_like(X), np.empty_like(X), np.empty_like(X)
     for r in range(R):
         for g in range(n):
@@ -523,25 +536,35 @@ def _first_crossing(X, Xn, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat,
             c1[r, g], c2[r, g], c3[r, g] = s0, 3.0 * dX - 2.0 * s0 - s1, s0 + s1 - 2.0 * dX
     Xt = np.empty_like(X)
     nat0 = np.full(n, NATURAL, dtype=np.int64)
-    best_th, best_i, best_new = 1.0, changed[0], nat[changed[0]]
-    for i in changed:
-        m, nm = mode[i], nat[i]
-        use_hi = m == 1 or nm == 1
-        g0, g1 = (g_hi[i], n_hi[i]) if use_hi else (g_lo[i], n_lo[i])
-        new = 0 if m != 0 else nm
-        if g0 == g1:
-            continue
-        a, b, ga, gb = 0.0, 1.0, g0, g1
-        th = min(max(ga / (ga - gb), 0.0), 1.0)
-        tol = 1e-9 * max(1.0, abs(g0), abs(g1))
+    m = len(changed)
+    hi = np.empty(m, dtype=np.bool_)
+    G0, G1, lin = np.empty(m), np.empty(m), np.empty(m)
+    allowed = np.zeros(m, dtype=np.bool_)
+    for k in range(m):
+        i = changed[k]
+        hi[k] = mode[i] == 1 or nat[i] == 1
+        G0[k], G1[k] = (g_hi[i], n_hi[i]) if hi[k] else (g_lo[i], n_lo[i])
+        allowed[k] = G0[k] != G1[k]
+        lin[k] = min(max(G0[k] / (G0[k] - G1[k]), 0.0), 1.0) if allowed[k] else 2.0
+    while True:
+        k = -1
+        for j in range(m):              # the candidate: the earliest linear estimate among those allowed
+            if allowed[j] and (k < 0 or lin[j] < lin[k]):
+                k = j
+        if k < 0:
+            return 1.0, changed[0], nat[changed[0]]
+        i = changed[k]
+        new = 0 if mode[i] != 0 else nat[i]
+        a, b, ga, gb = 0.0, 1.0, G0[k], G1[k]
+        th = lin[k]
+        tol = 1e-9 * max(1.0, abs(G0[k]), abs(G1[k]))
         side = 0
+        exact = False
         for _ in range(iters):
-            for r in range(R):          # X(th) = X + th s0 + th^2 (3 dX - 2 s0 - s1) + th^3 (s0 + s1 - 2 dX)
-                for g in range(n):
-                    Xt[r, g] = X[r, g] + th * (c1[r, g] + th * (c2[r, g] + th * c3[r, g]))
-            _plant_rhs(Xt, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
-            gt = kout[1, i] if use_hi else kout[2, i]
+            _at_hermite(X, c1, c2, c3, th, Zgg, C6, CX, CP, CG, rows, U, work, S, kout, Xt, nat0)
+            gt = kout[1, i] if hi[k] else kout[2, i]
             if abs(gt) < tol:
+                exact = True
                 break
             if (gt > 0) == (ga > 0):    # the new point replaces a; b retained
                 a, ga = th, gt
@@ -554,38 +577,51 @@ def _first_crossing(X, Xn, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat,
                     ga *= 0.5
                 side = 1
             th = min(max(a + (b - a) * ga / (ga - gb), a), b)
-        if th < best_th:
-            best_th, best_i, best_new = th, i, new
-    return best_th, best_i, best_new
+        if not exact:
+            _at_hermite(X, c1, c2, c3, th, Zgg, C6, CX, CP, CG, rows, U, work, S, kout, Xt, nat0)
+        earlier = False                 # did another machine's switching function change sign before th?
+        for j in range(m):
+            if j != k and G0[j] != G1[j]:
+                gj = kout[1, changed[j]] if hi[j] else kout[2, changed[j]]
+                flipped = (gj > 0) != (G0[j] > 0)
+                allowed[j] = flipped
+                earlier = earlier or flipped
+            else:
+                allowed[j] = False
+        if not earlier:
+            return th, i, new
 
 
 @njit
-def _crossing_step(X, Xn, h, mode, k1, nat, g_hi, g_lo, n_hi, n_lo, iters, Zgg, C6, CX, CP, CG, rows, U, work, S,
-                   Xout, kout, kend):
+def _crossing_step(X, Xn, fn, h, mode, k1, nat, g_hi, g_lo, n_hi, n_lo, iters, Zgg, C6, CX, CP, CG, rows, U, work,
+                   S, Xout, kout, kend):
     """The rest of ``Plant.integrate``'s step of length h from X when a branch changed within it (``mode``:
-    the frozen branches, ``k1`` the first stage on them, Xn the frozen-branch end, g_*/n_* the switching
-    functions at the start and at the end, ``nat`` the branches at the end): to the earliest crossing,
-    switch, continue; into Xout."""
+    the frozen branches, ``k1`` the first stage on them, Xn the frozen-branch end and ``fn`` the slope there,
+    g_*/n_* the switching functions at the start and at the end, ``nat`` the branches at the end): to the
+    earliest crossing, switch, continue; into Xout.  The switching functions do not depend on the frozen
+    branches (``st1a``), and on the natural branches the frozen RHS is the natural one bit for bit: so one
+    evaluation at a crossing gives both the next piece's first stage and the switching functions there,
+    and one at a piece's end both its natural branches and the interpolant's end slope."""
     R, n = X.shape
     Xc, Xe, Xt = X.copy(), Xn.copy(), np.empty_like(X)
-    nat0 = np.full(n, NATURAL, dtype=np.int64)
     left = h
     for _ in range(4 * n + 4):          # at most a few crossings per step
         changed = np.nonzero(nat != mode)[0]
-        theta, i, new = _first_crossing(Xc, Xe, k1, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters, Zgg,
-                                        C6, CX, CP, CG, rows, U, work, S, kout)
+        theta, i, new = _first_crossing(Xc, Xe, k1, fn, left, mode, changed, g_hi, g_lo, n_hi, n_lo, nat, iters,
+                                        Zgg, C6, CX, CP, CG, rows, U, work, S, kout)
         S[0] = k1
         _rk4(Xc, theta * left, Zgg, C6, CX, CP, CG, rows, U, mode, 0, False, work, S, Xt, kout, kend)
         Xc[:, :] = Xt
         left -= theta * left
         mode[i] = new
-        _plant_rhs(Xc, Zgg, C6, CX, CP, CG, rows, U, nat0, work, S[4], kout)
+        # at the crossing: the next piece's first stage on the switched branches, and the switching functions
+        _plant_rhs(Xc, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[0], kout)
         g_hi[:], g_lo[:] = kout[1], kout[2]
         if left <= 1e-12:
             break
-        # the next piece starts on the switched branch
-        _rk4(Xc, left, Zgg, C6, CX, CP, CG, rows, U, mode, 1, True, work, S, Xe, kout, kend)
         k1[:, :] = S[0]
+        _rk4(Xc, left, Zgg, C6, CX, CP, CG, rows, U, mode, 0, False, work, S, Xe, kout, kend)
+        _plant_rhs(Xe, Zgg, C6, CX, CP, CG, rows, U, mode, work, fn, kend)   # the end: slope and branches
         for g in range(n):
             nat[g] = int(kend[0, g])
         n_hi[:], n_lo[:] = kend[1], kend[2]
@@ -633,15 +669,17 @@ def _rk4_steps(X, h, count, limited, iters, on_ceiling, Zgg, C6, CX, CP, CG, row
             return
         k1 = S[0].copy()
         g_hi, g_lo = kout[1].copy(), kout[2].copy()
-        _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kend)   # the branches at the end
+        # the end on the frozen branches: the branches there, and (where they are the natural ones, bit for
+        # bit the same) the next step's first stage
+        _plant_rhs(Xs, Zgg, C6, CX, CP, CG, rows, U, mode, work, S[0], kend)
         if limited:
             endnat = np.empty(n, dtype=np.int64)
             for g in range(n):
                 endnat[g] = int(kend[0, g])
             if not np.all(endnat == mode):
-                Xe = Xs.copy()
-                _crossing_step(Xn, Xe, h, mode, k1, endnat, g_hi, g_lo, kend[1].copy(), kend[2].copy(), iters, Zgg,
-                               C6, CX, CP, CG, rows, U, work, S, Xs, kout, kend)
+                Xe, fn = Xs.copy(), S[0].copy()
+                _crossing_step(Xn, Xe, fn, h, mode, k1, endnat, g_hi, g_lo, kend[1].copy(), kend[2].copy(), iters,
+                               Zgg, C6, CX, CP, CG, rows, U, work, S, Xs, kout, kend)
                 Xn[:, :] = Xs
                 if step < count - 1:       # the next step's first stage at the new state
                     _plant_rhs(Xn, Zgg, C6, CX, CP, CG, rows, U, nat, work, S[0], kout)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, py
 
 EXCITER_MODELS = ("421.5", "ideal")
 NATURAL = 2    # ``mode`` of ``st1a``: take the output clamp's branch from the state (else -1, 0, +1: frozen)
@@ -153,8 +153,10 @@ def exciter_label(ex) -> str:
 
 
 def st1a_ceiling(ex, Vt, Ifd=0.0):
-    """(lower, upper) bound of the field voltage: (Vt VRMIN, Vt VRMAX - KC Ifd)."""
-    return ceiling(Vt, Ifd, ex.VRMAX, ex.VRMIN, ex.KC)
+    """(lower, upper) bound of the field voltage: (Vt VRMIN, Vt VRMAX - KC Ifd).  The plain body of the
+    compiled ``ceiling`` (the same source): a law asks once per machine and step, where a compiled call's
+    dispatch would cost more than the two products."""
+    return py(ceiling)(Vt, Ifd, ex.VRMAX, ex.VRMIN, ex.KC)
 
 
 def st1a_regulator_input(ex, Vref, Vss, Vr):
