@@ -30,7 +30,7 @@ from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, s
 from machine_models._jit import njit
 from machine_models.exciter import NATURAL, ceiling, st1a, st1a_coefficients
 from machine_models.governor import tgov1, tgov1_coefficients
-from machine_models.params import MachineParams
+from machine_models.params import MachineParams, PSSParams
 from machine_models.pss import pss, pss_coefficients
 from machine_models.sixth_order import coefficients, emf, ifd, norton, rotor, sixth_order, stator
 
@@ -110,8 +110,9 @@ class Plant:
                                  for f in ("KA", "TR", "VRMAX", "VRMIN", "KC", "VIMAX", "VIMIN", "TA", "VAMAX", "VAMIN")})
         # Conventional PSS (B.2)-(B.6): an analog device in each excitation system, continuous and
         # fed by the rotor slip.  Data: TF set on G1..G12; G13..G16 (no TF data) get the G1-G8 set
-        # so that they can be switched on as a variant.  On/off per machine via ``pss_on``.
-        default_pss = grid.pss[1]
+        # so that they can be switched on as a variant.  On/off per machine via ``pss_on``.  Another case's
+        # machines without PSS data take its first PSS record, or the G1-G8 set where it has none.
+        default_pss = grid.pss[min(grid.pss)] if grid.pss else PSSParams()
         self.pss = stack([grid.pss.get(g, default_pss) for g in range(1, self.n + 1)])
         self.pss_has_data = np.array([g in grid.pss for g in range(1, self.n + 1)])
         M = 2.0 * np.asarray(p.H, dtype=float)
@@ -131,6 +132,7 @@ class Plant:
         self._kend = np.zeros((3, self.n))
         self._work = np.zeros((4, self.n), dtype=np.complex128)
         self._stages = np.zeros((5,) + (len(rows), self.n))
+        self._held_key = self._held_U = None
         self.initialize(pf)
 
     # ------------------------------------------------------------------ initialization
@@ -227,7 +229,14 @@ class Plant:
     _U = ("direct", "efd_cmd", "vss", "Vref", "tm_dist", "Pc", "pss_on")
 
     def _held(self):
-        """The held inputs packed for the compiled passes (rows ``_U``), formed once per RK4 step."""
+        """The held inputs packed for the compiled passes (rows ``_U``).  Packed again only when one of the
+        seven input arrays was replaced: every writer assigns a new array (``set_excitation``, the events,
+        ``initialize``), and the key holds the arrays themselves, so an identity test cannot be fooled by a
+        reused address.  The packed array is shared: its readers never write it."""
+        key = (self._efd_direct, self.efd_cmd, self.vss, self.Vref, self.tm_dist, self.Pc, self.pss_on)
+        old = self._held_key
+        if old is not None and all(a is b for a, b in zip(key, old)):
+            return self._held_U
         U = np.empty((7, self.n))
         U[0] = self._efd_direct
         U[1] = self.efd_cmd
@@ -236,6 +245,7 @@ class Plant:
         U[4] = self.tm_dist
         U[5] = self.Pc
         U[6] = self.pss_on
+        self._held_key, self._held_U = key, U
         return U
 
     def rhs(self, X, held=None):
@@ -353,6 +363,11 @@ class Plant:
         w = self._coi_w
         return float(w @ X[0]), float(w @ X[1])
 
+    def angle_spread(self) -> float:
+        """Largest rotor-angle distance from the centre of inertia (rad); inf if any state is not finite
+        (``_angle_spread``, one compiled pass: the simulator asks after every exchange interval)."""
+        return _angle_spread(self.X, self._coi_w)
+
     def flat_state(self):
         return self.X.reshape(-1).copy()
 
@@ -391,6 +406,23 @@ class Plant:
 # Held-input rows (Plant._U) and the entries of Plant._rows.
 U_DIRECT, U_EFD, U_VSS, U_VREF, U_TMD, U_PC, U_PSS = range(7)
 R_EDC, R_VR, R_VA, R_TM, R_PSV, R_PS1, R_PS2, R_PS3, R_GOV = range(9)
+
+
+@njit
+def _angle_spread(X, w):
+    """max_i |delta_i - sum_k w_k delta_k| over the machines, inf if X holds a non-finite number."""
+    n = X.shape[1]
+    c = 0.0
+    for g in range(n):
+        c += w[g] * X[0, g]
+    sep = 0.0
+    for r in range(X.shape[0]):
+        for g in range(n):
+            if not np.isfinite(X[r, g]):
+                return np.inf
+    for g in range(n):
+        sep = max(sep, abs(X[0, g] - c))
+    return sep
 
 
 @njit

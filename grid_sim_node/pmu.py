@@ -14,6 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from machine_models._jit import njit
+
+
+@njit
+def _apply_tve(V, I, z, Vm, Im):
+    """Vm = V (1 + z0 + j z1), Im = I (1 + z2 + j z3): the multiplicative TVE noise, element by element
+    (one compiled pass: the simulator takes a frame every exchange instant)."""
+    for g in range(V.shape[0]):
+        Vm[g] = V[g] * complex(1.0 + z[0, g], z[1, g])
+        Im[g] = I[g] * complex(1.0 + z[2, g], z[3, g])
+
 
 @dataclass
 class PMUFrame:
@@ -47,6 +58,6 @@ class PMU:
             Vm, Im = V.copy(), I.copy()
         else:   # the V draw then the I draw of ``noise``, in one call (the same numbers in the same order)
             z = self.rng.normal(0.0, s, size=(4, n))
-            Vm = V * (1.0 + (z[0] + 1j * z[1]))
-            Im = I * (1.0 + (z[2] + 1j * z[3]))
+            Vm, Im = np.empty(n, dtype=np.complex128), np.empty(n, dtype=np.complex128)
+            _apply_tve(np.asarray(V, dtype=np.complex128), np.asarray(I, dtype=np.complex128), z, Vm, Im)
         return PMUFrame(step=step, t=t, V=Vm, I=Im, V_true=V.copy(), I_true=I.copy())

@@ -265,10 +265,7 @@ class Simulation:
 
     def _check_sync(self):
         pl = self.plant
-        d = pl.X[0]
-        sep = float(np.max(np.abs(d - pl._coi_w @ d)))
-        if not math.isfinite(pl.X.sum()):
-            sep = np.inf
+        sep = pl.angle_spread()
         self.max_angle_sep_deg = max(self.max_angle_sep_deg, math.degrees(sep))
         if sep > math.pi and self.lost_sync_time is None:
             self.lost_sync_time = pl.t

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: checks that every module using this decorator is listed)
 JIT_SOURCES = ("machine_models/_jit.py", "machine_models/sixth_order.py", "machine_models/third_order.py",
                "machine_models/exciter.py", "machine_models/governor.py", "machine_models/pss.py",
-               "machine_models/params.py", "grid_sim_node/plant.py", "dse_node/process_models.py",
+               "machine_models/params.py", "grid_sim_node/plant.py", "grid_sim_node/pmu.py", "dse_node/process_models.py",
                "dse_node/kernels.py", "lyap_controller_node/kernels.py",
                "lyap_controller_node/filters.py")
 
