@@ -72,6 +72,19 @@ def exciter_params(name: str = "st1a", base: ST1AParams | None = None) -> ST1APa
     raise ValueError(f"unknown exciter {name!r}; choose one of {', '.join(EXCITERS)}")
 
 
+def case_exciter(grid, ex: ST1AParams) -> ST1AParams:
+    """The exciter data a plant of ``grid`` runs with: the case's own (per machine, from its dyr records,
+    docs/cases.md) in the variant of ``ex`` (its ``model`` and ``limit_direct``) when ``ex`` carries the
+    default data, else ``ex`` itself (data given in code win).  For the 68-bus case both are the G9 record."""
+    own = getattr(grid, "st1a", None)
+    if own is None:
+        return ex
+    base = ST1AParams()
+    default = all(np.array_equal(np.asarray(getattr(ex, f), float), np.asarray(getattr(base, f), float))
+                  for f in ("KA", "TR", "VRMAX", "VRMIN", "KC", "VIMAX", "VIMIN", "TA", "VAMAX", "VAMIN"))
+    return replace(own, model=ex.model, limit_direct=ex.limit_direct) if default else ex
+
+
 def exciter_name(ex: ST1AParams) -> str:
     """Inverse of ``exciter_params``: the variant name of an exciter parameter set."""
     if ex.model == "ideal":
@@ -95,12 +108,10 @@ class Plant:
         if self.dummy_coil:
             rows.append("Edc")
         rows += ["Vr"]
-        ex = config.exciter
+        ex = case_exciter(grid, config.exciter)
         self.regulator_lag = bool(np.any(np.asarray(ex.TA, float) > 0))
-        if self.regulator_lag:                   # ST1A with TA > 0: the regulator output VA is a state
-            if not np.all(np.asarray(ex.TA, float) > 0):
-                raise ValueError("ST1A TA must be > 0 on every machine or on none")
-            rows.append("Va")
+        if self.regulator_lag:                   # ST1A with TA > 0: the regulator output VA is a state (of the
+            rows.append("Va")                    # machines with TA = 0 it is unused and stays at its start)
         rows += ["Tm", "Psv", "ps1", "ps2", "ps3"]
         self.state_rows = tuple(rows)
         self.row = {r: k for k, r in enumerate(rows)}
@@ -294,15 +305,15 @@ class Plant:
         limited = ex.model != "ideal"
         ui = np.clip(u, ex.VIMIN, ex.VIMAX) if limited else u
         dVa = None
-        if self.regulator_lag:
+        va = np.clip(ex.KA * ui, ex.VAMIN, ex.VAMAX) if limited else ex.KA * u
+        if self.regulator_lag:                   # per machine: the lag state where TA > 0
+            lag = np.asarray(ex.TA, float) > 0
             Va = X[r["Va"]]
-            va = Va
-            dVa = (ex.KA * ui - Va) / ex.TA
+            va = np.where(lag, Va, va)
+            dVa = (ex.KA * ui - Va) / np.where(lag, ex.TA, 1.0)
             if limited:
                 dVa = np.where(((Va >= ex.VAMAX) & (dVa > 0)) | ((Va <= ex.VAMIN) & (dVa < 0)), 0.0, dVa)
-            dVa = np.where(self.efd_direct, 0.0, dVa)
-        else:
-            va = np.clip(ex.KA * ui, ex.VAMIN, ex.VAMAX) if limited else ex.KA * u
+            dVa = np.where(self.efd_direct | ~lag, 0.0, dVa)
         va = np.where(self.efd_direct, self.efd_cmd, va)
         efd = va
         if limited:

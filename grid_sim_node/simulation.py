@@ -185,7 +185,7 @@ class Simulation:
                 s.plant.set_load_admittance(y)
             ev.append(Event(e["time"], f"load step at bus {e['bus']}", step))
         for e in sc.tm_steps:
-            gens = range(1, 17) if e.get("gens", "all") == "all" else e["gens"]
+            gens = range(1, self.plant.n + 1) if e.get("gens", "all") == "all" else e["gens"]
             mask = np.zeros(self.plant.n)
             mask[[g - 1 for g in gens]] = 1.0
 

@@ -53,7 +53,7 @@ def local_contexts(sim: Simulation) -> list[LocalContext]:
 
 
 class ClosedLoop:
-    """Controllers (and optionally estimators) for all 16 generators, driven by the simulation."""
+    """Controllers (and optionally estimators) for every generator of the case, driven by the simulation."""
 
     def __init__(self, sim: Simulation, controllers="AVR", states: str = "true", estimator_factory=None,
                  estimator: str | None = None):
@@ -178,16 +178,18 @@ class ClosedLoop:
 
 
 def build_run(scenario: Scenario, controllers="AVR", states="true", config: PlantConfig = PlantConfig(),
-              exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True, estimator=None):
+              exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True, estimator=None, grid=None):
+    """The simulation and its closed loop.  ``grid``: the case (``grid_sim_node.data.load_case``; default
+    the 68-bus data file): every generator of it gets its own law (and estimator)."""
     sim = Simulation(scenario, config=config, exchange_dt=exchange_dt, tve_pct=tve_pct, seed=seed,
-                     stop_on_loss_of_sync=stop_on_loss_of_sync)
+                     stop_on_loss_of_sync=stop_on_loss_of_sync, grid=grid)
     loop = ClosedLoop(sim, controllers=controllers, states=states, estimator=estimator)
     return sim, loop
 
 
 def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true", config: PlantConfig = PlantConfig(),
                        duration=20.0, exchange_dt=0.01, tve_pct=0.1, seed=0, stop_on_loss_of_sync=True,
-                       plots=True, on_step=None, warnings=(), estimator=None) -> dict:
+                       plots=True, on_step=None, warnings=(), estimator=None, grid=None) -> dict:
     """One in-process run saved to ``out`` (trajectory.npz, summary.json, PNG plots): the work of
     ``lyapgrid simulate``.  ``on_step(sim)`` is called after every exchange step (progress, events).
     Returns the summary (also written as summary.json)."""
@@ -198,7 +200,8 @@ def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true",
     from grid_sim_node.plant import exciter_name
     from machine_models import exciter_label
     sim, loop = build_run(scenario, controllers=controller, states=states, config=config, exchange_dt=exchange_dt,
-                          tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=stop_on_loss_of_sync, estimator=estimator)
+                          tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=stop_on_loss_of_sync, estimator=estimator,
+                          grid=grid)
     t0 = time.perf_counter()
     traj = sim.run(duration, loop, progress=on_step)
     wall = time.perf_counter() - t0
@@ -212,6 +215,7 @@ def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true",
     iw = names.index("omega_G01")
     w = a["X"][:, iw:iw + sim.plant.n]
     summary = {
+        "case": sim.grid.name, "machines": sim.plant.n,
         "scenario": scenario.name, "controller": controller, "states": states,
         "duration_s": duration, "simulated_s": float(a["t"][-1]),
         "in_synchronism": sim.in_synchronism, "lost_sync_time_s": sim.lost_sync_time,

@@ -80,13 +80,13 @@ class StepMap:
     """The closed-loop one-step map for one controller configuration (see module doc)."""
 
     def __init__(self, controller="AVR", scenario="none", config: PlantConfig = PlantConfig(),
-                 exchange_dt: float = 0.01, freeze: bool = True):
+                 exchange_dt: float = 0.01, freeze: bool = True, grid=None):
         from .closed_loop import build_run
         self.scenario = _scenario(scenario)
         self.controller = controller
         self.sim, self.loop = build_run(self.scenario, controllers=controller, states="true", config=config,
                                         exchange_dt=exchange_dt, tve_pct=0.0, seed=0,
-                                        stop_on_loss_of_sync=False)
+                                        stop_on_loss_of_sync=False, grid=grid)
         # Only the operating point of the scenario is used: its disturbance events are dropped.
         self.ignored_events = [e.label for e in self.sim.events]
         self.sim.events = []
@@ -220,15 +220,16 @@ def _pin_blas():
 
 def closed_loop_modes(controller="PSS", scenario="none", band=(0.1, 1.0), config: PlantConfig = PlantConfig(),
                       exchange_dt=0.01, settle=None, settle_tol=1e-5, freeze=True, rel_step=DEFAULT_REL_STEP,
-                      em_share=0.4, significant=0.1, return_map=False):
+                      em_share=0.4, significant=0.1, return_map=False, grid=None):
     """Modal analysis of the sampled closed loop.  ``settle``: seconds of base-case run before
     linearizing (LYP1/LYP2 shifted equilibrium), or None to linearize at the power-flow equilibrium.
+    ``grid``: the case (default the 68-bus data file); its areas define the inter-area modes.
 
     Returns a ``ModalResult`` (with ``meta``: controller, timings, frozen states, stationarity);
     ``return_map=True`` returns ``(result, step_map, J_full)``."""
     _pin_blas()
     t0 = time.perf_counter()
-    sm = StepMap(controller, scenario, config=config, exchange_dt=exchange_dt, freeze=freeze)
+    sm = StepMap(controller, scenario, config=config, exchange_dt=exchange_dt, freeze=freeze, grid=grid)
     t_build = time.perf_counter() - t0
     if settle:
         st = sm.settle(float(settle), tol=settle_tol)
@@ -248,8 +249,9 @@ def closed_loop_modes(controller="PSS", scenario="none", band=(0.1, 1.0), config
             "governors": sm.plant.cfg.governors, "frozen_states": frozen,
             "frozen_laws": sm.frozen_laws, "ignored_events": sm.ignored_events,
             "stationarity": st.to_dict(), "repeatability": sm.repeatability()}
+    meta["case"] = sm.sim.grid.name
     res = analyze(Jr, names, step=sm.T, band=band, em_share=em_share, significant=significant,
-                  inertia=2.0 * sm.plant.p.H, meta=meta)
+                  inertia=2.0 * sm.plant.p.H, meta=meta, areas=None if grid is None else (grid.areas or None))
     t3 = time.perf_counter()
     res.meta["timing_s"] = {"build": t_build, "jacobian": t_jac, "eigen_participation": t3 - t2,
                             "linearize_eigen_total": t3 - t1}

@@ -29,10 +29,12 @@ INDEX_UNITS = {"CE": "pu^2", "SD": "rad^2 + pu^2", "total_cost": "pu^2 + rad^2",
 
 
 def block(run: dict, state: str) -> np.ndarray:
-    """(K, 16) trajectory of one state kind, e.g. ``block(run, "omega")``."""
+    """(K, n) trajectory of one state kind, e.g. ``block(run, "omega")``; n = the machines of the run's case
+    (len(H); 16 for the 68-bus system)."""
     names = list(run["state_names"])
     i = names.index(f"{state}_G01")
-    return np.asarray(run["X"])[:, i:i + N_GEN]
+    n = len(run["H"]) if "H" in run else N_GEN
+    return np.asarray(run["X"])[:, i:i + n]
 
 
 def window_mask(t, t0, t1):

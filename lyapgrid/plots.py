@@ -13,8 +13,8 @@ import numpy as np  # noqa: E402
 def _slips(a):
     names = list(a["state_names"])
     i0 = names.index("omega_G01")
-    w = a["X"][:, i0:i0 + 16]
-    M = 2 * a["H"]
+    M = 2 * np.asarray(a["H"], dtype=float)
+    w = a["X"][:, i0:i0 + len(M)]
     return w - (w @ M / M.sum())[:, None]
 
 
@@ -27,27 +27,32 @@ def mark(ax, marks):
 
 
 def run_figures(a: dict, out: Path, title: str, marks=()) -> list:
-    """Slips of all machines (COI), terminal voltages of G1, G8, G13, and the 60-61 intertie flow.
+    """Slips of all machines (COI), terminal voltages of G1, G8, G13, and the 60-61 intertie flow (68-bus case).
     ``marks``: (t, label) vertical lines, e.g. mid-run law swaps."""
     out = Path(out)
     files = []
     t = a["t"]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     s = _slips(a)
-    for i in range(16):
+    n = s.shape[1]
+    for i in range(n):
         ax.plot(t, s[:, i], lw=0.9, label=f"G{i + 1}")
     mark(ax, marks)
     ax.set_xlabel("time (s)"); ax.set_ylabel("slip from COI (pu)"); ax.set_title(f"Machine slips - {title}", fontsize=9)
-    ax.legend(ncol=8, fontsize=6, loc="upper right"); ax.grid(alpha=0.3)
+    if n <= 32:
+        ax.legend(ncol=8, fontsize=6, loc="upper right")
+    ax.grid(alpha=0.3)
     fig.tight_layout(); f = out / "slips.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
     fig, ax = plt.subplots(figsize=(8, 4))
-    for g in (1, 8, 13):
+    for g in ((1, 8, 13) if n >= 13 else sorted({1, (n + 1) // 2, n})):   # another case: first, middle, last
         ax.plot(t, a["Vt"][:, g - 1], label=f"G{g}")
     mark(ax, marks)
     ax.set_xlabel("time (s)"); ax.set_ylabel("terminal voltage (pu)")
     ax.set_title(f"Terminal voltages - {title}", fontsize=9)
     ax.legend(); ax.grid(alpha=0.3)
     fig.tight_layout(); f = out / "terminal_voltages.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
+    if not np.any(a["intertie_60_61_p"]):          # a case without the 68-bus system's 60-61 intertie
+        return files
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(t, 100 * a["intertie_60_61_p"])
     mark(ax, marks)

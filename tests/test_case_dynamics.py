@@ -1,5 +1,5 @@
-"""The plant on imported cases (issue 12) against ANDES on the same PSS/E files: Kundur (4 machines) and
-WECC (29 machines).
+"""The plant on imported cases (issue 12): against ANDES on the same PSS/E files (Kundur, 4 machines, and
+WECC, 29), then the closed loop (local estimators and laws) and the commands on a case.
 
 The stored files in tests/reference/andes_cases/ were made by ``make_dynamic_reference.py`` there (ANDES
 2.0.0 reads the shipped raw file and the dyr's GENROU records with its own parser; saturation off, no
@@ -10,8 +10,8 @@ exciter, governor or PSS, constant-impedance loads).  This test never imports AN
   one-to-one, to 1e-3 Hz and 0.1 percentage point of damping (issue 12 asks 0.01 Hz and 1 point; measured
   2.4e-7 Hz / 2.2e-6 points on Kundur, 1.1e-6 Hz / 7.9e-5 points on WECC);
 * the whole spectrum away from the origin, one-to-one, to 1e-3 relative (measured 6.6e-7 and 2.6e-5); what
-  is left over on our side is one transducer state per machine at -1/TR, which a constant Efd leaves
-  decoupled (ANDES has no exciter states at all);
+  is left over on our side is one transducer state per machine at -1/TR (the case's own TR), which a
+  constant Efd leaves decoupled (ANDES has no exciter states at all);
 * a three-phase bus fault (Kundur bus 7, WECC bus 2; 1.0-1.1 s through the reference's reactance, cleared
   by removing it) over 3 s: rotor-angle excursions to 1e-3 rad (issue 12 asks 1e-2; measured 5.4e-6 and
   2.4e-5 rad), speeds to 1e-5 pu.
@@ -103,7 +103,8 @@ def test_whole_spectrum_matches_andes(case):
     assert rel.max() < SPECTRUM_TOL, f"{case}: an eigenvalue differs from ANDES's by {rel.max():.2e} (relative)"
     assert len(np.delete(t, j)) == 0
     left = np.delete(o, i)                                   # the decoupled transducers, one per machine
-    assert len(left) == pl.n and np.allclose(left, -1.0 / CONFIG.exciter.TR, rtol=1e-6)
+    assert len(left) == pl.n and np.allclose(np.sort(left.real), np.sort(-1.0 / pl.ex.TR), rtol=1e-6)
+    assert np.abs(left.imag).max() < 1e-9
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -130,3 +131,84 @@ def test_bus_fault_trajectory_matches_andes(case):
     ang = np.abs((d - d[0]) - (da - da[0])).max()
     assert ang < ANGLE_TOL, f"{case}: a rotor angle differs from ANDES's by {ang:.2e} rad"
     assert np.abs(w - wa).max() < SPEED_TOL
+
+
+# ------------------------------------------------------------------------------ the closed loop on a case
+def test_the_case_exciter_data_reaches_the_plant():
+    """An imported case runs with its own exciters (docs/cases.md, the mapping), in the variant asked
+    for; the 68-bus case keeps the G9 record on every machine."""
+    from grid_sim_node.data import load_grid
+    g = load_case("wecc")
+    pl = Simulation(Scenario("none"), grid=g, tve_pct=0.0).plant
+    assert np.array_equal(pl.ex.KA, np.broadcast_to(g.st1a.KA, (g.n_gen,)))
+    assert np.array_equal(pl.ex.TA, np.broadcast_to(g.st1a.TA, (g.n_gen,)))
+    assert 0 < np.count_nonzero(pl.ex.TA) < g.n_gen and "Va" in pl.state_rows     # lag on some machines only
+    assert Simulation(Scenario("none"), config=CONFIG, grid=g).plant.ex.model == "ideal"
+    p68 = Simulation(Scenario("none"), grid=load_grid()).plant
+    assert np.all(p68.ex.KA == 200.0) and "Va" not in p68.state_rows
+
+
+def test_mixed_regulator_lags_compiled_equals_the_reference():
+    """Machines with and without the regulator lag in one plant: the compiled RHS against the numpy
+    transcription at random off-equilibrium states, limits active and inactive."""
+    g = load_case("wecc")
+    for cfg in (PlantConfig(), CONFIG):
+        pl = Simulation(Scenario("none"), config=cfg, grid=g, tve_pct=0.0).plant
+        rng = np.random.default_rng(7)
+        assert np.abs(pl.rhs(pl.X)).max() < 1e-11                                   # in equilibrium
+        for _ in range(5):
+            X = pl.X * (1 + 0.05 * rng.normal(size=pl.X.shape)) + 0.02 * rng.normal(size=pl.X.shape)
+            a, b = pl.rhs(X), pl.rhs_reference(X)
+            assert np.abs(a - b).max() <= 1e-10 * max(1.0, np.abs(b).max())
+
+
+@pytest.mark.parametrize("law", ["PSS", "LYP2", "LYPF2"])
+def test_closed_loop_with_estimators_on_wecc(law):
+    """29 local UKFs and 29 laws on WECC's own data: a 50 ms fault at bus 2, in synchronism, settling."""
+    from lyapgrid.closed_loop import ClosedLoop
+    g = load_case("wecc")
+    sim = Simulation(Scenario("f", fault={"bus": 2, "start": 0.5, "duration": 0.05}), grid=g)
+    loop = ClosedLoop(sim, law, "estimated")
+    assert len(loop.laws) == len(loop.ctx) == 29
+    tr = sim.run(4.0, loop).arrays()
+    assert sim.in_synchronism
+    w = tr["X"][:, list(tr["state_names"]).index("omega_G01"):][:, :29]
+    assert np.abs(w[-1]).max() < 2e-3 < np.abs(w).max() * 2e3             # a real swing that decays
+    assert np.all(tr["efd"] <= tr["efd_hi"] + 1e-9) and np.all(tr["efd"] >= tr["efd_lo"] - 1e-9)
+
+
+def test_simulate_and_modes_take_a_case(tmp_path):
+    import subprocess
+    import sys
+    sc = tmp_path / "wecc-fault2.toml"
+    sc.write_text('name = "wecc-fault2"\n[fault]\nbus = 2\nstart = 0.5\nduration = 0.05\n')
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "simulate", "--case", "wecc", "--scenario", str(sc),
+                        "--controller", "LYPF2", "--duration", "1.5", "--no-plots", "--json", "--out",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert (s["case"], s["machines"], s["in_synchronism"], s["efd_within_ceiling"]) == ("wecc", 29, True, True)
+    bad = subprocess.run([sys.executable, "-m", "lyapgrid", "simulate", "--case", "kundur", "--scenario", "fault54",
+                          "--duration", "1", "--no-plots", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "54" in bad.stderr and "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    m = subprocess.run([sys.executable, "-m", "lyapgrid", "modes", "--case", "kundur", "--controller", "AVR", "--json",
+                        "--no-plot", "--out", str(tmp_path / "modes")], capture_output=True, text=True, timeout=300)
+    assert m.returncode == 0, m.stderr
+    doc = json.loads(m.stdout)
+    assert doc["case"] == "kundur" and doc["inter_area"]
+
+
+def test_kundur_inter_area_mode_between_its_areas():
+    """Kundur's two areas from its raw file name the inter-area mode: about 0.76 Hz, negatively damped by
+    the high-gain static exciters alone (the textbook result), damped by LYPF2."""
+    from lyapgrid.linearize import closed_loop_modes
+    g = load_case("kundur")
+    avr = closed_loop_modes("AVR", grid=g).inter_area_modes()
+    assert len(avr) == 1
+    m = avr[0]
+    assert 0.7 < m.freq_hz < 0.8 and m.damping_pct < 0
+    assert sorted(sum(m.group_areas, [])) == ["AREA1", "AREA2"]
+    lypf2 = closed_loop_modes("LYPF2", grid=g).inter_area_modes()
+    assert len(lypf2) == 1 and lypf2[0].damping_pct > 10

@@ -19,6 +19,8 @@ def add_arguments(p):
                    help="run the base case this many seconds first and linearize at the final state "
                         "(LYP1/LYP2 shifted equilibrium)")
     add_plant_arguments(p, exchange_dt_default=0.01)
+    from ._common import add_case_arguments
+    add_case_arguments(p)
     p.add_argument("--top", type=int, default=5, help="participation factors listed per mode (default 5)")
     p.add_argument("--out", default="runs/modes", help="output folder (modes.json, eigenvalues.png)")
     p.add_argument("--no-plot", action="store_true", help="write no eigenvalue plot")
@@ -37,9 +39,13 @@ def run(args):
     controller = args.controller
     if "," in controller:
         controller = [c.strip() for c in controller.split(",")]
+    grid = None
+    if args.dyr or args.case != "ieee68":                     # another case; its areas name the inter-area modes
+        from ._common import case_grid
+        grid = case_grid(args)
     try:
         res = closed_loop_modes(controller, args.scenario, band=tuple(args.band), config=plant_config(args),
-                                exchange_dt=args.exchange_dt, settle=args.settle)
+                                exchange_dt=args.exchange_dt, settle=args.settle, grid=grid)
     except LinearizationError as e:
         raise UserError(str(e)) from None
     doc = write_modes(res, args.out, fmax=args.fmax, top=args.top, plot=not args.no_plot)
@@ -53,7 +59,7 @@ def _print(res, doc, args):
     m = res.meta
     label = doc["label"]
     st = m["stationarity"]
-    print(f"modal analysis: controller {label}, operating point '{m['scenario']}', "
+    print(f"modal analysis: case {m.get('case', 'ieee68')}, controller {label}, operating point '{m['scenario']}', "
           f"{len(res.state_names)} states (+{len(m['frozen_states'])} constant states removed), "
           f"step map T = {m['exchange_dt']} s")
     print(f"linearization point: {'stationary' if st['stationary'] else 'NOT stationary'} "
@@ -65,7 +71,7 @@ def _print(res, doc, args):
         print(f"zero eigenvalue (excluded): {z['eigenvalue'][0]:+.2e} 1/s  {z['explanation']}")
     print()
     print(res.format_tables(args.top))
-    if label in PAPER_TABLE_I:
+    if label in PAPER_TABLE_I and m.get("case", "ieee68") == "ieee68":
         print("paper Table I " + label + " (damping % / Hz): "
               + "  ".join(f"{z:.2f}/{f:.2f}" for z, f in PAPER_TABLE_I[label]))
     u = res.unstable_counts()

@@ -1,7 +1,7 @@
 """lyapgrid simulate: one in-process closed-loop run, trajectories to an .npz file and PNG plots."""
 from __future__ import annotations
 
-from ._common import add_run_arguments, resolve_run
+from ._common import add_case_arguments, add_run_arguments, resolve_run
 
 NAME = "simulate"
 HELP = "run one scenario in-process (plant + controllers [+ estimators]) and save trajectories and plots"
@@ -9,6 +9,7 @@ HELP = "run one scenario in-process (plant + controllers [+ estimators]) and sav
 
 def add_arguments(p):
     add_run_arguments(p, default_scenario="fault54")
+    add_case_arguments(p)
     p.add_argument("--out", default="runs/latest",
                    help="output folder for trajectory.npz, summary.json and the PNGs (default runs/latest, "
                         "overwritten by the next run)")
@@ -41,7 +42,8 @@ def run(args):
     r = resolve_run(args)
     ctrl = r["controller"] if isinstance(r["controller"], str) else ",".join(r["controller"])
     if not args.json:
-        print(f"simulating '{r['scenario'].name}' for {r['duration']:g} s, controller {ctrl}, "
+        case = "" if r["grid"] is None else f" on case {r['grid'].name} ({r['grid'].n_gen} machines)"
+        print(f"simulating '{r['scenario'].name}'{case} for {r['duration']:g} s, controller {ctrl}, "
               f"states {r['states']}, TVE {r['tve_pct']:g} %")
     pb = bar(r["duration"], "simulate", seconds=True)
     printed = [0]
@@ -59,7 +61,7 @@ def run(args):
                                config=r["config"], duration=r["duration"], exchange_dt=r["exchange_dt"],
                                tve_pct=r["tve_pct"], seed=r["seed"], stop_on_loss_of_sync=not args.continue_after_loss,
                                plots=not args.no_plots, on_step=on_step, warnings=r["warnings"],
-                               estimator=_estimator(args, r))
+                               estimator=_estimator(args, r), grid=r["grid"])
     finally:
         pb.close()
     if not args.json:
