@@ -178,8 +178,13 @@ class Plant:
         self.Vref = Vt0 + self.Efd0 / self.ex.KA
         self.Pc = st["Te"].copy()
         rating = np.maximum(self.Te0 / 0.9, p.mva_base / 100.0)
-        self.gov = TGOV1Params(R=self.cfg.governor_droop / rating, TSV=self.cfg.governor_tsv,
-                               TCH=self.cfg.governor_tch)
+        R = self.cfg.governor_droop / rating
+        TSV, TCH = np.full(self.n, float(self.cfg.governor_tsv)), np.full(self.n, float(self.cfg.governor_tch))
+        for g, gp in grid.governors.items():      # an imported case's own TGOV1 / IEEEG1 data (docs/cases.md)
+            R[g - 1], TSV[g - 1], TCH[g - 1] = gp.R, gp.TSV, gp.TCH
+        if not grid.governors:                    # the 68-bus data: one typical set [choice C5], as scalars
+            TSV, TCH = self.cfg.governor_tsv, self.cfg.governor_tch
+        self.gov = TGOV1Params(R=R, TSV=TSV, TCH=TCH)
         self._CG = tgov1_coefficients(self.gov)
         self.vss = np.zeros(self.n)
         self.pss_on = np.zeros(self.n, dtype=bool)

@@ -134,9 +134,9 @@ def test_bus_fault_trajectory_matches_andes(case):
 
 
 # ------------------------------------------------------------------------------ the closed loop on a case
-def test_the_case_exciter_data_reaches_the_plant():
+def test_the_case_exciter_and_governor_data_reach_the_plant():
     """An imported case runs with its own exciters (docs/cases.md, the mapping), in the variant asked
-    for; the 68-bus case keeps the G9 record on every machine."""
+    for, and its own governors; the 68-bus case keeps the G9 record and the typical TGOV1 on every machine."""
     from grid_sim_node.data import load_grid
     g = load_case("wecc")
     pl = Simulation(Scenario("none"), grid=g, tve_pct=0.0).plant
@@ -144,8 +144,11 @@ def test_the_case_exciter_data_reaches_the_plant():
     assert np.array_equal(pl.ex.TA, np.broadcast_to(g.st1a.TA, (g.n_gen,)))
     assert 0 < np.count_nonzero(pl.ex.TA) < g.n_gen and "Va" in pl.state_rows     # lag on some machines only
     assert Simulation(Scenario("none"), config=CONFIG, grid=g).plant.ex.model == "ideal"
+    for gen, gp in g.governors.items():                                              # and its governors
+        assert (pl.gov.R[gen - 1], pl.gov.TSV[gen - 1], pl.gov.TCH[gen - 1]) == (gp.R, gp.TSV, gp.TCH)
     p68 = Simulation(Scenario("none"), grid=load_grid()).plant
     assert np.all(p68.ex.KA == 200.0) and "Va" not in p68.state_rows
+    assert (p68.gov.TSV, p68.gov.TCH) == (0.2, 0.3)                                  # typical data [C5]
 
 
 def test_mixed_regulator_lags_compiled_equals_the_reference():
