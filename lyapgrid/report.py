@@ -13,7 +13,8 @@ from pathlib import Path
 from lyapgrid import code_version
 from lyapgrid.studies import study
 
-ORDER = ("modes", "compat", "cost", "cct", "ceilings", "atlas", "vr", "noise", "oppoints", "dse", "computation")
+ORDER = ("modes", "compat", "cost", "cct", "ceilings", "atlas", "vr", "noise", "oppoints", "dse", "computation",
+         "grid")
 # The report's atlas is a reduced one (six faults including the paper's three, every law, 16 ms bisection,
 # no W_tk: about 30 cases); the full one is `lyapgrid study atlas` (docs/studies.md).
 DEFAULT_OPTS = {"atlas": {"buses": ["54", "47", "60", "27", "41"], "lines": ["53-54", "47-48", "60-61", "27-53", "40-41"],
@@ -23,7 +24,7 @@ DEFAULT_OPTS = {"atlas": {"buses": ["54", "47", "60", "27", "41"], "lines": ["53
 # equilibrium, inside the limits; the per-step cost of a law is the same), and the ceilings study is
 # itself the comparison of exciter models.
 EXCITER_PASSES = ("st1a", "ideal")
-ONE_PASS = ("modes", "computation", "ceilings", "atlas")
+ONE_PASS = ("modes", "computation", "ceilings", "atlas", "grid")   # grid: another case, with the default exciter
 PASS_TITLE = {"st1a": "with the IEEE 421.5 ceilings (default)", "ideal": "with the paper's ideal exciter"}
 
 CHOICES = """\

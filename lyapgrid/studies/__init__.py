@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 
-STUDY_MODULES = ("cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "modes", "compat", "computation",
+STUDY_MODULES = ("cost", "cct", "ceilings", "vr", "noise", "oppoints", "dse", "modes", "compat", "computation", "grid",
                  "atlas", "netem")
 
 

@@ -69,14 +69,14 @@ def _exciter_opt(opts) -> str:
 
 
 def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True,
-              info=None, tve_pct=0.1):
+              info=None, tve_pct=0.1, case="ieee68"):
     """Does the fault (a paper bus of ``FAULTS`` or a :class:`Fault`) cleared after ``duration`` s keep
     synchronism (criterion C17, ``post`` s after clearing)?  ``info`` (a dict) receives the run's max angle
-    from the COI (deg)."""
+    from the COI (deg).  ``case``: the grid (a :class:`Fault` names its buses)."""
     from lyapgrid.metrics import synchronism
     spec = RunSpec(scenario=_scenario_of(fault_bus), controller=controller, duration=1.0 + duration + post,
                    states=states, fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors,
-                   seed=seed, tve_pct=tve_pct, keep=("t", "X", "state_names", "H"))
+                   seed=seed, tve_pct=tve_pct, keep=("t", "X", "state_names", "H"), case=case)
     r = execute(spec)
     if info is not None:
         info["max_angle_from_coi_deg"] = float(r["max_angle_sep_deg"])
@@ -86,15 +86,15 @@ def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", se
 
 
 def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
-               hi_max=1.2, governors=True, tve_pct=0.1):
+               hi_max=1.2, governors=True, tve_pct=0.1, case="ieee68"):
     """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations.  ``fault_bus``:
-    a paper bus (54, 47, 60) or a :class:`Fault` (any bus, any line at it)."""
+    a paper bus (54, 47, 60) or a :class:`Fault` (any bus, any line at it; of the grid ``case``)."""
     n = 0
     info = {}
 
     def stable(d):
         return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors, info=info,
-                         tve_pct=tve_pct)
+                         tve_pct=tve_pct, case=case)
     stable_lo = stable(lo); n += 1
     if not stable_lo:
         return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],

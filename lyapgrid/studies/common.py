@@ -30,6 +30,8 @@ class RunSpec:
     keep: tuple = KEEP
     stop_on_loss: bool = True
     tag: str = ""
+    case: str = "ieee68"           # the grid (grid_sim_node.data.load_case): a shipped name or a raw file
+    dyr: str | None = None         # with case = FILE.raw
 
 
 def execute(spec: RunSpec) -> dict:
@@ -43,8 +45,12 @@ def execute(spec: RunSpec) -> dict:
     sc = spec.scenario if isinstance(spec.scenario, Scenario) else load_scenario(spec.scenario)
     sc = sc.with_fault_timing(spec.fault_start, spec.fault_duration)
     cfg = PlantConfig(exciter=exciter_params(spec.exciter), dt=spec.dt, governors=spec.governors)
+    grid = None
+    if spec.case != "ieee68" or spec.dyr:
+        from grid_sim_node.data import load_case
+        grid = load_case(spec.case, spec.dyr)
     sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
-                          tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss)
+                          tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss, grid=grid)
     t0 = time.perf_counter()
     a = sim.run(spec.duration, loop).arrays()
     out = {k: a[k] for k in spec.keep if k in a}

@@ -1,0 +1,80 @@
+"""``lyapgrid study grid`` (issue 12): the five controllers' modes and bus-fault CCTs on an imported case."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import networkx as nx
+import pytest
+
+from grid_sim_node.data import load_case
+from grid_sim_node.scenario import ScenarioError
+from lyapgrid.errors import UserError
+from lyapgrid.studies import grid as gs
+from lyapgrid.studies.cct import Fault
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_default_faults_open_a_line_that_leaves_the_network_connected():
+    g = load_case("wecc")
+    faults = gs.default_faults(g)
+    assert len(faults) == 2 and len({f.bus for f in faults}) == 2
+    G = nx.MultiGraph()
+    G.add_nodes_from(int(b) for b in g.bus_numbers)
+    for b in g.raw["branches"]:
+        G.add_edge(b["from"], b["to"], key=b["id"])
+    big = sorted(range(g.n_gen), key=lambda i: -float(g.machine_stack.mva_base[i]))[:4]
+    near = {int(g.gen_bus[i]) for i in big}
+    near |= {b["to"] if b["from"] in near else b["from"] for b in g.raw["branches"]
+             if b["kind"] == "transformer" and (b["from"] in near or b["to"] in near)}
+    for f in faults:
+        assert f.bus in f.line and f.bus in near            # at (or behind the transformer of) a large machine
+        line = next(b for b in g.raw["branches"] if {b["from"], b["to"]} == set(f.line) and b["kind"] == "line")
+        H = G.copy()
+        H.remove_edge(line["from"], line["to"], key=line["id"])
+        assert nx.is_connected(H)
+
+
+def test_study_on_kundur_gives_modes_and_bracketed_ccts():
+    res = gs.run({"case": "kundur", "controller": ["PSS", "LYPF2"], "fault": ["6:5-6"], "tol_ms": 100.0},
+                 lambda m: None)
+    assert (res["case"], res["machines"]) == ("kundur", 4)
+    assert set(res["modes"]) == {"AVR", "PSS", "LYPF2"}
+    ia = res["modes"]["LYPF2"]["inter_area"]
+    assert len(ia) == 1 and ia[0]["damping_pct"] > 10 and sorted(sum(ia[0]["groups"], [])) == ["AREA1", "AREA2"]
+    assert res["modes"]["LYPF2"]["unstable_eigenvalues"] == 0
+    cct = res["cct"]["bus 6, line 5-6"]
+    assert cct["LYPF2"]["cct_ms"] is not None and cct["LYPF2"]["cct_ms"] > cct["PSS"]["cct_ms"]
+    text = gs.render(res)
+    from tests.test_report import tables
+    assert len(tables("\n" + text + "\n")) == 2
+    assert "Stable at the operating point of kundur: PSS, LYPF2" in gs.COMMENT(res)
+
+
+def test_a_fault_the_case_does_not_have_is_a_one_line_error():
+    with pytest.raises(UserError, match="BUS:A-B"):
+        gs.parse_fault("6-5")
+    with pytest.raises(ScenarioError):
+        gs.run({"case": "kundur", "controller": ["PSS"], "fault": ["999:5-6"], "no_modes": True}, lambda m: None)
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "grid", "--case", "kundur", "--fault", "999:5-6",
+                        "--no-modes", "--out", "/tmp/lyapgrid-grid-bad"], capture_output=True, text=True, timeout=300,
+                       cwd=REPO)
+    assert r.returncode != 0 and "999" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_grid_study_from_the_command_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "grid", "--case", "kundur", "--controller", "LYPF2",
+                        "--fault", "6:5-6", "--tol-ms", "100", "--no-modes", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    res = doc.get("result", doc)
+    assert res["cct"]["bus 6, line 5-6"]["LYPF2"]["cct_ms"] is not None
+    assert (tmp_path / "grid.md").exists()
+
+
+def test_fault_objects_name_their_case_buses():
+    assert Fault(6, (5, 6)).label == "bus 6, line 5-6"
