@@ -11,9 +11,8 @@ Per case (Kundur 4, the 68-bus system 16, WECC 29, NPCC 48 machines; ``lyapgrid 
   participation factors), CPU s;
 
 each the minimum over ``--repeat``, then the growth exponent b of cost ~ a n^b fitted by least squares on
-log-log.  NPCC's 21 classical machines are not yet in equilibrium in the plant (docs/cases.md): its runs
-swing, which changes the count of limit crossings but not the work per step much; it is marked.
-The ROS lock-step graph is still the 68-bus one (issue 12 open): not in this table.
+log-log.  NPCC's 21 classical machines keep the AVR (no law; their UKFs still run).  The ROS lock-step
+graph is still the 68-bus one (issue 12 open): not in this table.
 """
 from __future__ import annotations
 
@@ -86,8 +85,7 @@ def main(argv=None):
     print("cost against the number of machines (CPU s; min over %d)" % a.repeat)
     print(f"  {'case':8s} {'machines':>8s} {'loop s/s':>10s} {'plant s/s':>10s} {'modes s':>9s}")
     for name, (n, lp, pc, md) in rows.items():
-        mark = "  (not in equilibrium)" if name == "npcc" else ""
-        print(f"  {name:8s} {n:8d} {lp:10.4f} {pc:10.4f} {md:9.2f}{mark}")
+        print(f"  {name:8s} {n:8d} {lp:10.4f} {pc:10.4f} {md:9.2f}")
     ns = np.array([r[0] for r in rows.values()], float)
     for k, label in ((1, "closed loop, 1 UKF + 1 LYPF2 per machine"), (2, "plant alone"), (3, "modal analysis")):
         b, c = fit(ns, np.array([r[k] for r in rows.values()]))

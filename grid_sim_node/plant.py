@@ -72,6 +72,26 @@ def exciter_params(name: str = "st1a", base: ST1AParams | None = None) -> ST1APa
     raise ValueError(f"unknown exciter {name!r}; choose one of {', '.join(EXCITERS)}")
 
 
+def machine_shares(grid, S_bus):
+    """Each machine's complex power from its bus's generation ``S_bus`` (one entry per machine, the bus
+    value): where several machines share a bus (PSS/E cases: NPCC's buses 23 and 54), the bus total is
+    split by the machines' own PG and QG of the raw file (by their MVA bases where those sum to 0), so
+    that the machines together inject what the power flow solved, not each of them all of it."""
+    S = np.array(S_bus, dtype=complex)
+    buses = [int(b) for b in grid.gen_bus]
+    machines = grid.raw.get("machines", [])
+    for bus in {b for b in buses if buses.count(b) > 1}:
+        idx = [i for i, b in enumerate(buses) if b == bus]
+        mva = np.array([float(machines[i].get("mva_base", 1.0)) for i in idx])
+        shares = []
+        for key in ("pg", "qg"):
+            v = np.array([float(machines[i].get(key, 0.0)) for i in idx])
+            shares.append(v / v.sum() if abs(v.sum()) > 1e-9 else mva / mva.sum())
+        total = S[idx[0]]
+        S[idx] = total.real * shares[0] + 1j * total.imag * shares[1]
+    return S
+
+
 def case_exciter(grid, ex: ST1AParams) -> ST1AParams:
     """The exciter data a plant of ``grid`` runs with: the case's own (per machine, from its dyr records,
     docs/cases.md) in the variant of ``ex`` (its ``model`` and ``limit_direct``) when ``ex`` carries the
@@ -153,7 +173,7 @@ class Plant:
         self.pf = pf
         gi = np.array([grid.bus_index(b) for b in grid.gen_bus])
         V = pf.V[gi]
-        S = pf.S_gen[gi]
+        S = machine_shares(grid, pf.S_gen[gi])
         st = init_sixth_order(p, V, S)
         Vload = np.abs(pf.V) ** 2
         self.y_load0 = np.conj(pf.S_load) / Vload   # constant impedance: (P - jQ)/|V|^2

@@ -61,6 +61,11 @@ class ClosedLoop:
             raise ScenarioError(f"states must be 'true' or 'estimated', got {states!r}")
         self.sim = sim
         self.names = controller_assignment(controllers, sim.plant.n)
+        # a classical machine (GENCLS: constant voltage behind x'd) has no excitation dynamics to control:
+        # it keeps the AVR (Vss = 0), whatever the assignment (docs/cases.md)
+        classical = [bool(m.get("classical")) for m in sim.grid.raw.get("machines", [])]
+        self.uncontrolled = tuple(i + 1 for i, c in enumerate(classical) if c)
+        self.names = ["AVR" if i + 1 in self.uncontrolled else nm for i, nm in enumerate(self.names)]
         self.ctx = local_contexts(sim)
         self.laws = [make_law(nm, c) for nm, c in zip(self.names, self.ctx)]
         self.states = states
@@ -215,7 +220,7 @@ def simulate_to_folder(scenario: Scenario, out, controller="PSS", states="true",
     iw = names.index("omega_G01")
     w = a["X"][:, iw:iw + sim.plant.n]
     summary = {
-        "case": sim.grid.name, "machines": sim.plant.n,
+        "case": sim.grid.name, "machines": sim.plant.n, "uncontrolled_machines": list(loop.uncontrolled),
         "scenario": scenario.name, "controller": controller, "states": states,
         "duration_s": duration, "simulated_s": float(a["t"][-1]),
         "in_synchronism": sim.in_synchronism, "lost_sync_time_s": sim.lost_sync_time,

@@ -215,3 +215,37 @@ def test_kundur_inter_area_mode_between_its_areas():
     assert sorted(sum(m.group_areas, [])) == ["AREA1", "AREA2"]
     lypf2 = closed_loop_modes("LYPF2", grid=g).inter_area_modes()
     assert len(lypf2) == 1 and lypf2[0].damping_pct > 10
+
+
+@pytest.mark.parametrize("case", ["kundur", "ieee14", "wecc", "npcc"])
+def test_every_imported_case_starts_in_equilibrium(case):
+    pl = Simulation(Scenario("none"), grid=load_case(case), tve_pct=0.0).plant
+    assert np.abs(pl.rhs(pl.X)).max() < 1e-11
+
+
+def test_machines_sharing_a_bus_split_its_generation():
+    """NPCC has two machines on bus 23 and two on bus 54: together they inject the bus's solved generation,
+    each its own raw PG share (before, each injected all of it and no machine was in equilibrium)."""
+    from grid_sim_node.plant import machine_shares
+    g = load_case("npcc")
+    sim = Simulation(Scenario("none"), grid=g, tve_pct=0.0)
+    gi = [g.bus_index(b) for b in g.gen_bus]
+    S = machine_shares(g, sim.pf.S_gen[gi])
+    for bus in (23, 54):
+        idx = [i for i, b in enumerate(g.gen_bus) if b == bus]
+        assert len(idx) == 2
+        assert abs(S[idx].sum() - sim.pf.S_gen[g.bus_index(bus)]) < 1e-12
+        pg = np.array([g.raw["machines"][i]["pg"] for i in idx])
+        assert np.allclose(S[idx].real / S[idx].real.sum(), pg / pg.sum())
+    o = sim.plant.outputs()
+    assert np.abs(o["V"] - sim.pf.V[gi]).max() < 1e-10           # the Norton network reproduces the power flow
+
+
+def test_classical_machines_get_no_law():
+    from lyapgrid.closed_loop import ClosedLoop
+    g = load_case("npcc")
+    loop = ClosedLoop(Simulation(Scenario("none"), grid=g), "LYPF2", "true")
+    classical = [i + 1 for i, m in enumerate(g.raw["machines"]) if m.get("classical")]
+    assert len(classical) == 21 and list(loop.uncontrolled) == classical
+    assert all(loop.laws[i - 1].name == "AVR" for i in classical)
+    assert sum(law.name == "LYPF2" for law in loop.laws) == g.n_gen - 21
