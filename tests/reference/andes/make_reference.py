@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -43,6 +42,8 @@ from scipy.interpolate import CubicSpline
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parents[2] / "grid_sim_node" / "data" / "ieee68_tf.json"
+sys.path.insert(0, str(HERE.parent))
+from andes_eig import write_eigenvalues  # noqa: E402  (tests/reference/andes_eig.py: no project import either)
 
 VN_KV = 230.0          # one nominal voltage everywhere: per-unit data, so its value is immaterial
 FAULT_BUS, T_FAULT, T_CLEAR = 54, 1.0, 1.18
@@ -132,23 +133,7 @@ def eigen(andes, raw, avr, out: Path):
     ss = build(andes, raw, avr=avr, fault=False)
     run_pf(ss)
     ss.TDS.init()
-    ss.EIG.run()
-    mu = np.asarray(ss.EIG.mu)
-    # participation |w_ki| |phi_ki| of state k in mode i from ANDES's right (N) and left (W) eigenvectors
-    part = np.abs(np.asarray(ss.EIG.W)) * np.abs(np.asarray(ss.EIG.N))
-    names = list(ss.dae.x_name)
-    em_rows = [k for k, n in enumerate(names) if n.split()[0] in ("delta", "omega")]
-    if len(em_rows) != 2 * ss.GENROU.n:
-        raise RuntimeError(f"rotor angle/speed states not found in ANDES's state names: {names[:8]} ...")
-    share = part[em_rows].sum(axis=0) / np.maximum(part.sum(axis=0), 1e-300)
-    with out.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["re", "im", "freq_hz", "damping_pct", "em_share"])
-        for lam, s in zip(mu, share):
-            fr = lam.imag / (2 * math.pi)
-            z = -lam.real / abs(lam) * 100 if abs(lam) > 0 else 0.0
-            w.writerow([f"{lam.real:.12e}", f"{lam.imag:.12e}", f"{fr:.9f}", f"{z:.9f}", f"{s:.6f}"])
-    return ss, len(mu)
+    return ss, write_eigenvalues(ss, out)
 
 
 def fault_run(andes, raw, avr, out_path: Path):

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 import tempfile
 import time
@@ -38,6 +37,8 @@ from scipy.interpolate import CubicSpline
 
 HERE = Path(__file__).resolve().parent
 CASES = HERE.parents[2] / "grid_sim_node" / "data" / "cases"
+sys.path.insert(0, str(HERE.parent))
+from andes_eig import write_eigenvalues  # noqa: E402  (tests/reference/andes_eig.py: no project import either)
 FILES = {"kundur": ("kundur/kundur.raw", "kundur/kundur_full.dyr"),
          "wecc": ("wecc/wecc.raw", "wecc/wecc_full.dyr")}
 # bus, on (s), cleared (s): a three-phase fault through a small reactance (ANDES's Newton does not converge
@@ -88,22 +89,7 @@ def load(andes, name, fault=None):
 def eigen(andes, name):
     ss = load(andes, name)
     ss.TDS.init()
-    ss.EIG.run()
-    mu = np.asarray(ss.EIG.mu)
-    part = np.abs(np.asarray(ss.EIG.W)) * np.abs(np.asarray(ss.EIG.N))
-    names = list(ss.dae.x_name)
-    em = [k for k, n in enumerate(names) if n.split()[0] in ("delta", "omega")]
-    if len(em) != 2 * ss.GENROU.n:
-        raise RuntimeError(f"rotor angle/speed states not found among ANDES's state names: {names[:8]} ...")
-    share = part[em].sum(axis=0) / np.maximum(part.sum(axis=0), 1e-300)
-    with (HERE / f"{name}_eig.csv").open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["re", "im", "freq_hz", "damping_pct", "em_share"])
-        for lam, s in zip(mu, share):
-            z = -lam.real / abs(lam) * 100 if abs(lam) > 0 else 0.0
-            w.writerow([f"{lam.real:.12e}", f"{lam.imag:.12e}", f"{lam.imag / (2 * math.pi):.9f}", f"{z:.9f}",
-                        f"{s:.6f}"])
-    return ss.GENROU.n, len(mu)
+    return ss.GENROU.n, write_eigenvalues(ss, HERE / f"{name}_eig.csv")
 
 
 def fault_run(andes, name):
