@@ -28,8 +28,8 @@ CASES = (("kundur", 4), ("ieee68", 16), ("wecc", 29), ("npcc", 48))
 
 
 def _grid(name):
-    from grid_sim_node.data import load_case, load_grid
-    return load_grid() if name == "ieee68" else load_case(name)
+    from grid_sim_node.data import imported_case, load_grid
+    return imported_case(name) or load_grid()
 
 
 def loop_cost(name, duration):
@@ -55,8 +55,9 @@ def plant_cost(name, duration):
 
 
 def modes_cost(name):
+    from grid_sim_node.data import imported_case
     from lyapgrid.linearize import closed_loop_modes
-    grid = None if name == "ieee68" else _grid(name)
+    grid = imported_case(name)
     t0 = time.process_time()
     closed_loop_modes("AVR", grid=grid)
     return time.process_time() - t0

@@ -92,11 +92,11 @@ def resolve_run(args):
     """Scenario and run settings: command line over scenario file over defaults, every value checked.
     Then (nothing left to refuse) prints a warning on stderr for each scenario event the run ends
     before, and returns them under ``warnings``."""
-    from grid_sim_node.data import load_grid
+    from grid_sim_node.data import imported_case, load_grid
     from grid_sim_node.scenario import load_scenario
     # --case (simulate): another grid; the 68-bus data file otherwise (also for commands without the option)
-    other_case = getattr(args, "dyr", None) or (getattr(args, "case", None) or "ieee68") != "ieee68"
-    grid = case_grid(args) if other_case else load_grid()
+    other = imported_case(getattr(args, "case", None), getattr(args, "dyr", None))
+    grid = other or load_grid()
     for opt, v in (("--fault-start", args.fault_start), ("--fault-duration", args.fault_duration)):
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise UserError(f"{opt} must be a finite number >= 0, got {v}")
@@ -123,4 +123,4 @@ def resolve_run(args):
     return dict(scenario=sc, controller=controller, duration=duration,
                 states=args.states or run.get("states", "true"), tve_pct=float(tve),
                 seed=args.seed if args.seed is not None else run.get("seed", 0),
-                exchange_dt=exchange_dt, config=config, warnings=warnings, grid=grid if other_case else None)
+                exchange_dt=exchange_dt, config=config, warnings=warnings, grid=other)

@@ -152,11 +152,14 @@ def exciter_label(ex) -> str:
     return EXCITER_LABELS[ex.model]
 
 
+_ceiling_py = py(ceiling)
+
+
 def st1a_ceiling(ex, Vt, Ifd=0.0):
     """(lower, upper) bound of the field voltage: (Vt VRMIN, Vt VRMAX - KC Ifd).  The plain body of the
     compiled ``ceiling`` (the same source): a law asks once per machine and step, where a compiled call's
     dispatch would cost more than the two products."""
-    return py(ceiling)(Vt, Ifd, ex.VRMAX, ex.VRMIN, ex.KC)
+    return _ceiling_py(Vt, Ifd, ex.VRMAX, ex.VRMIN, ex.KC)
 
 
 def st1a_regulator_input(ex, Vref, Vss, Vr):

@@ -142,3 +142,11 @@ def load_case(case: str = "ieee68", dyr: str | None = None) -> GridData:
     :class:`CaseError` with a one-line message naming the file and line."""
     from .cases import resolve_case
     return resolve_case(case, dyr)
+
+
+def imported_case(case: str | None = "ieee68", dyr: str | None = None) -> GridData | None:
+    """The grid of ``case``/``dyr`` when it is another one than the 68-bus data file, else None: the
+    default every constructor (``Simulation``, ``closed_loop_modes``) loads by itself."""
+    if not dyr and (case or "ieee68") == "ieee68":
+        return None
+    return load_case(case, dyr)

@@ -39,10 +39,8 @@ def run(args):
     controller = args.controller
     if "," in controller:
         controller = [c.strip() for c in controller.split(",")]
-    grid = None
-    if args.dyr or args.case != "ieee68":                     # another case; its areas name the inter-area modes
-        from ._common import case_grid
-        grid = case_grid(args)
+    from grid_sim_node.data import imported_case
+    grid = imported_case(args.case, args.dyr)                 # another case: its areas name the inter-area modes
     try:
         res = closed_loop_modes(controller, args.scenario, band=tuple(args.band), config=plant_config(args),
                                 exchange_dt=args.exchange_dt, settle=args.settle, grid=grid)

@@ -45,10 +45,8 @@ def execute(spec: RunSpec) -> dict:
     sc = spec.scenario if isinstance(spec.scenario, Scenario) else load_scenario(spec.scenario)
     sc = sc.with_fault_timing(spec.fault_start, spec.fault_duration)
     cfg = PlantConfig(exciter=exciter_params(spec.exciter), dt=spec.dt, governors=spec.governors)
-    grid = None
-    if spec.case != "ieee68" or spec.dyr:
-        from grid_sim_node.data import load_case
-        grid = load_case(spec.case, spec.dyr)
+    from grid_sim_node.data import imported_case
+    grid = imported_case(spec.case, spec.dyr)
     sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
                           tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss, grid=grid)
     t0 = time.perf_counter()

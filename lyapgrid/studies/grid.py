@@ -49,7 +49,7 @@ def default_faults(grid, count=2) -> list:
     behind its step-up transformer, at the transformer's network side, each cleared by opening a line at
     that bus whose loss leaves the network connected (networkx), one fault per bus."""
     import networkx as nx
-    br = [b for b in grid.raw["branches"]]
+    br = grid.raw["branches"]
     G = nx.MultiGraph()
     G.add_nodes_from(int(b) for b in grid.bus_numbers)
     for b in br:
