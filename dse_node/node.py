@@ -7,7 +7,7 @@ configuration is its generator's context file (own machine data and pre-disturba
 phasors, written by the launcher; see docs/ros_graph.md).
 
 Parameters (each declared with a descriptor; read-only ones are refused by the parameter service):
-``generator`` (1..16, read-only), ``context_file`` (JSON, ``msgs_schema.context_record``, read-only),
+``generator`` (1..n, the case's machine number, read-only), ``context_file`` (JSON, ``msgs_schema.context_record``, read-only),
 ``model`` (read-only: '' = the factory's default, 'sixth'; or 'third'; or a plugin estimator's name,
 docs/plugins.md), passed to the factory; or
 ``model:=true``: no filter, the node subscribes to its own ``/gNN/true_state`` instead of
@@ -154,11 +154,11 @@ class DSENode:
         self._SetParametersResult = SetParametersResult
         ctx = ctx or NodeContext("dse_node", "dse", parameters=parameters)
         gen = int(ctx.parameters.get("generator") or 0)
-        dns, dname = ms.dse_node_name(gen) if 1 <= gen <= ms.N_GEN else ("/", "dse")
+        dns, dname = ms.dse_node_name(gen) if 1 <= gen <= ms.MAX_GEN else ("/", "dse")
         self.node = node = Node(ctx.name or dname, namespace=ctx.namespace or dns, context=ctx.context,
                                 parameter_overrides=ctx.overrides())
-        self.gen = declare(node, "generator", 0, f"the generator this node estimates (1..{ms.N_GEN})",
-                           read_only=True, int_range=(0, ms.N_GEN))
+        self.gen = declare(node, "generator", 0, f"the generator this node estimates (1..n of the case; its context file is that machine's)",
+                           read_only=True, int_range=(0, ms.MAX_GEN))
         path = declare(node, "context_file", "", "this generator's context file (msgs_schema.context_record)",
                        read_only=True)
         self.model = declare(node, "model", "", "process model of the filter: sixth (default), third, or true "
@@ -172,8 +172,8 @@ class DSENode:
         self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
         stream_qos = declare(node, "stream_qos", "reliable", "QoS of its input and estimate streams: reliable or "
                              "best_effort (the run's setting)", read_only=True, constraints="reliable or best_effort")
-        if not 1 <= self.gen <= ms.N_GEN:
-            raise SystemExit(f"dse node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
+        if not 1 <= self.gen <= ms.MAX_GEN:
+            raise SystemExit(f"dse node: parameter generator must be a machine number 1..{ms.MAX_GEN}, got {self.gen}")
         if stream_qos not in ms.STREAM_QOS:
             raise SystemExit(f"dse node G{self.gen}: stream_qos must be reliable or best_effort, got {stream_qos!r}")
         from dse_node.factory import estimator_names

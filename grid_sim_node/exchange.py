@@ -59,12 +59,13 @@ class ExchangeScheduler:
 
     def __init__(self, n: int, T: float, mode: str = "lockstep", command_timeout_s: float = 1.0,
                  retransmit_s: float = 0.25, deadline_frac: float = 0.9, first_step_timeout_s: float = 10.0,
-                 handshake: bool = False):
+                 handshake: bool = False, gens=None):
         if mode not in MODES:
             raise ValueError(f"unknown exchange mode {mode!r}; choose {' or '.join(MODES)}")
         if not (T > 0 and command_timeout_s > 0 and retransmit_s > 0 and 0 < deadline_frac <= 1):
             raise ValueError("exchange: T, command_timeout_s and retransmit_s must be > 0, deadline_frac in (0, 1]")
         self.n, self.T, self.mode = int(n), float(T), mode
+        self.gens = list(gens) if gens is not None else list(range(1, self.n + 1))   # names in events
         self.realtime = mode == "realtime"
         self.timeout, self.retransmit_s = float(command_timeout_s), float(retransmit_s)
         self.deadline_frac, self.first_step_timeout_s = float(deadline_frac), float(first_step_timeout_s)
@@ -229,15 +230,17 @@ class ExchangeScheduler:
             self.fallback[i] = True
             self.fallback_step[i] = self.k
             self.n_fallback_events += 1
-            self.events.append(("fallback", {"gen": i + 1, "reason": why,
-                                             "text": f"G{i + 1:02d}: no command for step {self.k} ({why}); "
+            g = self.gens[i]
+            self.events.append(("fallback", {"gen": g, "reason": why,
+                                             "text": f"G{g:02d}: no command for step {self.k} ({why}); "
                                                      "falling back to its AVR"}))
 
     def _clear_fallback(self, i):
         if self.fallback[i]:
             self.fallback[i] = False
-            self.events.append(("recovered", {"gen": i + 1,
-                                              "text": f"G{i + 1:02d}: commands back at step {self.k}; "
+            g = self.gens[i]
+            self.events.append(("recovered", {"gen": g,
+                                              "text": f"G{g:02d}: commands back at step {self.k}; "
                                                       "AVR fallback ended"}))
 
     def drain_events(self) -> list:

@@ -51,8 +51,8 @@ def build_simulation(cfg: dict):
     from .plant import PlantConfig, exciter_params
     from .scenario import parse_scenario
     from .simulation import Simulation
-    from .data import load_grid
-    grid = load_grid()
+    from .data import imported_case, load_grid
+    grid = imported_case(cfg.get("case"), cfg.get("dyr")) or load_grid()
     sc = parse_scenario(cfg["scenario"], name=cfg["scenario"].get("name", "scenario"), grid=grid)
     p = {**DEFAULTS["plant"], **cfg.get("plant", {})}
     pc = PlantConfig(exciter=exciter_params(str(p.get("exciter", "st1a"))), dt=float(p["dt"]),
@@ -82,21 +82,30 @@ class SimNode:
         self.cfg = {**DEFAULTS, **json.loads(Path(path).read_text())}
         self.sim = build_simulation(self.cfg)
         pl = self.sim.plant
-        if tuple(pl.state_rows) != ms.PLANT_STATE_ROWS:
-            raise SystemExit(f"sim node: plant state rows {pl.state_rows} differ from msgs_schema.PLANT_STATE_ROWS")
+        rows = self.cfg.get("plant_state_rows")
+        if rows is not None and tuple(rows) != tuple(pl.state_rows):    # what the run metadata tells the readers
+            raise SystemExit(f"sim node: plant state rows {pl.state_rows} differ from the run's {tuple(rows)}")
         self.n = n = pl.n
+        self.gens = list(self.sim.grid.controllable)     # generator numbers with nodes, in order
+        self.idx = [g - 1 for g in self.gens]
+        self.schemas = ms.grid_schemas(n, self.sim.grid.n_bus, len(pl.state_rows))
         self.Clock = Clock
         # which generators' DSE node relays true states (model:=true): those get /gNN/true_state
         tg = self.cfg.get("true_state_gens")
         if tg is None:
             tg = list(range(1, n + 1)) if self.cfg.get("states", "estimated") == "true" else []
+        bad = [g for g in tg if g not in self.gens]
+        if bad:
+            raise SystemExit(f"sim node: true_state_gens {bad}: not controllable machines of the case "
+                             f"{self.sim.grid.name} ({self.gens[0]}..{self.gens[-1]})")
         self.relay = np.zeros(n, dtype=bool)
         self.relay[[g - 1 for g in tg]] = True
         q = ms.qos_stream()
         qg = ms.qos_generator_stream(str(self.cfg.get("stream_qos", "reliable")))   # the per-generator streams
-        self.pmu_pub = [ctx.publisher(node, Float64MultiArray, ms.pmu_topic(g), qg) for g in range(1, n + 1)]
-        self.true_pub = {i: ctx.publisher(node, Float64MultiArray, ms.true_state_topic(i + 1), qg)
-                         for i in range(n) if self.relay[i]}
+        # per-generator lists are in the order of self.gens (index j); plant arrays by machine (index i)
+        self.pmu_pub = [ctx.publisher(node, Float64MultiArray, ms.pmu_topic(g), qg) for g in self.gens]
+        self.true_pub = {j: ctx.publisher(node, Float64MultiArray, ms.true_state_topic(g), qg)
+                         for j, g in enumerate(self.gens) if self.relay[g - 1]}
         self._true_rows = [pl.row[s] for s in ms.SIXTH_STATES]
         self.bus_pub = ctx.publisher(node, Float64MultiArray, ms.BUS_PHASORS_TOPIC, q)
         self.state_pub = ctx.publisher(node, Float64MultiArray, ms.PLANT_STATE_TOPIC, q)
@@ -107,13 +116,14 @@ class SimNode:
         self.node_ctx, self._array_cls = ctx, Float64MultiArray
         # raw subscriptions: the CDR bytes are decoded by msgs_schema (fast path, same checks)
         self.subs = [node.create_subscription(Float64MultiArray, ms.excitation_topic(g),
-                                              lambda m, i=g - 1: self._on_cmd(i, m), qg, raw=True)
-                     for g in range(1, n + 1)]
+                                              lambda m, j=j: self._on_cmd(j, m), qg, raw=True)
+                     for j, g in enumerate(self.gens)]
         self.ctl_sub = node.create_subscription(String, ms.RUN_CONTROL_TOPIC, self._on_control, ms.qos_latched())
         cfg = self.cfg
-        self.sched = ExchangeScheduler(n, self.sim.T, cfg["mode"], float(cfg["command_timeout_s"]),
+        self.sched = ExchangeScheduler(len(self.gens), self.sim.T, cfg["mode"], float(cfg["command_timeout_s"]),
                                        float(cfg["retransmit_s"]), float(cfg["deadline_frac"]),
-                                       float(cfg["first_step_timeout_s"]), bool(cfg["realtime_handshake"]))
+                                       float(cfg["first_step_timeout_s"]), bool(cfg["realtime_handshake"]),
+                                       gens=self.gens)
         self.started = False
         self.n_rejected = 0
         self.roundtrip = []
@@ -143,8 +153,8 @@ class SimNode:
         elif cmd == "resume":
             self.sched.resume()
 
-    def _on_cmd(self, i, msg):
-        topic = ms.excitation_topic(i + 1)
+    def _on_cmd(self, j, msg):
+        topic = ms.excitation_topic(self.gens[j])
         try:
             cmd = ms.decode_command(msg)
         except ms.SchemaError as e:
@@ -153,7 +163,7 @@ class SimNode:
             self.node.get_logger().warning(f"rejected command on {topic}: {e}")
             self.event("rejected", topic=topic, reason=str(e), count=self.n_rejected)
             return
-        why = self.sched.offer(i, cmd, time.perf_counter())
+        why = self.sched.offer(j, cmd, time.perf_counter())
         if why:                                 # a command from the future: not ours to use
             self.n_rejected += 1
             self.event("rejected", topic=topic, reason=why, count=self.n_rejected)
@@ -174,16 +184,20 @@ class SimNode:
 
     # ------------------------------------------------------------------ frames and commands
     def _frame_rows(self, fr, efd, efd_start=None):
-        """PMU and true-state rows of every generator for frame ``fr`` (schema field order)."""
-        n, k, t = self.n, fr.step, fr.t
-        P = np.empty((n, ms.PMU.size))
+        """PMU and true-state rows of every generator with nodes (order of ``self.gens``) for frame ``fr``
+        (schema field order)."""
+        ix, k, t = self.idx, fr.step, fr.t
+        m = len(ix)
+        efd_start = efd if efd_start is None else efd_start
+        V, I = fr.V[ix], fr.I[ix]
+        P = np.empty((m, ms.PMU.size))
         P[:, 0], P[:, 1] = k, t
-        P[:, 2], P[:, 3], P[:, 4], P[:, 5], P[:, 6] = fr.V.real, fr.V.imag, fr.I.real, fr.I.imag, efd
-        P[:, 7] = efd if efd_start is None else efd_start
+        P[:, 2], P[:, 3], P[:, 4], P[:, 5], P[:, 6] = V.real, V.imag, I.real, I.imag, efd[ix]
+        P[:, 7] = efd_start[ix]
         T = None
         if self.true_pub:
-            X = self.sim.plant.X
-            T = np.empty((n, ms.TRUE_STATE.size))
+            X = self.sim.plant.X[:, ix]
+            T = np.empty((m, ms.TRUE_STATE.size))
             T[:, 0], T[:, 1] = k, t
             T[:, 2:2 + len(self._true_rows)] = X[self._true_rows].T
             sl = ms.TRUE_STATE.slices
@@ -208,8 +222,10 @@ class SimNode:
         for pub, raw in zip(self.pmu_pub, self._pmu_raw):
             pub.publish(raw)
         Vb = pl.bus_voltages()
-        self.bus_pub.publish(ms.encode_values_raw(ms.BUS_PHASORS, {"step": k, "t": t, "V_re": Vb.real, "V_im": Vb.imag}))
-        self.state_pub.publish(ms.encode_values_raw(ms.PLANT_STATE, {"step": k, "t": t, "X": pl.X.reshape(-1)}))
+        sch = self.schemas
+        self.bus_pub.publish(ms.encode_values_raw(sch["bus_phasors"], {"step": k, "t": t, "V_re": Vb.real,
+                                                                       "V_im": Vb.imag}))
+        self.state_pub.publish(ms.encode_values_raw(sch["plant_state"], {"step": k, "t": t, "X": pl.X.reshape(-1)}))
         c = self.Clock()
         c.clock.sec = int(math.floor(t))
         c.clock.nanosec = int(round((t - math.floor(t)) * 1e9)) % 1_000_000_000
@@ -217,17 +233,26 @@ class SimNode:
         self._efd = efd
 
     def _republish(self, gens):
-        for i in gens:
-            if i in self.true_pub:
-                self.true_pub[i].publish(self._true_raw[i])
-            self.pmu_pub[i].publish(self._pmu_raw[i])
+        for j in gens:
+            if j in self.true_pub:
+                self.true_pub[j].publish(self._true_raw[j])
+            self.pmu_pub[j].publish(self._pmu_raw[j])
 
     def _commands(self):
-        """The scheduler's settled commands as the simulation's ExcitationCommands (and law codes)."""
+        """The scheduler's settled commands as the simulation's ExcitationCommands (and law codes), one
+        per machine: None (the AVR) for a machine without nodes."""
         from .exchange import excitation_commands
-        applied = self.sched.applied()
+        applied = [None] * self.n
+        for i, c in zip(self.idx, self.sched.applied()):
+            applied[i] = c
         law = np.array([0.0 if c is None else ms.law_code(c.law) for c in applied])   # None: AVR
         return excitation_commands(applied), law
+
+    def _fallback(self) -> np.ndarray:
+        """Per machine: on its AVR because the exchange fell back (machines without nodes: False)."""
+        fb = np.zeros(self.n)
+        fb[self.idx] = self.sched.fallback
+        return fb
 
     def _publish_sim_events(self):
         while self._events_sent < len(self.sim.event_log):
@@ -242,8 +267,8 @@ class SimNode:
         deadline = time.monotonic() + float(self.cfg["start_timeout_s"])
         need = self.cfg.get("expected_subscribers") or {}
         need_pmu = need.get("pmu") or [1 if self.relay[i] else int(self.cfg["expected_pmu_subscribers"])
-                                       for i in range(self.n)]
-        need_true = need.get("true_state") or [1] * self.n
+                                       for i in self.idx]
+        need_true = need.get("true_state") or [1] * len(self.gens)
         while time.monotonic() < deadline and not self.sched.stop_requested:
             executor.spin_once(timeout_sec=0.05)
             if (self.started and all(p.get_subscription_count() >= need_pmu[i] for i, p in enumerate(self.pmu_pub))
@@ -309,14 +334,14 @@ class SimNode:
                 self.frame_lag.append(ts - sched.due(k))
             cmd, law = self._commands()
             sim.apply(cmd)
-            self.applied_pub.publish(ms.encode_values_raw(ms.APPLIED, {
+            self.applied_pub.publish(ms.encode_values_raw(self.schemas["applied_excitation"], {
                 "step": k, "t": fr.t, "vss": cmd.vss, "efd_direct": cmd.efd_direct, "efd_cmd": cmd.efd_cmd,
-                "pss_on": cmd.pss_on, "fallback": sched.fallback, "efd": self._efd, "cmd_law": law}))
+                "pss_on": cmd.pss_on, "fallback": self._fallback(), "efd": self._efd, "cmd_law": law}))
             self.stats_pub.publish(ms.encode_values_raw(ms.STEP_STATS, {
                 "step": k, "t": fr.t, "wall": time.perf_counter() - t0, "roundtrip": rt, "n_late": sched.n_late,
                 "n_missing": sched.n_missing, "n_fallback": int(sched.fallback.sum()), "n_rejected": self.n_rejected,
                 "n_retransmit": sched.n_retransmit}))
-            applied_log.append(sched.fallback.copy())
+            applied_log.append(self._fallback() > 0.5)
             sim.advance()
             self._publish_sim_events()
             if sim.lost_sync_time is not None and sim.stop_on_loss:
@@ -346,7 +371,7 @@ class SimNode:
             "steps": len(self.roundtrip), "simulated_s": float(sim.t), "wall_s": wall,
             "wall_per_sim_s": wall / max(sim.t, 1e-9), "mode": self.cfg["mode"],
             "roundtrip_median_ms": 1e3 * float(np.median(rt)), "roundtrip_p99_ms": 1e3 * float(np.percentile(rt, 99)),
-            "n_late": sc.n_late, "late_fraction": sc.n_late / max(1, self.n * len(self.roundtrip)),
+            "n_late": sc.n_late, "late_fraction": sc.n_late / max(1, len(self.gens) * len(self.roundtrip)),
             "n_missing": sc.n_missing, "n_rejected": self.n_rejected, "n_retransmit": sc.n_retransmit,
             "n_fallback_events": sc.n_fallback_events, "in_synchronism": sim.in_synchronism,
             "events": [{"step": k, "t": t, "event": e} for k, t, e in sim.event_log],

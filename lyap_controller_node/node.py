@@ -5,7 +5,7 @@ of the frame it was computed from (``state_estimate/v2``), so on estimate k the 
 ``law.step(meas, est)`` (the law from ``registry.make_law``, the same core the in-process loop
 uses) and publishes ``/gNN/excitation`` for step k.  Never imports the simulator.
 
-Parameters (declared with descriptors): ``generator`` (1..16, read-only), ``context_file`` (own machine
+Parameters (declared with descriptors): ``generator`` (1..n, the case's machine number, read-only), ``context_file`` (own machine
 data and V0/I0, see docs/ros_graph.md; read-only), ``run_id`` (read-only: ``lyapgrid set-controller``
 checks it, so a swap reaches only the run it names) and ``controller_type`` (AVR, PSS, LYP1, ...
 whatever ``registry.controller_names()`` lists).
@@ -45,11 +45,11 @@ class ControllerNode:
         self._make_law = make_law
         ctx = ctx or NodeContext("lyap_controller_node", "controller", parameters=parameters)
         gen = int(ctx.parameters.get("generator") or 0)
-        dns, dname = ms.controller_node_name(gen) if 1 <= gen <= ms.N_GEN else ("/", "controller")
+        dns, dname = ms.controller_node_name(gen) if 1 <= gen <= ms.MAX_GEN else ("/", "controller")
         self.node = node = Node(ctx.name or dname, namespace=ctx.namespace or dns, context=ctx.context,
                                 parameter_overrides=ctx.overrides())
-        self.gen = declare(node, "generator", 0, f"the generator this node controls (1..{ms.N_GEN})",
-                           read_only=True, int_range=(0, ms.N_GEN))
+        self.gen = declare(node, "generator", 0, f"the generator this node controls (1..n of the case; its context file is that machine's)",
+                           read_only=True, int_range=(0, ms.MAX_GEN))
         path = declare(node, "context_file", "", "this generator's context file (msgs_schema.context_record)",
                        read_only=True)
         self.law_name = declare(node, "controller_type", "AVR", "excitation law; may be changed on a live node "
@@ -58,8 +58,8 @@ class ControllerNode:
         self.run_id = declare(node, "run_id", "", "id of the run this node belongs to", read_only=True)
         stream_qos = declare(node, "stream_qos", "reliable", "QoS of its estimate and excitation streams: reliable "
                              "or best_effort (the run's setting)", read_only=True, constraints="reliable or best_effort")
-        if not 1 <= self.gen <= ms.N_GEN:
-            raise SystemExit(f"controller node: parameter generator must be 1..{ms.N_GEN}, got {self.gen}")
+        if not 1 <= self.gen <= ms.MAX_GEN:
+            raise SystemExit(f"controller node: parameter generator must be a machine number 1..{ms.MAX_GEN}, got {self.gen}")
         if stream_qos not in ms.STREAM_QOS:
             raise SystemExit(f"controller node G{self.gen}: stream_qos must be reliable or best_effort, "
                              f"got {stream_qos!r}")

@@ -76,13 +76,25 @@ def load(path, repair: bool = True):
     return b
 
 
+def _run_grid(meta: dict):
+    """The case the run simulated (``case_files`` in the metadata; bags without it: the 68-bus system)."""
+    from grid_sim_node.data import imported_case, load_grid
+    from grid_sim_node.data.psse import CaseError
+    files = meta.get("case_files") or {}
+    try:
+        return imported_case(files.get("case"), files.get("dyr")) or load_grid()
+    except CaseError as e:
+        raise UserError(f"the bag's case ({files.get('case')}): {e}") from None
+
+
 def _grid_terms(meta: dict):
     """H on the system base and generator buses; from the metadata, else rebuilt from the scenario."""
     H, gen_bus = meta.get("H_system_base"), meta.get("gen_bus")
     if H is not None and gen_bus is not None:
         return np.asarray(H, dtype=float), np.asarray(gen_bus, dtype=int)
     from grid_sim_node.node import build_simulation
-    cfg = {"scenario": meta["scenario"], "exchange_dt": meta["exchange_dt"], "tve_pct": meta.get("tve_pct", 0.1),
+    cfg = {**(meta.get("case_files") or {}),
+           "scenario": meta["scenario"], "exchange_dt": meta["exchange_dt"], "tve_pct": meta.get("tve_pct", 0.1),
            "seed": meta.get("seed", 0), "plant": meta.get("plant", {}), "stop_on_loss_of_sync": True}
     sim = build_simulation(cfg)
     return np.asarray(sim.plant.p.H, dtype=float), np.asarray(sim.grid.gen_bus, dtype=int)
@@ -104,8 +116,8 @@ def run_from_bag(b) -> dict:
     i_ap = np.searchsorted(ap["step"], steps)
     i_bus = np.searchsorted(bus["step"], steps)
     rows = tuple(st["rows"])
-    n = ms.N_GEN
     H, gen_bus = _grid_terms(meta)
+    n = len(H)
     bus_numbers = np.asarray(meta.get("bus_numbers", list(range(1, ms.N_BUS + 1))))
     gi = np.array([int(np.nonzero(bus_numbers == g)[0][0]) for g in gen_bus])
     Vbus = bus["V_re"][i_bus] + 1j * bus["V_im"][i_bus]
@@ -128,9 +140,9 @@ def run_from_bag(b) -> dict:
 def intertie_flow(run: dict, meta: dict) -> np.ndarray:
     """Active power 60 -> 61 (pu) from the recorded bus phasors, lines opened by the scenario excluded
     after they open (for the plots)."""
-    from grid_sim_node.data import load_grid
     from grid_sim_node.network import branch_flow
-    grid = load_grid()
+    from grid_sim_node.simulation import INTERTIE
+    grid = _run_grid(meta)
     sc = meta.get("scenario", {})
     opened = []                                      # (time, (a, b), circuit)
     f = sc.get("fault")
@@ -140,10 +152,10 @@ def intertie_flow(run: dict, meta: dict) -> np.ndarray:
         opened.append((e["time"], tuple(sorted(e["line"])), e.get("circuit", 1)))
     t = run["t"]
     p = np.zeros(len(t))
-    for br in grid.branches_between(60, 61):
+    for br in grid.branches_between(*INTERTIE):
         on = np.ones(len(t), dtype=bool)
         for t_open, line, circ in opened:
-            if line == (60, 61) and circ == br["circuit"]:
+            if line == INTERTIE and circ == br["circuit"]:
                 on &= t <= t_open + 1e-9
         p += np.where(on, branch_flow(grid, run["Vbus"], br).real, 0.0)
     return p
@@ -267,7 +279,7 @@ def fallbacks(b, run: dict, dt: float) -> list:
             out.append({"gen": i + 1, "kind": "simulator", "from_s": t0, "to_s": None if to_end else t1, "steps": n,
                         "reason": why[-1] if why else "no command in time"})
     steps = np.asarray(run["steps"])
-    for g in range(1, ms.N_GEN + 1):
+    for g in range(1, sim_fb.shape[1] + 1 if sim_fb.ndim == 2 else 1):
         if not b._rows.get(ms.excitation_topic(g)):
             continue
         ex = b.excitation(g)
@@ -319,7 +331,7 @@ def write_plots(run: dict, out: Path, title: str, marks=()) -> list:
     files = plots.run_figures(run, out, title, marks=marks)
     t = run["t"]
     fig, ax = plt.subplots(figsize=(8, 4))
-    for i in range(ms.N_GEN):
+    for i in range(run["efd"].shape[1]):
         ax.plot(t, run["efd"][:, i], lw=0.8, label=f"G{i + 1}")
     plots.mark(ax, marks)
     ax.set_xlabel("time (s)"); ax.set_ylabel("Efd (pu)"); ax.set_title(f"Field voltage - {title}", fontsize=9)

@@ -4,7 +4,7 @@
     b = read_bag("bags/run1")              # the run folder or its bag/ folder
     b.metadata["scenario"], b.metadata["seed"], b.metadata["code_version"]
     p = b.pmu(7)                           # {"step": (n,), "t": (n,), "V_re": (n,), ...}
-    s = b.plant_state()                    # {"step", "t", "X": (n, 12, 16)}, rows PLANT_STATE_ROWS
+    s = b.plant_state()                    # {"step", "t", "X": (K, rows, n_gen), "rows"}: the run's plant_state_rows
     b.excitation(7)["law"]                 # law code per step (msgs_schema.LAW_CODES)
     b.events                               # JSON events (fallbacks, switches, rejections, plant events)
     b.rejected                             # messages in the bag that fail the schema: (topic, reason)
@@ -118,7 +118,7 @@ class RunBag:
                 self.rejected.append((topic, f"cannot deserialize {msgtype}: {e}"))
                 continue
             if msgtype == ms.ARRAY_TYPE:
-                sch = ms.schema_for_topic(topic)
+                sch = self._schema(topic, len(msg.data))
                 if sch is None:
                     self.other.setdefault(topic, []).append((stamp, msg))
                     continue
@@ -148,6 +148,14 @@ class RunBag:
                 self.other.setdefault(topic, []).append((stamp, msg))
         self._check_versions(bad_version)
         self._check_law_codes()
+
+    def _schema(self, topic, size=None):
+        """The schema of ``topic``; the grid-wide kinds sized by the run's case (``n_gen`` / ``n_bus`` in the
+        metadata; a bag without them, or a message before the metadata, by the message's own size)."""
+        m = self.metadata
+        rows = m.get("plant_state_rows")
+        return ms.schema_for_topic(topic, size=size, n_gen=m.get("n_gen"), n_bus=m.get("n_bus"),
+                                   n_rows=len(rows) if rows and m.get("n_gen") else None)
 
     def _check_law_codes(self):
         """Excitation law codes within the codes the bag recorded (``metadata['law_codes']``: a bag made with a
@@ -182,11 +190,11 @@ class RunBag:
     # ---------------------------------------------------------------- arrays
     def topic_arrays(self, topic: str) -> dict:
         """Field name -> array over the recorded steps (sorted by step; one row per step)."""
-        sch = ms.schema_for_topic(topic)
-        if sch is None:
-            raise BagError(f"{topic} is not an array topic of msgs_schema")
         rows = self._rows.get(topic, {})
         steps = sorted(rows)
+        sch = self._schema(topic, rows[steps[0]].size if steps else None)
+        if sch is None:
+            raise BagError(f"{topic} is not an array topic of msgs_schema")
         A = np.array([rows[s] for s in steps]).reshape(len(steps), sch.size)
         out = {}
         for name, sl in sch.slices.items():
@@ -215,8 +223,12 @@ class RunBag:
 
     def plant_state(self):
         d = self.topic_arrays(ms.PLANT_STATE_TOPIC)
-        d["X"] = d["X"].reshape(len(d["step"]), len(ms.PLANT_STATE_ROWS), ms.N_GEN)
-        d["rows"] = ms.PLANT_STATE_ROWS
+        rows = tuple(self.metadata.get("plant_state_rows") or ms.PLANT_STATE_ROWS)   # the run's plant (docs/ros_graph.md)
+        if d["X"].shape[1] % len(rows):
+            raise BagError(f"{self.bag}: plant_state has {d['X'].shape[1]} values per step, not a multiple of its "
+                           f"{len(rows)} state rows")
+        d["X"] = d["X"].reshape(len(d["step"]), len(rows), d["X"].shape[1] // len(rows))
+        d["rows"] = rows
         return d
 
     @property

@@ -61,10 +61,11 @@ class ClosedLoop:
             raise ScenarioError(f"states must be 'true' or 'estimated', got {states!r}")
         self.sim = sim
         self.names = controller_assignment(controllers, sim.plant.n)
-        # a classical machine (GENCLS: constant voltage behind x'd) has no excitation dynamics to control:
-        # it keeps the AVR (Vss = 0), whatever the assignment (docs/cases.md)
-        classical = [bool(m.get("classical")) for m in sim.grid.raw.get("machines", [])]
-        self.uncontrolled = tuple(i + 1 for i, c in enumerate(classical) if c)
+        # a machine that is not controllable (a classical GENCLS machine, a constant voltage behind x'd, or
+        # one without an exciter record) gets no law: it keeps the AVR (Vss = 0), whatever the assignment;
+        # the ROS graph gives it no estimator or controller node either (docs/cases.md)
+        ctl = set(sim.grid.controllable)
+        self.uncontrolled = tuple(g for g in range(1, sim.plant.n + 1) if g not in ctl)
         self.names = ["AVR" if i + 1 in self.uncontrolled else nm for i, nm in enumerate(self.names)]
         self.ctx = local_contexts(sim)
         self.laws = [make_law(nm, c) for nm, c in zip(self.names, self.ctx)]

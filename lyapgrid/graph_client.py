@@ -43,7 +43,8 @@ def set_controller(gens, law: str, domain_id: int, transport: str = "udp", timeo
     try:
         clients, getters = {}, {}
         for g in gens:
-            fq = node_names[g - 1] if node_names else "/".join(ms.controller_node_name(g))
+            fq = (node_names.get(g) if isinstance(node_names, dict) else node_names[g - 1] if node_names else None) \
+                or "/".join(ms.controller_node_name(g))
             srv = f"{fq}/set_parameters"
             clients[g] = (srv, node.create_client(SetParameters, srv))
             if run_id:

@@ -23,16 +23,17 @@ from .context import context_kwargs, context_record, load_context  # noqa: F401
 from .errors import SchemaError  # noqa: F401
 from .layouts import (APPLIED, BUS_PHASORS, ESTIMATE, EXCITATION, LAYOUT_VERSIONS, MODES, PLANT_STATE,  # noqa: F401
                       PLANT_STATE_ROWS, PMU, SCHEMAS, STEP_STATS, TRUE_STATE, ArraySchema, as_dict, check_values,
-                      encode, law_code, law_codes, pack, parse_label, schema_for_topic, unpack, validate)
+                      encode, grid_schemas, law_code, law_codes, pack, parse_label, schema_for_topic, unpack,
+                      validate)
 from .qos import STREAM_QOS, qos_events, qos_generator_stream, qos_latched, qos_recorder, qos_stream  # noqa: F401
 from .signals import (command, command_values, decode_command, decode_estimate, decode_pmu, estimate,  # noqa: F401
                       estimate_values, measurement, pmu_values)
 from .strings import JSON_VERSION, decode_json, encode_json, jsonable  # noqa: F401
 from .topics import (APPLIED_TOPIC, ARRAY_TYPE, BUS_PHASORS_TOPIC, CLOCK_TOPIC, CLOCK_TYPE, EVENTS_TOPIC,  # noqa: F401
-                     LATCHED_TOPICS, N_BUS, N_GEN, PLANT_STATE_TOPIC, RECORDER_NODE, RUN_CONTROL_TOPIC,
+                     LATCHED_TOPICS, MAX_GEN, N_BUS, N_GEN, PLANT_STATE_TOPIC, RECORDER_NODE, RUN_CONTROL_TOPIC,
                      RUN_METADATA_TOPIC, SIM_NODE, STEP_STATS_TOPIC, STRING_TYPE, all_topics, controller_node_name,
                      controller_type_topic, dse_node_name, estimate_topic, excitation_topic, gen_ns,
-                     generator_topics, pmu_topic, true_state_topic)
+                     generator_of_topic, generator_topics, is_latched, pmu_topic, true_state_topic)
 
 _validate = validate          # the names the single module had before the split
 _check_values = check_values

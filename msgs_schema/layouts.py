@@ -100,11 +100,32 @@ ESTIMATE = ArraySchema("state_estimate", 2, _hdr(("x", len(SIXTH_STATES)), ("val
 TRUE_STATE = ArraySchema("true_state", 2, _hdr(("x", len(SIXTH_STATES)), ("valid", 1), ("has_Tm", 1), ("Tm", 1),
                                                *_PHASORS))
 EXCITATION = ArraySchema("excitation", 1, _hdr(("mode", 1), ("value", 1), ("law", 1), ("fallback", 1)))
-BUS_PHASORS = ArraySchema("bus_phasors", 1, _hdr(("V_re", N_BUS), ("V_im", N_BUS)))
-PLANT_STATE = ArraySchema("plant_state", 1, _hdr(("X", len(PLANT_STATE_ROWS) * N_GEN)))
-APPLIED = ArraySchema("applied_excitation", 1, _hdr(("vss", N_GEN), ("efd_direct", N_GEN), ("efd_cmd", N_GEN),
-                                                   ("pss_on", N_GEN), ("fallback", N_GEN), ("efd", N_GEN),
-                                                   ("cmd_law", N_GEN)))
+
+
+def grid_schemas(n_gen: int = N_GEN, n_bus: int = N_BUS, n_rows: int = len(PLANT_STATE_ROWS)) -> dict:
+    """The grid-wide kinds sized for a case of ``n_gen`` machines and ``n_bus`` buses whose plant has
+    ``n_rows`` state rows per machine (12 on the 68-bus system; a case with regulator lags adds ``Va``,
+    one with x''d != x''q the dummy coil ``Edc``: the run metadata's ``plant_state_rows``): kind ->
+    ArraySchema (the same label for every size; the dim size says how many values)."""
+    key = (int(n_gen), int(n_bus), int(n_rows))
+    s = _GRID.get(key)
+    if s is None:
+        g, b, r = key
+        s = _GRID[key] = {
+            "bus_phasors": ArraySchema("bus_phasors", 1, _hdr(("V_re", b), ("V_im", b))),
+            "plant_state": ArraySchema("plant_state", 1, _hdr(("X", r * g))),
+            "applied_excitation": ArraySchema("applied_excitation", 1, _hdr(
+                ("vss", g), ("efd_direct", g), ("efd_cmd", g), ("pss_on", g), ("fallback", g), ("efd", g),
+                ("cmd_law", g)))}
+    return s
+
+
+_GRID: dict = {}
+
+_DEFAULT_GRID = grid_schemas()          # the 68-bus system's sizes (16 machines, 68 buses)
+BUS_PHASORS = _DEFAULT_GRID["bus_phasors"]
+PLANT_STATE = _DEFAULT_GRID["plant_state"]
+APPLIED = _DEFAULT_GRID["applied_excitation"]
 STEP_STATS = ArraySchema("step_stats", 1, _hdr(("wall", 1), ("roundtrip", 1), ("n_late", 1), ("n_missing", 1),
                                                ("n_fallback", 1), ("n_rejected", 1), ("n_retransmit", 1)))
 
@@ -112,13 +133,36 @@ SCHEMAS = {s.kind: s for s in (PMU, ESTIMATE, TRUE_STATE, EXCITATION, BUS_PHASOR
 LAYOUT_VERSIONS = {k: s.version for k, s in SCHEMAS.items()}
 
 
-def schema_for_topic(topic: str) -> ArraySchema | None:
-    """The array schema a Float64MultiArray topic carries (None: not an array topic of ours)."""
+_GRID_TOPICS = {BUS_PHASORS_TOPIC: "bus_phasors", PLANT_STATE_TOPIC: "plant_state", APPLIED_TOPIC: "applied_excitation"}
+
+
+def schema_for_topic(topic: str, size: int | None = None, n_gen: int | None = None,
+                     n_bus: int | None = None, n_rows: int | None = None) -> ArraySchema | None:
+    """The array schema a Float64MultiArray topic carries (None: not an array topic of ours).
+
+    The grid-wide kinds depend on the case: sized by ``n_gen`` / ``n_bus`` / ``n_rows`` where given (a
+    reader that knows the run), the rest from the message's ``size`` where it is one a case can have
+    (plant state rows default to the 68-bus 12), else the 68-bus sizes (and a message of another size
+    is then refused by ``validate`` with its reason)."""
     tail = topic.rsplit("/", 1)[-1]
     if topic.startswith("/g") and tail in ("pmu", "state_estimate", "excitation", "true_state"):
         return SCHEMAS[tail]
-    return {BUS_PHASORS_TOPIC: BUS_PHASORS, PLANT_STATE_TOPIC: PLANT_STATE, APPLIED_TOPIC: APPLIED,
-            STEP_STATS_TOPIC: STEP_STATS}.get(topic)
+    kind = _GRID_TOPICS.get(topic)
+    if kind is None:
+        return STEP_STATS if topic == STEP_STATS_TOPIC else None
+    g, b, r = n_gen or N_GEN, n_bus or N_BUS, n_rows or len(PLANT_STATE_ROWS)
+    m = None if size is None or size <= 2 else size - 2
+    if m is not None:
+        if kind == "bus_phasors" and not n_bus and m % 2 == 0:
+            b = m // 2
+        elif kind == "applied_excitation" and not n_gen and m % 7 == 0:
+            g = m // 7
+        elif kind == "plant_state" and not (n_gen and n_rows):
+            if n_gen and m % n_gen == 0:
+                r = m // n_gen
+            elif not n_gen and m % r == 0:
+                g = m // r
+    return grid_schemas(g, b, r)[kind]
 
 
 # ---------------------------------------------------------------------------- pack / validate

@@ -1,7 +1,7 @@
 """QoS profiles of the graph (rclpy is imported when a profile is asked for, not before)."""
 from __future__ import annotations
 
-from .topics import EVENTS_TOPIC, LATCHED_TOPICS
+from .topics import EVENTS_TOPIC, is_latched
 
 
 def qos_stream(depth: int = 100):
@@ -44,4 +44,4 @@ def qos_recorder(topic: str):
     """What the recorder subscribes with (compatible with every publisher of the graph)."""
     if topic == EVENTS_TOPIC:
         return qos_events()
-    return qos_latched(depth=100) if topic in LATCHED_TOPICS else qos_stream(depth=1000)
+    return qos_latched(depth=100) if is_latched(topic) else qos_stream(depth=1000)

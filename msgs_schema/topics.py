@@ -4,6 +4,12 @@ One namespace per generator (``/g07/pmu``, ``/g07/state_estimate``, ``/g07/excit
 ``/g07/controller_type``, ``/g07/true_state``), grid-wide monitoring (``/grid/...``), run control
 and metadata (``/run/...``) and ``/clock``.  Every topic name is absolute, so a node's own
 namespace never changes what it publishes or subscribes to.
+
+Generators are numbered 1..n in the case's machine order; the namespace is ``/g`` and at least two
+digits (``/g07``, ``/g29``, ``/g100``), so the 68-bus names stay as they are and a case past 99
+machines still gets one distinct name per machine (readers go by number, never by sorting names).
+``N_GEN`` and ``N_BUS`` are the sizes of the default case (the 68-bus system); a run of another case
+carries its own (``n_gen``, ``n_bus``, ``generators`` in the run metadata).
 """
 from __future__ import annotations
 
@@ -11,13 +17,20 @@ from .errors import SchemaError
 
 N_GEN = 16
 N_BUS = 68
+MAX_GEN = 9999      # the largest generator number a node's parameter accepts (its context file says which machine)
 
 
 def gen_ns(gen: int) -> str:
     g = int(gen)
-    if not 1 <= g <= N_GEN:
-        raise SchemaError(f"no generator {gen}: generators are 1..{N_GEN}")
+    if g < 1 or g != gen:
+        raise SchemaError(f"no generator {gen!r}: generators are numbered 1, 2, ...")
     return f"/g{g:02d}"
+
+
+def generator_of_topic(topic: str) -> int | None:
+    """The generator number of a per-generator topic (``/g07/pmu`` -> 7), None for any other topic."""
+    head, _, _ = topic.lstrip("/").partition("/")
+    return int(head[1:]) if head[:1] == "g" and head[1:].isdigit() and int(head[1:]) >= 1 else None
 
 
 def pmu_topic(gen):
@@ -75,10 +88,12 @@ STRING_TYPE = "std_msgs/msg/String"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 
 
-def all_topics(n_gen: int = N_GEN) -> dict:
-    """Every topic of the graph -> ROS type name (what the recorder records)."""
+def all_topics(generators=N_GEN) -> dict:
+    """Every topic of the graph -> ROS type name (what the recorder records).  ``generators``: the
+    generators that have nodes (a count n for 1..n, or their numbers)."""
     out = {}
-    for g in range(1, n_gen + 1):
+    gens = range(1, int(generators) + 1) if isinstance(generators, int) else generators
+    for g in gens:
         out[pmu_topic(g)] = ARRAY_TYPE
         out[estimate_topic(g)] = ARRAY_TYPE
         out[excitation_topic(g)] = ARRAY_TYPE
@@ -93,5 +108,12 @@ def all_topics(n_gen: int = N_GEN) -> dict:
     return out
 
 
+def is_latched(topic: str) -> bool:
+    """Topics published transient-local (a late subscriber gets the last value): run control and
+    metadata, and every generator's controller type."""
+    return topic in (RUN_CONTROL_TOPIC, RUN_METADATA_TOPIC) or (
+        topic.endswith("/controller_type") and generator_of_topic(topic) is not None)
+
+
 LATCHED_TOPICS = frozenset([RUN_CONTROL_TOPIC, RUN_METADATA_TOPIC] +
-                           [controller_type_topic(g) for g in range(1, N_GEN + 1)])
+                           [controller_type_topic(g) for g in range(1, N_GEN + 1)])   # the 68-bus set

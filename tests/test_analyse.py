@@ -112,6 +112,8 @@ def test_every_metadata_field(recorded):
         "processes": {"sim": ["/grid/sim"], "dse_group": [f"/g{g:02d}/dse" for g in range(1, 17)],
                       "ctrl_group": [f"/g{g:02d}/controller" for g in range(1, 17)]},
         "launch_file": "", "network": {"discovery": "localhost", "transport": "udp"}, "stream_qos": "reliable",
+        "case": "ieee68", "case_files": {"case": "ieee68", "dyr": None}, "n_gen": 16, "n_bus": 68,
+        "generators": list(range(1, 17)), "uncontrolled_machines": [],
         "contexts_sha256": hashlib.sha256(json.dumps([ms.context_record(c) for c in local_contexts(sim)],
                                                      sort_keys=True).encode()).hexdigest()}
     measured = {"started_unix"}

@@ -466,7 +466,7 @@ def test_parameter_descriptors_and_refusals(live_run):
         assert d[k].read_only, k
     assert not d["dse.tve_pct"].read_only and not d["ctrl.controller_type"].read_only
     r = d["dse.generator"].integer_range[0]
-    assert (r.from_value, r.to_value) == (0, 16)
+    assert (r.from_value, r.to_value) == (0, ms.MAX_GEN)
     f = d["dse.tve_pct"].floating_point_range[0]
     assert (f.from_value, f.to_value) == (0.0, 100.0)
     assert "LYPF2" in d["ctrl.controller_type"].additional_constraints

@@ -24,7 +24,8 @@ HELP = "swap the controller_type of one or all generators' controller nodes on a
 
 def add_arguments(p):
     p.add_argument("law", nargs="?", default=None, help="law name (same as --type)")
-    p.add_argument("--gen", "--generator", dest="gen", default=None, help="generator number 1..16, or 'all'")
+    p.add_argument("--gen", "--generator", dest="gen", default=None, help="generator number (1..16 on the 68-bus system; a controllable machine of the run's case), "
+                        "comma list, or 'all'")
     p.add_argument("--type", dest="type", default=None, help="AVR, PSS, LYP1, LYP2, LYPF1, LYPF2 or an installed plugin law (lyapgrid plugins)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the running graph")
     p.add_argument("--run", default=None, help="run folder of the running graph (reads its graph.json)")
@@ -32,23 +33,34 @@ def add_arguments(p):
                    help="seconds to wait for each node's parameter service (default 10)")
 
 
-def _generators(spec) -> list:
+def _generators(spec, have=None, case: str = "ieee68") -> list:
+    """The generators ``spec`` names, checked against the run's generators with controller nodes
+    (``have``; None: a graph that did not say, the 68-bus system's 1..16)."""
     from ..errors import UserError
     import msgs_schema as ms
+    have = list(have) if have else list(range(1, ms.N_GEN + 1))
     if spec is None:
-        raise UserError("say which generator: --gen N (1..16) or --gen all")
+        raise UserError(f"say which generator: --gen N ({_span(have)}) or --gen all")
     if str(spec).lower() == "all":
-        return list(range(1, ms.N_GEN + 1))
+        return have
     out = []
     for part in str(spec).split(","):
         try:
             g = int(part)
         except ValueError:
             raise UserError(f"--gen {spec!r}: not a generator number or 'all'") from None
-        if not 1 <= g <= ms.N_GEN:
-            raise UserError(f"--gen {g}: generators are 1..{ms.N_GEN}")
+        if g not in have:
+            raise UserError(f"--gen {g}: the run's generators with a controller node are {_span(have)} (case {case})")
         out.append(g)
     return out
+
+
+def _span(gens) -> str:
+    """'1..16' for a contiguous list, else the first numbers."""
+    gens = sorted(gens)
+    if gens == list(range(gens[0], gens[-1] + 1)):
+        return f"{gens[0]}..{gens[-1]}"
+    return ", ".join(map(str, gens[:8])) + (" ..." if len(gens) > 8 else "")
 
 
 def _graph(args) -> dict:
@@ -70,11 +82,16 @@ def run(args):
         raise UserError(f"two laws given ({args.law!r} and --type {args.type!r})")
     if not law:
         raise UserError("say which law: --type NAME (AVR, PSS, LYP1, LYP2, LYPF1, LYPF2)")
-    gens = _generators(args.gen)
+    if args.gen is None:
+        _generators(None)
     g = _graph(args)
+    gens = _generators(args.gen, g.get("generators"), g.get("case") or "ieee68")
+    names = g.get("controller_nodes")
+    if names and g.get("generators"):
+        names = dict(zip(g["generators"], names))
     from ..graph_client import set_controller
     results = set_controller(gens, law, g["domain_id"], g.get("transport", "udp"), args.timeout,
-                             run_id=g.get("run_id"), node_names=g.get("controller_nodes"),
+                             run_id=g.get("run_id"), node_names=names,
                              dds_profile=g.get("dds_profile"))
     out = {"domain_id": g["domain_id"], "run_id": g.get("run_id"), "law": law, "results": results,
            "ok": all(r["successful"] for r in results)}

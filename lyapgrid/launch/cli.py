@@ -28,18 +28,20 @@ from .run import Launch, LaunchError
 
 def add_launch_arguments(p):
     """``lyapgrid launch``'s options (and ``python -m lyapgrid.launcher``'s)."""
-    from lyapgrid.run_options import add_run_arguments
+    from lyapgrid.run_options import add_case_arguments, add_run_arguments
+    add_case_arguments(p)
     add_run_arguments(p, default_scenario="fault54", default_duration=None)
     # None: not given (a launch file refuses these options); the defaults are applied in options_from_args
     p.set_defaults(scenario=None, dt=None, exciter=None)
     p.add_argument("--file", default=None, help="a Python launch file (generate_launch_description); "
                                                 "the run options above are then the file's business")
     p.add_argument("--layout", choices=LAYOUTS, default="per-node",
-                   help="one process per node (default, 33), per generator (17), grouped (3: sim, all DSEs, all "
-                        "controllers) or compact (2: sim, all DSE and controller nodes)")
+                   help="one process per node (default; 33 on the 68-bus system), per generator (17), grouped (3: "
+                        "sim, all DSEs, all controllers) or compact (2: sim, all DSE and controller nodes)")
     p.add_argument("--separate", default="", help="comma list of nodes in their own process, e.g. ctrl:7")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep: each step waits for all 16 commands (reproducible); realtime: paced by the wall clock")
+                   help="lockstep: each step waits for every controller's command (reproducible); realtime: paced by "
+                        "the wall clock")
     p.add_argument("--command-timeout", type=float, default=None,
                    help="s without a command before a generator falls back to its AVR (1.0 lock-step, 0.2 real time)")
     p.add_argument("--dse-model", choices=["sixth", "third"], default=None, help="estimator process model (default: the factory's, sixth)")
@@ -186,8 +188,11 @@ def options_from_args(args) -> LaunchOptions:
     if not math.isfinite(r["duration"]):
         raise LaunchError(f"--duration {r['duration']}: must be a finite number of seconds")
     hs = host_settings(args)
+    grid = r["grid"]
+    n = grid.n_gen if grid is not None else 16
     return LaunchOptions(
-        **hs, scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"]),
+        **hs, scenario=r["scenario"], duration=r["duration"], controllers=controller_assignment(r["controller"], n),
+        case=args.case or "ieee68", dyr=args.dyr,
         record=args.record, seed=int(r["seed"]), tve_pct=r["tve_pct"], exchange_dt=float(r["exchange_dt"]),
         plant={"dt": pc.dt, "exciter": exciter_name(pc.exciter), "governors": bool(pc.governors)},
         mode=args.mode, states=r["states"], layout=args.layout, separate=tuple(s for s in args.separate.split(",") if s),
@@ -216,6 +221,8 @@ def description_from_args(args) -> LaunchDescription:
         except DescriptionError as e:
             raise LaunchError(str(e)) from None
     given = [o for o in _RUN_OPTIONS if getattr(args, o, None) is not None] + [o for o in _RUN_FLAGS if getattr(args, o, False)]
+    if (args.case or "ieee68") != "ieee68" or args.dyr:
+        given.insert(0, "case")
     if args.layout != "per-node" or args.separate or args.mode != "lockstep" or args.stream_qos != "reliable":
         given.append("layout" if args.layout != "per-node" else "separate" if args.separate else
                      "mode" if args.mode != "lockstep" else "stream_qos")

@@ -20,9 +20,12 @@ Executables (the node packages' ``EXECUTABLES``) and their parameters:
 * ``grid_sim_node`` / ``sim`` (exactly one): the run's settings, ``SIM_PARAMETERS`` (scenario name,
   TOML file or dict; duration; seed; tve_pct; exchange_dt; dt; exciter; governors; mode;
   command_timeout_s; ...).
-* ``dse_node`` / ``dse`` (one per generator): ``generator``; ``model`` (``sixth``, ``third`` or
+* the case: the simulator's ``case`` (a shipped name, a PSS/E ``.raw`` with ``dyr``, or a JSON case
+  file; default ``ieee68``) decides the generators: one DSE and one controller node per
+  controllable machine of it (``GridData.controllable``), none for the others.
+* ``dse_node`` / ``dse`` (one per controllable generator): ``generator``; ``model`` (``sixth``, ``third`` or
   ``true``: no filter, relay the true states); ``tve_pct`` (default: the simulator's).
-* ``lyap_controller_node`` / ``controller`` (one per generator): ``generator``, ``controller_type``.
+* ``lyap_controller_node`` / ``controller`` (one per controllable generator): ``generator``, ``controller_type``.
 
 The launcher fills in what only it knows (each node's ``context_file``, ``run_id``, the simulator's
 ``run_config``, the batching of the estimators that share a process).  ``processes``: a list of
@@ -47,6 +50,8 @@ ROLES = {SIM: "sim", DSE: "dse", CTRL: "controller"}
 
 # user-level parameters of each executable -> (type(s), check or None, meaning)
 SIM_PARAMETERS = {
+    "case": ((str,), "the grid: shipped case name (lyapgrid cases), PSS/E FILE.raw (with dyr) or JSON case file"),
+    "dyr": ((str, type(None)), "PSS/E dynamics file of a FILE.raw case"),
     "scenario": ((str, dict, object), "shipped scenario name, TOML file, or a Scenario"),
     "duration": ((int, float), "simulated seconds"),
     "seed": ((int,), "PMU noise seed"),
@@ -66,9 +71,9 @@ SIM_PARAMETERS = {
     "stop_on_loss_of_sync": ((bool,), "end the run when synchronism is lost"),
     "stream_qos": ((str,), "QoS of the per-generator streams: reliable (default) or best_effort"),
 }
-DSE_PARAMETERS = {"generator": ((int,), "1..16"), "model": ((str,), "sixth, third, true or a plugin estimator"),
+DSE_PARAMETERS = {"generator": ((int,), "a controllable machine of the case, 1..n"), "model": ((str,), "sixth, third, true or a plugin estimator"),
                   "tve_pct": ((int, float), "TVE class the filter assumes, percent (default: the simulator's)")}
-CTRL_PARAMETERS = {"generator": ((int,), "1..16"), "controller_type": ((str,), "law name")}
+CTRL_PARAMETERS = {"generator": ((int,), "a controllable machine of the case, 1..n"), "controller_type": ((str,), "law name")}
 PARAMETERS = {SIM: SIM_PARAMETERS, DSE: DSE_PARAMETERS, CTRL: CTRL_PARAMETERS}
 MODELS = ("sixth", "third", "true")          # built in; plugin estimators (docs/plugins.md) are accepted too
 PART_ROLES = {"sim": "sim", "dse": "dse", "ctrl": "controller"}
@@ -109,7 +114,7 @@ class Node:
         """Fully qualified node name (``/g07/controller``)."""
         if self.role == "sim":
             ns, name = ms.SIM_NODE
-        elif self.role in ("dse", "controller") and self.generator and 1 <= self.generator <= ms.N_GEN:
+        elif self.role in ("dse", "controller") and self.generator and self.generator >= 1:
             ns, name = (ms.dse_node_name if self.role == "dse" else ms.controller_node_name)(self.generator)
         else:
             ns, name = "/", self.executable
@@ -189,6 +194,15 @@ class LaunchDescription:
             out.append(Process(pname, [n.fqn]))
         return out
 
+    def grid(self):
+        """The case the simulator's ``case`` / ``dyr`` parameters name (GridData); DescriptionError for a
+        bad name or file."""
+        return case_grid(self.sim.parameters)
+
+    def generators(self) -> list:
+        """The generators with nodes: the case's controllable machines."""
+        return list(self.grid().controllable)
+
     def relay_generators(self) -> list:
         """Generators whose DSE node relays true states (``model: true``)."""
         return sorted(n.generator for n in self.by_role("dse") if n.parameters.get("model") == "true")
@@ -196,7 +210,7 @@ class LaunchDescription:
     def states(self) -> str:
         """'true' (every DSE node relays true states), 'estimated' (none does) or 'mixed'."""
         r = len(self.relay_generators())
-        return "true" if r == ms.N_GEN else "estimated" if r == 0 else "mixed"
+        return "true" if r == len(self.by_role("dse")) else "estimated" if r == 0 else "mixed"
 
     def with_overrides(self, record: str | None = None, **settings) -> "LaunchDescription":
         """A copy with another run folder and/or settings (the CLI's ``--record``, ``--domain-id``, ...)."""
@@ -259,6 +273,8 @@ class LaunchDescription:
         for k in ("exchange_dt", "dt", "retransmit_s", "command_timeout_s", "first_step_timeout_s"):
             if sp.get(k) is not None and not sp[k] > 0:
                 raise err(f"launch description: {sims[0].fqn}: {k} must be > 0, got {sp[k]!r}")
+        grid = self.grid()
+        gens = set(grid.controllable)
         laws = controller_names()
         from dse_node.factory import estimator_names
         models = tuple(MODELS) + tuple(m for m in estimator_names() if m not in MODELS)
@@ -267,9 +283,13 @@ class LaunchDescription:
             have = {}
             for n in self.by_role(role):
                 g = n.generator
-                if g is None or not 1 <= g <= ms.N_GEN:
-                    raise err(f"launch description: {n.fqn}: parameter generator must be 1..{ms.N_GEN}, "
-                              f"got {n.parameters.get('generator')!r}")
+                if g is None or not 1 <= g <= grid.n_gen:
+                    raise err(f"launch description: {n.fqn}: parameter generator must be 1..{grid.n_gen} "
+                              f"(the machines of the case {grid.name}), got {n.parameters.get('generator')!r}")
+                if g not in gens:
+                    why = "a classical machine (GENCLS)" if g in grid.classical else "a machine without an exciter record"
+                    raise err(f"launch description: {n.fqn}: G{g:02d} of the case {grid.name} is {why}: it has no "
+                              "excitation to estimate or control, so no estimator or controller node")
                 if g in have:
                     raise err(f"launch description: G{g:02d} has two {role} nodes ({have[g]} and {n.fqn})")
                 have[g] = n.fqn
@@ -284,7 +304,7 @@ class LaunchDescription:
                     if law not in laws:
                         raise err(f"launch description: {n.fqn}: unknown controller {law!r}; known controllers: "
                                   f"{', '.join(laws)}")
-            missing = [g for g in range(1, ms.N_GEN + 1) if g not in have]
+            missing = [g for g in grid.controllable if g not in have]
             if missing:
                 raise err(f"launch description: G{missing[0]:02d} has no {label}"
                           + (f" (nor {len(missing) - 1} more generators)" if len(missing) > 1 else ""))
@@ -395,6 +415,16 @@ class LaunchDescription:
                       + (f" (nor {len(left) - 1} more)" if len(left) > 1 else ""))
 
 
+def case_grid(sim_parameters: dict):
+    """GridData of a simulator's ``case`` / ``dyr`` parameters (the 68-bus system by default)."""
+    from grid_sim_node.data import imported_case, load_grid
+    from grid_sim_node.data.cases import CaseError
+    try:
+        return imported_case(sim_parameters.get("case"), sim_parameters.get("dyr")) or load_grid()
+    except CaseError as e:
+        raise DescriptionError(f"launch description: case: {e}") from None
+
+
 # ---------------------------------------------------------------------------- the CLI's layouts
 LAYOUTS = ("per-node", "per-generator", "grouped", "compact")
 
@@ -407,7 +437,7 @@ def layout_processes(nodes: list, layout: str, separate=()) -> list:
     sep = set(separate)
     bad = [s for s in sep if s not in {nid(n) for n in nodes} or s == "sim"]
     if bad:
-        raise DescriptionError(f"--separate {bad[0]}: not a node id (dse:N or ctrl:N, N 1..{ms.N_GEN})")
+        raise DescriptionError(f"--separate {bad[0]}: not a node id (dse:N or ctrl:N, N a generator with nodes)")
     sim = [n for n in nodes if n.role == "sim"]
     gens = sorted({n.generator for n in nodes if n.role != "sim"})
     by = {nid(n): n for n in nodes}

@@ -27,13 +27,20 @@ import math
 import msgs_schema as ms
 
 CHANNELS = ("/live/speed", "/live/terminal_voltage", "/live/efd", "/live/estimate", "/live/law")
-GENS = [f"G{g:02d}" for g in range(1, ms.N_GEN + 1)]
 
 
-def _per_gen_schema(title, unit):
+def gen_labels(n: int) -> list:
+    """Column names of the per-generator channels: G01..Gn."""
+    return [f"G{g:02d}" for g in range(1, n + 1)]
+
+
+GENS = gen_labels(ms.N_GEN)          # the 68-bus system's
+
+
+def _per_gen_schema(title, unit, gens=GENS):
     return {"type": "object", "title": title,
             "properties": {"step": {"type": "integer"}, "t": {"type": "number", "description": "simulated time, s"},
-                           **{g: {"type": "number", "description": unit} for g in GENS}}}
+                           **{g: {"type": "number", "description": unit} for g in gens}}}
 
 
 class LiveBridge:
@@ -52,11 +59,16 @@ class LiveBridge:
         bus_index = {b: i for i, b in enumerate(metadata["bus_numbers"])}
         self.gen_bus_index = [bus_index[b] for b in metadata["gen_bus"]]
         self.nb = len(metadata["bus_numbers"])
+        self.n = n = len(metadata["gen_bus"])
+        self.gens = G = gen_labels(n)
+        self.with_nodes = list(metadata.get("generators") or range(1, n + 1))   # machines with estimator nodes
+        self.rows = tuple(metadata.get("plant_state_rows") or ms.PLANT_STATE_ROWS)
+        self.schemas = ms.grid_schemas(n, self.nb, len(self.rows))
         ch = foxglove.Channel
         self.ch = {
-            "speed": ch("/live/speed", schema=_per_gen_schema("rotor speed deviation", "pu"), context=self.ctx),
-            "vt": ch("/live/terminal_voltage", schema=_per_gen_schema("terminal voltage", "pu"), context=self.ctx),
-            "efd": ch("/live/efd", schema=_per_gen_schema("field voltage", "pu"), context=self.ctx),
+            "speed": ch("/live/speed", schema=_per_gen_schema("rotor speed deviation", "pu", G), context=self.ctx),
+            "vt": ch("/live/terminal_voltage", schema=_per_gen_schema("terminal voltage", "pu", G), context=self.ctx),
+            "efd": ch("/live/efd", schema=_per_gen_schema("field voltage", "pu", G), context=self.ctx),
             "est": ch("/live/estimate", schema={"type": "object", "title": "state estimates"}, context=self.ctx),
             "law": ch("/live/law", schema={"type": "object", "title": "law in use"}, context=self.ctx),
         }
@@ -70,7 +82,7 @@ class LiveBridge:
                      node.create_subscription(Float64MultiArray, ms.BUS_PHASORS_TOPIC, self._on_bus, q, raw=True)]
         self.subs += [node.create_subscription(Float64MultiArray, ms.estimate_topic(g),
                                                lambda raw, i=g - 1: self._on_est(i, raw), qg, raw=True)
-                      for g in range(1, ms.N_GEN + 1)]
+                      for g in self.with_nodes]
 
     @property
     def url(self) -> str:
@@ -87,34 +99,35 @@ class LiveBridge:
         self.n_logged += 1
 
     def _on_state(self, raw):
-        v = ms.unpack_raw(ms.PLANT_STATE, raw)
+        v = ms.unpack_raw(self.schemas["plant_state"], raw)
         k = int(v[0])
         if not self._take(k):
             return
-        X = v[2:].reshape(len(ms.PLANT_STATE_ROWS), ms.N_GEN)
-        w = X[ms.PLANT_STATE_ROWS.index("omega")]
-        self._log("speed", {"step": k, "t": float(v[1]), **{g: float(x) for g, x in zip(GENS, w)}})
+        X = v[2:].reshape(len(self.rows), self.n)
+        w = X[self.rows.index("omega")]
+        self._log("speed", {"step": k, "t": float(v[1]), **{g: float(x) for g, x in zip(self.gens, w)}})
 
     def _on_bus(self, raw):
-        v = ms.unpack_raw(ms.BUS_PHASORS, raw)
+        v = ms.unpack_raw(self.schemas["bus_phasors"], raw)
         k = int(v[0])
         if not self._take(k):
             return
         re, im = v[2:2 + self.nb], v[2 + self.nb:2 + 2 * self.nb]
         self._log("vt", {"step": k, "t": float(v[1]),
-                         **{g: math.hypot(re[j], im[j]) for g, j in zip(GENS, self.gen_bus_index)}})
+                         **{g: math.hypot(re[j], im[j]) for g, j in zip(self.gens, self.gen_bus_index)}})
 
     def _on_applied(self, raw):
-        d = ms.decode(ms.APPLIED, raw)
+        d = ms.decode(self.schemas["applied_excitation"], raw)
         k = int(d["step"])
         if not self._take(k):
             return
         t = float(d["t"])
-        self._log("efd", {"step": k, "t": t, **{g: float(x) for g, x in zip(GENS, d["efd"])}})
-        fb = [g + 1 for g in range(ms.N_GEN) if d["fallback"][g] > 0.5]
+        G = self.gens
+        self._log("efd", {"step": k, "t": t, **{g: float(x) for g, x in zip(G, d["efd"])}})
+        fb = [g + 1 for g in range(self.n) if d["fallback"][g] > 0.5]
         # no command applied (law code 0: none arrived yet) or a fallback: the generator's AVR acts
-        laws = {GENS[g]: ("AVR" if d["fallback"][g] > 0.5 or int(round(float(d["cmd_law"][g]))) == 0
-                          else self._law(d["cmd_law"][g])) for g in range(ms.N_GEN)}
+        laws = {G[g]: ("AVR" if d["fallback"][g] > 0.5 or int(round(float(d["cmd_law"][g]))) == 0
+                       else self._law(d["cmd_law"][g])) for g in range(self.n)}
         self._log("law", {"step": k, "t": t, **laws, "fallback": fb})
 
     def _law(self, code) -> str:
@@ -132,7 +145,7 @@ class LiveBridge:
         x = d["x"]
         row = self.pending.setdefault(k, {})
         row[i] = (float(x[1]), float(x[0]), bool(d["valid"] > 0.5), float(d["t"]))
-        if len(row) == ms.N_GEN:
+        if len(row) == len(self.with_nodes):
             self._flush(k)
         for old in [s for s in self.pending if s < k - 2 * self.every]:
             self._flush(old)                # a member that never answered: show what came
@@ -142,9 +155,10 @@ class LiveBridge:
         if not row:
             return
         t = next(iter(row.values()))[3]
-        self._log("est", {"step": k, "t": t, "omega": {GENS[i]: r[0] for i, r in sorted(row.items())},
-                          "delta": {GENS[i]: r[1] for i, r in sorted(row.items())},
-                          "valid": {GENS[i]: r[2] for i, r in sorted(row.items())}})
+        G = self.gens
+        self._log("est", {"step": k, "t": t, "omega": {G[i]: r[0] for i, r in sorted(row.items())},
+                          "delta": {G[i]: r[1] for i, r in sorted(row.items())},
+                          "valid": {G[i]: r[2] for i, r in sorted(row.items())}})
 
     def close(self):
         for k in sorted(self.pending):

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import msgs_schema as ms
-
 from .description import CTRL, DSE, SIM, LaunchDescription, Node, Record, Settings, layout_processes
 
 
@@ -12,8 +10,10 @@ from .description import CTRL, DSE, SIM, LaunchDescription, Node, Record, Settin
 class LaunchOptions:
     scenario: object                 # Scenario (or a shipped name / TOML path)
     duration: float
-    controllers: list                # 16 names
+    controllers: list                # one law name per machine of the case (16 for the 68-bus system)
     record: str
+    case: str = "ieee68"             # the grid (grid_sim_node.data.load_case): shipped name, FILE.raw or JSON
+    dyr: str | None = None           # the PSS/E dynamics file of a FILE.raw case
     seed: int = 0
     tve_pct: float = 0.1
     exchange_dt: float = 0.01
@@ -51,15 +51,19 @@ class LaunchOptions:
 
 
 def description_from_options(o: LaunchOptions) -> LaunchDescription:
-    """The launch description of the CLI's options: 1 simulator, 16 DSE and 16 controller nodes with
-    their default names, grouped by ``layout``."""
-    from .description import DescriptionError
+    """The launch description of the CLI's options: 1 simulator, and one DSE and one controller node
+    per controllable machine of the case (16 + 16 on the 68-bus system) with their default names,
+    grouped by ``layout``."""
+    from .description import DescriptionError, case_grid
     if o.states not in ("true", "estimated"):
         raise DescriptionError(f"unknown states {o.states!r}; choose true or estimated")
-    if len(o.controllers) != ms.N_GEN:
-        raise DescriptionError(f"{len(o.controllers)} controllers given; {ms.N_GEN} are needed")
+    case = {"case": str(o.case or "ieee68"), **({"dyr": str(o.dyr)} if o.dyr else {})}
+    grid = case_grid(case)
+    if len(o.controllers) != grid.n_gen:
+        raise DescriptionError(f"{len(o.controllers)} controllers given; the case {grid.name} has {grid.n_gen} "
+                               "machines (one name each)")
     plant = {"dt": 0.005, "exciter": "st1a", "governors": True, **(o.plant or {})}
-    sim = Node(*SIM, parameters=dict(
+    sim = Node(*SIM, parameters=dict(**({} if case == {"case": "ieee68"} else case),
         scenario=o.scenario, duration=float(o.duration), seed=int(o.seed), tve_pct=float(o.tve_pct),
         exchange_dt=float(o.exchange_dt), dt=float(plant["dt"]), exciter=str(plant["exciter"]),
         governors=bool(plant["governors"]), mode=o.mode, command_timeout_s=o.command_timeout_s,
@@ -67,9 +71,9 @@ def description_from_options(o: LaunchOptions) -> LaunchDescription:
         stop_on_loss_of_sync=bool(o.stop_on_loss_of_sync), stream_qos=str(o.stream_qos)))
     model = "true" if o.states == "true" else (o.model or "sixth")
     nodes = [sim]
-    for g in range(1, ms.N_GEN + 1):
+    for g in grid.controllable:
         nodes.append(Node(*DSE, parameters={"generator": g, "model": model, "tve_pct": float(o.tve_pct)}))
-    for g in range(1, ms.N_GEN + 1):
+    for g in grid.controllable:
         nodes.append(Node(*CTRL, parameters={"generator": g, "controller_type": o.controllers[g - 1]}))
     procs = layout_processes(nodes, o.layout, o.separate)
     for p in procs:

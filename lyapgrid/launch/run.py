@@ -95,10 +95,10 @@ class Launch:
 
     # ================================================================ 1. resolve (nothing on disk)
     def resolve(self):
-        from grid_sim_node.data import load_grid
         from grid_sim_node.node import build_simulation
         from grid_sim_node.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
         from lyap_controller_node.registry import UnknownControllerError, make_law
+        from grid_sim_node.data.psse import CaseError
         from lyapgrid.closed_loop import local_contexts
         try:
             if self.desc is None:
@@ -111,7 +111,8 @@ class Launch:
             if self.run_dir.exists() and any(self.run_dir.iterdir()) and not self.settings.overwrite:
                 raise LaunchError(f"{self.run_dir} exists and is not empty (choose another --record or --overwrite)")
             sp = dict(d.sim.parameters)
-            grid = load_grid()
+            grid = d.grid()
+            gens = list(grid.controllable)
             sc = sp.get("scenario", "fault54")
             if isinstance(sc, str):
                 sc = load_scenario(sc, grid)
@@ -124,8 +125,12 @@ class Launch:
             mode = sp.get("mode", "lockstep")
             timeout = sp.get("command_timeout_s") or COMMAND_TIMEOUT_S[mode]
             relay = d.relay_generators()
-            est = [g for g in range(1, ms.N_GEN + 1) if g not in relay]
+            est = [g for g in gens if g not in relay]
+            by_gen = {n.generator: n for n in d.by_role("controller")}
             self.cfg = dict(
+                case=str(sp.get("case", "ieee68")), dyr=sp.get("dyr"), case_name=grid.name,
+                n_gen=grid.n_gen, n_bus=grid.n_bus, generators=gens,
+                uncontrolled_machines=[g for g in range(1, grid.n_gen + 1) if g not in gens],
                 scenario=sc.to_dict(), duration=float(sp.get("duration", 1.0)),
                 exchange_dt=float(sp.get("exchange_dt", 0.01)), tve_pct=float(sp.get("tve_pct", 0.1)),
                 seed=int(sp.get("seed", 0)),
@@ -135,27 +140,35 @@ class Launch:
                 first_step_timeout_s=float(sp.get("first_step_timeout_s", 10.0)),
                 deadline_frac=float(sp.get("deadline_frac", 0.9)),
                 realtime_handshake=bool(sp.get("realtime_handshake", True)), states=d.states(), true_state_gens=relay,
-                expected_subscribers={"pmu": [0 if g in relay else 1 for g in range(1, ms.N_GEN + 1)],
-                                      "true_state": [1] * ms.N_GEN},
+                expected_subscribers={"pmu": [0 if g in relay else 1 for g in gens],
+                                      "true_state": [1] * len(gens)},
                 expected_pmu_subscribers=0 if not est else 1, output_dir=str(self.run_dir),
-                controllers=[d.node_of("controller", g).parameters.get("controller_type", "AVR")
-                             for g in range(1, ms.N_GEN + 1)],
-                dse_models=[d.node_of("dse", g).parameters.get("model", "sixth") for g in range(1, ms.N_GEN + 1)],
+                # one law per machine (the in-process loop's list): AVR for the machines without nodes
+                controllers=[by_gen[g].parameters.get("controller_type", "AVR") if g in by_gen else "AVR"
+                             for g in range(1, grid.n_gen + 1)],
+                dse_models=[d.node_of("dse", g).parameters.get("model", "sixth") for g in gens],
                 model=self._common_model(), dse_batch=any(p.batch_estimators for p in d.process_list()),
                 dse_batch_timeout_s=DSE_BATCH_TIMEOUT_S[mode],
                 stop_on_loss_of_sync=bool(sp.get("stop_on_loss_of_sync", True)), run_id=self.run_id,
                 stream_qos=str(sp.get("stream_qos", "reliable")))
             sim = build_simulation(dict(self.cfg))
+            self.cfg["plant_state_rows"] = list(sim.plant.state_rows)
             self.bus_numbers = [int(b) for b in sim.grid.bus_numbers]
             self.gen_bus = [int(b) for b in sim.grid.gen_bus]
             self.H = [float(h) for h in sim.plant.p.H]
-            self.contexts = local_contexts(sim)
+            self.contexts = [c for c in local_contexts(sim) if c.gen in by_gen]
             for ctx in self.contexts:
                 make_law(self.cfg["controllers"][ctx.gen - 1], ctx)   # a law that cannot build fails here
+            unc = self.cfg["uncontrolled_machines"]
+            if unc:
+                self.log(f"case {grid.name}: {len(unc)} machines without excitation to control "
+                         f"({', '.join(f'G{g:02d}' for g in unc[:6])}{' ...' if len(unc) > 6 else ''}: classical or "
+                         "without an exciter record) run on their AVR, with no estimator or controller node")
             self._resolve_hosts()
             self.domain = D.DomainLock(self.settings.domain_id, {"run_id": self.run_id, "run_dir": str(self.run_dir),
                                                                   "transport": self.settings.transport})
-        except (DescriptionError, D.DomainError, ScenarioError, UnknownControllerError, FileNotFoundError) as e:
+        except (DescriptionError, D.DomainError, ScenarioError, UnknownControllerError, FileNotFoundError,
+                CaseError) as e:
             raise LaunchError(e.args[0] if e.args else str(e)) from None
 
     def _resolve_hosts(self):
@@ -296,12 +309,14 @@ class Launch:
                 "code_version": code_version(), "layout_versions": ms.LAYOUT_VERSIONS, "json_version": ms.JSON_VERSION,
                 "schema_labels": {k: s.label for k, s in ms.SCHEMAS.items()},
                 "bus_numbers": self.bus_numbers, "gen_bus": self.gen_bus, "H_system_base": self.H,
-                "n_steps": int(round(c["duration"] / c["exchange_dt"])), "plant_state_rows": list(ms.PLANT_STATE_ROWS),
+                "n_steps": int(round(c["duration"] / c["exchange_dt"])), "plant_state_rows": list(c["plant_state_rows"]),
                 "law_codes": list(ms.law_codes()), "modes": list(ms.MODES), "domain_id": self.domain.id,
                 "started_unix": time.time(), "run_id": self.run_id, "storage": d.record.storage,
                 "dse_models": list(models), "processes": dict(self.all_processes),
                 "launch_file": d.source, "network": self.network(), "contexts_sha256": self.contexts_digest(),
-                "stream_qos": c["stream_qos"]}
+                "stream_qos": c["stream_qos"], "case": c["case_name"],
+                "case_files": {"case": c["case"], "dyr": c["dyr"]}, "n_gen": c["n_gen"], "n_bus": c["n_bus"],
+                "generators": list(c["generators"]), "uncontrolled_machines": list(c["uncontrolled_machines"])}
 
     # ================================================================ 3. start
     def _start_janitor(self, env):
@@ -422,7 +437,8 @@ class Launch:
                  "launcher_pid": os.getpid(), "launcher_start_time": proc_start_time(),
                  "transport": self.settings.transport, "discovery_range": "LOCALHOST", "mode": self.cfg["mode"],
                  "layout": d.layout, "controllers": list(self.cfg["controllers"]),
-                 "controller_nodes": [d.node_of("controller", g).fqn for g in range(1, ms.N_GEN + 1)],
+                 "case": self.cfg["case_name"], "generators": list(self.cfg["generators"]),
+                 "controller_nodes": [d.node_of("controller", g).fqn for g in self.cfg["generators"]],
                  "processes": {n: {"pid": p.pid, "manifest": self.manifests[n][0].name, "nodes": self.manifests[n][1]}
                                for n, p in self.procs.items()},
                  "zygote_pid": self.zygote.proc.pid if self.zygote is not None else None,
@@ -446,7 +462,7 @@ class Launch:
             miss = sorted(self.expected_nodes() - have)
             return False, f"{len(miss)} nodes not yet seen ({', '.join(miss[:4])})"
         relay = set(self.cfg["true_state_gens"])
-        for g in range(1, ms.N_GEN + 1):
+        for g in self.cfg["generators"]:
             need = [(ms.pmu_topic(g), 1, 0 if g in relay else 1), (ms.estimate_topic(g), 1, 1),
                     (ms.excitation_topic(g), 1, 1)]
             if g in relay:
@@ -459,7 +475,8 @@ class Launch:
     # the fields a follower's own description must give as the leader's did (the same run)
     SAME_RUN = ("scenario", "controllers", "seed", "tve_pct", "exchange_dt", "duration", "plant", "mode", "states",
                 "dse_models", "layout", "processes", "command_timeout_s", "dse_batch", "layout_versions",
-                "json_version", "law_codes", "n_steps", "contexts_sha256", "stream_qos")
+                "json_version", "law_codes", "n_steps", "contexts_sha256", "stream_qos", "case", "n_gen",
+                "generators")
 
     def follow_connect(self):
         """A follower: the leader's metadata (its run id), the same run checked, then this host's processes."""

@@ -83,6 +83,7 @@ def live_run(run_dir=None, domain_id=None) -> dict:
             raise RunNotLive(f"run {run_dir} uses ROS domain {g['domain_id']}, not {domain_id}")
         return {"run_id": g.get("run_id"), "domain_id": int(g["domain_id"]), "transport": g.get("transport", "udp"),
                 "run_dir": str(run_dir), "controller_nodes": g.get("controller_nodes"),
+                "generators": g.get("generators"), "case": g.get("case", "ieee68"),
                 "dds_profile": g.get("dds_profile")}
     d = D.check_domain_id(domain_id)
     h = D.holder(d)
