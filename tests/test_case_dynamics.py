@@ -241,11 +241,15 @@ def test_machines_sharing_a_bus_split_its_generation():
     assert np.abs(o["V"] - sim.pf.V[gi]).max() < 1e-10           # the Norton network reproduces the power flow
 
 
-def test_classical_machines_get_no_law():
+def test_machines_without_excitation_to_control_get_no_law():
+    """NPCC: its 21 classical machines and the 3 GENROU machines without an exciter record keep the AVR,
+    the 24 controllable ones run the law asked (the same set gets nodes in the ROS graph)."""
     from lyapgrid.closed_loop import ClosedLoop
     g = load_case("npcc")
     loop = ClosedLoop(Simulation(Scenario("none"), grid=g), "LYPF2", "true")
     classical = [i + 1 for i, m in enumerate(g.raw["machines"]) if m.get("classical")]
-    assert len(classical) == 21 and list(loop.uncontrolled) == classical
-    assert all(loop.laws[i - 1].name == "AVR" for i in classical)
-    assert sum(law.name == "LYPF2" for law in loop.laws) == g.n_gen - 21
+    no_exciter = [i for i in range(1, g.n_gen + 1) if i not in g.controllable and i not in classical]
+    assert len(classical) == 21 and len(no_exciter) == 3
+    assert list(loop.uncontrolled) == sorted(classical + no_exciter)
+    assert all(loop.laws[i - 1].name == "AVR" for i in loop.uncontrolled)
+    assert [i + 1 for i, law in enumerate(loop.laws) if law.name == "LYPF2"] == list(g.controllable)
