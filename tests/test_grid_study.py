@@ -78,3 +78,20 @@ def test_grid_study_from_the_command_line(tmp_path):
 
 def test_fault_objects_name_their_case_buses():
     assert Fault(6, (5, 6)).label == "bus 6, line 5-6"
+
+
+def test_cost_study_on_another_case(tmp_path):
+    """``study cost --case kundur``: the 1 % Tm step on Kundur's 4 machines, sums over those 4, no paper
+    columns (Table III is the 68-bus system's); the estimated run costs more than the ideal one."""
+    from lyapgrid.report import run_study
+    out = run_study("cost", {"case": "kundur", "controller": ["PSS", "LYPF2"], "states": "estimated", "tve": 0.1}, tmp_path, progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    assert (res["case"], res["machines"]) == ("kundur", 4)
+    for law in ("PSS", "LYPF2"):
+        c, ideal = res["cost"][law], res["cost_ideal"][law]
+        assert c["in_synchronism"] and c["total"] > 0 and c["total"] >= ideal["total"] * 0.999
+    assert "paper" not in text.split("\n\n")[1]               # the table has no paper column
+    assert "sum over the 4 machines" in text and "case kundur (4 machines)" in text
+    with pytest.raises(Exception, match="unknown case 'nosuch'"):
+        run_study("cost", {"case": "nosuch", "controller": ["PSS"]}, tmp_path,
+                  progress=lambda *a, **k: None)

@@ -42,11 +42,12 @@ def execute(spec: RunSpec) -> dict:
     from grid_sim_node.scenario import Scenario, load_scenario
     from grid_sim_node.plant import exciter_params
     from lyapgrid.closed_loop import build_run
-    sc = spec.scenario if isinstance(spec.scenario, Scenario) else load_scenario(spec.scenario)
+    from grid_sim_node.data import imported_case, load_grid
+    grid = imported_case(spec.case, spec.dyr)
+    # a named scenario is checked against the run's own case (a bus it names must exist there)
+    sc = spec.scenario if isinstance(spec.scenario, Scenario) else load_scenario(spec.scenario, grid or load_grid())
     sc = sc.with_fault_timing(spec.fault_start, spec.fault_duration)
     cfg = PlantConfig(exciter=exciter_params(spec.exciter), dt=spec.dt, governors=spec.governors)
-    from grid_sim_node.data import imported_case
-    grid = imported_case(spec.case, spec.dyr)
     sim, loop = build_run(sc, controllers=spec.controller, states=spec.states, config=cfg,
                           tve_pct=spec.tve_pct, seed=spec.seed, stop_on_loss_of_sync=spec.stop_on_loss, grid=grid)
     t0 = time.perf_counter()

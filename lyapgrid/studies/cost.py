@@ -3,7 +3,8 @@
 Scenario ``tm-step``: additive 0.01 Tm0 on every machine at t = 10 s; samples at 100 Hz; sums over
 10 <= t <= 25 s (1501 samples); references just before 10 s, which for LYP1/LYP2 is their shifted
 operating point (NOTES 6.2).  SD in the COI frame by default [choice C18]; the literal frame is
-reported too.
+reported too.  ``--case NAME`` runs the same study on another grid (``tm-step`` acts on every machine
+of any case); its table then has no paper columns (the paper's numbers are the 68-bus system's).
 """
 from __future__ import annotations
 
@@ -23,20 +24,32 @@ PAPER = {"PSS": (14.44, 54.54, 68.98), "LYPF2": (59.61, 57.74, 117.35), "LYP1": 
          "LYP2": (3e4, 1.358, 3e4), "LYPF1": (178.3, 992.2, 1170.5)}
 LABEL = {"PSS": "PSS+AVR", "LYPF2": "LYPF2+AVR"}
 UNITS_NOTE = ("Units: CE in pu^2, SD in rad^2 + pu^2 (delta in rad, speed and fluxes in pu; delta and speed from the "
-              "centre of inertia), total = CE + SD; each a sum over the 16 machines and the 1501 samples of 10-25 s at "
+              "centre of inertia), total = CE + SD; each a sum over the {n} machines and the 1501 samples of 10-25 s at "
               "100 Hz. The paper states no units for its columns.")
 
 
+def units_note(res) -> str:
+    return UNITS_NOTE.format(n=res.get("machines", 16))
+
+
+def _paper(res) -> bool:
+    """The paper's numbers apply: the 68-bus system (results saved before --case are its own)."""
+    return res.get("case", "ieee68") == "ieee68"
+
+
 def add_arguments(p):
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     add_law_arguments(p, LAWS, states="estimated", tve=0.1)
     p.add_argument("--no-ideal", action="store_true",
                    help="skip the reference runs with true states and noise-free PMUs")
     add_execution_arguments(p)
 
 
-def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0):
+def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0, case="ieee68", dyr=None):
     return [RunSpec(scenario=scenario, controller=c, duration=25.0, states=states, tve_pct=tve, seed=seed,
-                    tag=f"{scenario} {c} TVE {tve}", keep=("t", "X", "state_names", "efd", "Vt", "H"))
+                    tag=f"{scenario} {c} TVE {tve}" + ("" if case == "ieee68" and not dyr else f" {case}"),
+                    keep=("t", "X", "state_names", "efd", "Vt", "H"), case=case, dyr=dyr)
             for c in laws]
 
 
@@ -57,14 +70,19 @@ def score(r, t0=10.0, t1=25.0) -> dict:
 
 
 def run(opts, progress):
+    from grid_sim_node.data import load_case
     laws = opts.get("controller") or available_laws(LAWS)
     states = opts.get("states", "estimated")
-    specs = cost_specs(laws, states=states, tve=float(opts.get("tve", 0.1)), seed=int(opts.get("seed", 0)))
+    case, dyr = opts.get("case") or "ieee68", opts.get("dyr")
+    grid = load_case(case, dyr)                 # a bad name or file: one line before any run
+    specs = cost_specs(laws, states=states, tve=float(opts.get("tve", 0.1)), seed=int(opts.get("seed", 0)),
+                       case=case, dyr=dyr)
     ideal = not opts.get("no_ideal") and not (states == "true" and float(opts.get("tve", 0.1)) == 0.0)
     if ideal:   # the law's own cost, without estimator or PMU noise: separates dynamics from noise amplification
-        specs += cost_specs(laws, states="true", tve=0.0)
+        specs += cost_specs(laws, states="true", tve=0.0, case=case, dyr=dyr)
     runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
-    res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {}}
+    res = {"laws": laws, "states": states, "tve_pct": float(opts.get("tve", 0.1)), "cost": {}, "traj": {},
+           "case": grid.name, "machines": grid.n_gen}
     if ideal:
         res["cost_ideal"] = {c: score(r) for c, r in zip(laws, runs[len(laws):])}
         res["ordering_total_ideal"] = ordering(res["cost_ideal"])
@@ -90,26 +108,29 @@ def change_pct(new: float, ref: float) -> float:
 
 def render(res) -> str:
     rows = []
+    paper = _paper(res)
     for c in res["laws"]:
         v = res["cost"][c]
         p = PAPER.get(c, (None,) * 3)
-        row = [LABEL.get(c, c), v["CE"], v["SD"], v["total"], p[0], p[1], p[2], v["SD_literal"]]
+        row = [LABEL.get(c, c), v["CE"], v["SD"], v["total"]] + ([p[0], p[1], p[2]] if paper else []) + [v["SD_literal"]]
         if "cost_ideal" in res:
             w = res["cost_ideal"][c]
             row += [w["CE"], w["SD"], w["total"]]
         rows.append(row)
-    head = ["controller", "CE (pu^2)", "SD COI (rad^2+pu^2)", "total", "CE paper", "SD paper", "total paper",
-            "SD literal (rad^2+(rad/s)^2+pu^2)"]
+    head = (["controller", "CE (pu^2)", "SD COI (rad^2+pu^2)", "total"]
+            + (["CE paper", "SD paper", "total paper"] if paper else []) + ["SD literal (rad^2+(rad/s)^2+pu^2)"])
     if "cost_ideal" in res:
         head += ["CE ideal (pu^2)", "SD ideal (rad^2+pu^2)", "total ideal"]
     t = md_table(head, rows)
     order = " < ".join(res["ordering_total"])
-    txt = (f"states: {res['states']}, TVE {res['tve_pct']} %" +
+    where = "" if paper else f"case {res['case']} ({res['machines']} machines), "
+    txt = (f"{where}states: {res['states']}, TVE {res['tve_pct']} %" +
            ("; 'ideal' columns: true states, noise-free PMUs" if "cost_ideal" in res else "") +
-           f"\n\n{t}\n\n{UNITS_NOTE}\n\nour total-cost ordering: {order}\n")
+           f"\n\n{t}\n\n{units_note(res)}\n\nour total-cost ordering: {order}\n")
     if "cost_ideal" in res:
         txt += f"ideal (true states, no noise): {' < '.join(res['ordering_total_ideal'])}\n"
-    return txt + "paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2"
+    return txt + ("paper: PSS < LYPF2 << LYPF1 < LYP1 << LYP2" if paper else
+                  "(the paper's Table III is the 68-bus system's: no paper column here)")
 
 
 def COMMENT(res) -> str:
@@ -117,8 +138,12 @@ def COMMENT(res) -> str:
     tot = {c: v["total"] for c, v in res["cost"].items()}
     lost = [f"{c} ({v['note']})" for c, v in res["cost"].items() if v.get("note")]
     paper = sorted((c for c in PAPER if c in tot), key=lambda c: PAPER[c][2])
-    out = [f"Total-cost ordering, ours: {' < '.join(res['ordering_total'])}; paper: {' < '.join(paper)}."]
-    if "PSS" in tot and np.isfinite(tot["PSS"]) and tot["PSS"] > 0:
+    if not _paper(res):
+        out = [f"Total-cost ordering on {res['case']}: {' < '.join(res['ordering_total'])} (the 68-bus paper's: "
+               f"{' < '.join(paper)})."]
+    else:
+        out = [f"Total-cost ordering, ours: {' < '.join(res['ordering_total'])}; paper: {' < '.join(paper)}."]
+    if _paper(res) and "PSS" in tot and np.isfinite(tot["PSS"]) and tot["PSS"] > 0:
         out.append("Totals relative to PSS, ours / paper: " + ", ".join(
             f"{c} {tot[c] / tot['PSS']:.3g} / {PAPER[c][2] / PAPER['PSS'][2]:.3g}"
             for c in tot if c in PAPER and np.isfinite(tot[c])) + ".")
@@ -131,8 +156,9 @@ def COMMENT(res) -> str:
         out.append("Cost with estimator and PMU noise over the ideal cost: " + ", ".join(f"{c} {v:.3g}x" for c, v in amp.items())
                    + ". Where this is far above 1, the law amplifies measurement noise into Efd (the control effort "
                    "is then mostly noise), which the paper's Table VIII does not show.")
-    out.append("Absolute values differ from the paper's because the paper does not state its SD units or frame "
-               "and its governor data; we use the COI frame (NOTES C18) and typical TGOV1 data.")
+    if _paper(res):
+        out.append("Absolute values differ from the paper's because the paper does not state its SD units or frame "
+                   "and its governor data; we use the COI frame (NOTES C18) and typical TGOV1 data.")
     return " ".join(out)
 
 

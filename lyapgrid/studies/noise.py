@@ -9,7 +9,7 @@ from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
-from .cost import UNITS_NOTE, change_pct, cost_specs, score
+from .cost import change_pct, cost_specs, score, units_note
 
 NAME = "noise"
 TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
@@ -51,7 +51,7 @@ def render(res) -> str:
             rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c],
                          PAPER.get(tv, {}).get(c)])
     return (md_table(["TVE", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", f"change vs {res['tves'][0]} % (%)",
-                      "total paper"], rows) + "\n\n" + UNITS_NOTE)
+                      "total paper"], rows) + "\n\n" + units_note({}))
 
 
 def COMMENT(res) -> str:

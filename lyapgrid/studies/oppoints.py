@@ -8,7 +8,7 @@ from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
-from .cost import UNITS_NOTE, change_pct, cost_specs, score
+from .cost import change_pct, cost_specs, score, units_note
 
 NAME = "oppoints"
 TITLE = "Control cost at three operating points (Table IX)"
@@ -61,7 +61,7 @@ def render(res) -> str:
             v = res["cost"][lab][c]
             rows.append([lab, c, v["CE"], v["SD"], v["total"], res["change_pct"][lab][c], PAPER[lab].get(c)])
     return (md_table(["case", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", "change vs base (%)", "total paper"],
-                     rows) + "\n\n" + UNITS_NOTE)
+                     rows) + "\n\n" + units_note({}))
 
 
 def figures(res, out):
