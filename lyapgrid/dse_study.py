@@ -27,14 +27,14 @@ PAPER_TVE = (1.0, 1.5, 2.0)
 
 
 def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=("sixth", "third"),
-                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=None, config=None):
+                 gens=None, tuning=None, controller="PSS", corrupt=None, progress=None, config=None, grid=None):
     """Run the plant with ``controller`` on true states and estimators alongside.
 
     ``tuning``: a DSETuning or a dict {model: DSETuning}; its ``tve_pct`` is replaced by the run's TVE
     (the filter is told its PMU's accuracy class).  ``gens``: 1-based generators to estimate (default all 16).
     ``corrupt``: optional callable ``(k, gen, V, I) -> (V, I)`` applied to the measured phasors (bad-data
     tests).  ``progress``: optional callable ``progress(sim)`` after every step.  ``config``: the plant's
-    PlantConfig (default: the default plant, 421.5 exciter).
+    PlantConfig (default: the default plant, 421.5 exciter).  ``grid``: the case (default the 68-bus system).
     Returns a dict with t (K,), true (K, 16, 6), est {model: (K, n_g, 6)}, gens, estimators.
     """
     from dataclasses import replace
@@ -45,9 +45,9 @@ def run_tracking(scenario="fault54", tve_pct=1.0, seed=0, duration=10.0, models=
     from lyapgrid.closed_loop import build_run
 
     if isinstance(scenario, str):
-        scenario = load_scenario(scenario, load_grid())
+        scenario = load_scenario(scenario, grid or load_grid())
     kw = {} if config is None else {"config": config}
-    sim, loop = build_run(scenario, controller, states="true", tve_pct=tve_pct, seed=seed, **kw)
+    sim, loop = build_run(scenario, controller, states="true", tve_pct=tve_pct, seed=seed, grid=grid, **kw)
     pl = sim.plant
     gens = list(range(1, pl.n + 1)) if gens is None else list(gens)
     tun = {}
@@ -122,9 +122,11 @@ def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54",
     return out, runs
 
 
-def format_table_vii(tab, gen=13) -> str:
+def format_table_vii(tab, gen=13, scenario="fault54", paper=True) -> str:
+    """Table VII: our RMSE at each TVE beside the paper's (``paper``: the 68-bus system's G13 on fault54)."""
     tves = sorted(tab)
-    head = f"RMSE of G{gen} estimates, fault at bus 54 (cleared 1.18 s, 53-54 opened), 0-10 s\n"
+    what = "fault at bus 54 (cleared 1.18 s, 53-54 opened)" if scenario == "fault54" else str(scenario)
+    head = f"RMSE of G{gen} estimates, {what}, 0-10 s\n"
     cols = "".join(f"  ours {t:g}%   paper {t:g}%" for t in tves)
     lines = [head, f"{'model':6s} {'state (unit)':13s}" + cols]
     for m in ("sixth", "third"):
@@ -133,7 +135,7 @@ def format_table_vii(tab, gen=13) -> str:
         for s in SIXTH_STATES:
             cells = ""
             for t in tves:
-                pv = PAPER_TABLE_VII[s][PAPER_TVE.index(t)] if (m == "sixth" and t in PAPER_TVE) else None
+                pv = PAPER_TABLE_VII[s][PAPER_TVE.index(t)] if (paper and m == "sixth" and t in PAPER_TVE) else None
                 cells += f"  {tab[t][m][s]:9.3e}  " + (f"{pv:9.2e}" if pv is not None else f"{'-':>9s}")
             lines.append(f"{m:6s} {s + ' (' + STATE_UNITS[s] + ')':13s}" + cells)
     return "\n".join(lines)
@@ -162,28 +164,57 @@ def plot_speed(res, gen, path, title=""):
     return path
 
 
+def default_generator(grid) -> int:
+    """The machine a DSE study tracks by default: G13 on the 68-bus system (the paper's), else the first
+    controllable machine of the case's largest area (of all controllable machines if it has no areas)."""
+    if grid is None or grid.name == "ieee68":
+        return 13
+    ctl = list(grid.controllable)
+    areas = sorted((grid.areas or {}).values(), key=len, reverse=True)
+    for members in areas:
+        own = [g for g in sorted(members) if g in ctl]
+        if own:
+            return own[0]
+    return ctl[0]
+
+
+def default_scenario(grid):
+    """The DSE study's disturbance: fault54 on the 68-bus system, else the case's first default bus fault
+    (``lyapgrid.studies.grid.default_faults``: at the largest machine, cleared by opening a line at that bus),
+    applied at 1 s for 80 ms."""
+    if grid is None or grid.name == "ieee68":
+        return "fault54"
+    from grid_sim_node.scenario import fault_scenario
+    from lyapgrid.studies.grid import default_faults
+    f = default_faults(grid, count=1)[0]
+    return fault_scenario(f.bus, f.line, f.circuit, start=1.0, duration=0.08, grid=grid)
+
+
 def tracking_study(scenario="fault54", gen=13, tve_pct=1.0, duration=10.0, seed=0, out="runs/dse", table=True,
-                   progress=None) -> dict:
+                   progress=None, grid=None) -> dict:
     """The ``lyapgrid dse`` work: G``gen`` tracked at ``tve_pct`` (plot, RMSE) and, with ``table``, at the
     other TVE levels of Table VII; writes the speed plot and summary.json into ``out``.
-    ``progress(tve)`` returns the per-step callable of that run (or None)."""
+    ``progress(tve)`` returns the per-step callable of that run (or None).  ``grid``: the case (default the
+    68-bus system); ``scenario`` may be a Scenario built for it."""
     import json
     from pathlib import Path
+    name = scenario if isinstance(scenario, str) else scenario.name
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     runs = {}
     for tve in [tve_pct] + ([t for t in PAPER_TVE if t != tve_pct] if table else []):
         runs[tve] = run_tracking(scenario, tve_pct=tve, seed=seed, duration=duration, gens=[gen],
-                                 progress=progress(tve) if progress else None)
+                                 progress=progress(tve) if progress else None, grid=grid)
     main = runs[tve_pct]
     res = {m: rmse(main, m)[gen] for m in main["est"]}
     png = plot_speed(main, gen, out / f"dse_G{gen:02d}_speed_tve{tve_pct:g}.png",
-                     f"G{gen} speed, {scenario}, TVE {tve_pct:g} %: true vs sixth- and third-order UKF")
+                     f"G{gen} speed, {name}, TVE {tve_pct:g} %: true vs sixth- and third-order UKF")
     tab = {tve: {m: rmse(r, m)[gen] for m in r["est"]} for tve, r in runs.items() if tve in PAPER_TVE}
     summary = {
         "rmse": res, "rmse_units": {s: STATE_UNITS[s] for s in SIXTH_STATES},
-        "generator": gen, "scenario": scenario, "tve_pct": tve_pct, "seed": seed, "duration_s": duration,
+        "case": grid.name if grid is not None else "ieee68",
+        "generator": gen, "scenario": name, "tve_pct": tve_pct, "seed": seed, "duration_s": duration,
         "third_over_sixth_omega_rmse": res["third"]["omega"] / res["sixth"]["omega"],
         "table_vii": {f"{t:g}": v for t, v in tab.items()},
         "counters": {m: main["estimators"][m][0].counters for m in main["est"]},

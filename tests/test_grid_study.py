@@ -95,3 +95,24 @@ def test_cost_study_on_another_case(tmp_path):
     with pytest.raises(Exception, match="unknown case 'nosuch'"):
         run_study("cost", {"case": "nosuch", "controller": ["PSS"]}, tmp_path,
                   progress=lambda *a, **k: None)
+
+
+def test_dse_command_on_another_case(tmp_path):
+    """``lyapgrid dse --case kundur``: the default machine (the first controllable one of the largest area)
+    tracked through the case's default bus fault; a machine the case does not have is a one-line error."""
+    from lyapgrid.dse_study import default_generator, default_scenario
+    g = load_case("kundur")
+    assert default_generator(g) == 1 and default_generator(None) == 13
+    sc = default_scenario(g)
+    assert sc.fault["bus"] in set(int(b) for b in g.bus_numbers) and default_scenario(None) == "fault54"
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "dse", "--case", "kundur", "--duration", "3", "--no-table",
+                        "--json", "--out", str(tmp_path / "dse")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert (s["case"], s["generator"], s["scenario"]) == ("kundur", 1, sc.name)
+    assert s["rmse"]["sixth"]["omega"] < 1e-3 and s["rmse"]["sixth"]["delta"] < 0.05
+    assert Path(s["plot"]).exists()
+    bad = subprocess.run([sys.executable, "-m", "lyapgrid", "dse", "--case", "kundur", "--generator", "13",
+                          "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "controllable machine of kundur (1..4), got 13" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1

@@ -7,8 +7,14 @@ HELP = ("track one generator's states with its local sixth- and third-order UKFs
 
 
 def add_arguments(p):
-    p.add_argument("--scenario", default="fault54", help="shipped scenario name or TOML file (default fault54)")
-    p.add_argument("--generator", type=int, default=13, help="generator 1..16 (default 13)")
+    from ._common import add_case_arguments
+    add_case_arguments(p)
+    p.add_argument("--scenario", default=None,
+                   help="shipped scenario name or TOML file (default fault54; on another case its first default bus "
+                        "fault, docs/cases.md)")
+    p.add_argument("--generator", type=int, default=None,
+                   help="generator to track (default 13; on another case the first controllable machine of its "
+                        "largest area)")
     p.add_argument("--tve", type=float, default=1.0,
                    help="PMU TVE, percent, of the plotted run and the --json RMSE (default 1)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
@@ -18,13 +24,21 @@ def add_arguments(p):
 
 
 def run(args):
-    from ..dse_study import PAPER_TVE, format_table_vii, tracking_study
+    from grid_sim_node.data import imported_case
+    from ..dse_study import PAPER_TVE, default_generator, default_scenario, format_table_vii, tracking_study
     from ..errors import UserError
     from ..metrics import STATE_UNITS
     from ..progress import bar
     from ._common import check_positive
-    if not 1 <= args.generator <= 16:
-        raise UserError(f"--generator must be 1..16, got {args.generator}")
+    grid = imported_case(args.case, args.dyr)
+    ctl = list(grid.controllable) if grid is not None else list(range(1, 17))
+    if args.generator is None:
+        args.generator = default_generator(grid)
+    if args.generator not in ctl:
+        span = f"1..{ctl[-1]}" if ctl == list(range(1, ctl[-1] + 1)) else ", ".join(map(str, ctl[:8])) + " ..."
+        raise UserError(f"--generator must be a controllable machine of {grid.name if grid else 'ieee68'} "
+                        f"({span}), got {args.generator}")
+    scenario = args.scenario or default_scenario(grid)
     if not (args.tve >= 0):
         raise UserError(f"--tve must be >= 0, got {args.tve}")
     check_positive(args.duration, "--duration")
@@ -36,8 +50,8 @@ def run(args):
         return lambda sim: pb.update(sim.t - pb.n)
 
     try:
-        s = tracking_study(args.scenario, args.generator, tve_pct=args.tve, duration=args.duration, seed=args.seed,
-                           out=args.out, table=not args.no_table, progress=progress)
+        s = tracking_study(scenario, args.generator, tve_pct=args.tve, duration=args.duration, seed=args.seed,
+                           out=args.out, table=not args.no_table, progress=progress, grid=grid)
     finally:
         for pb in bars:
             pb.close()
@@ -52,6 +66,6 @@ def run(args):
                                              for m, c in s["counters"].items()))
         if len(table) == len(PAPER_TVE):
             print()
-            print(format_table_vii(table, g))
+            print(format_table_vii(table, g, s["scenario"], paper=grid is None))
         print(f"wrote {s['plot']} and {args.out}/summary.json")
     return s
