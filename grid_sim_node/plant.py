@@ -28,7 +28,7 @@ import numpy as np
 
 from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, stack
 from machine_models._jit import njit
-from machine_models.exciter import NATURAL, ceiling, st1a, st1a_coefficients
+from machine_models.exciter import NATURAL, X_LIMITED, ceiling, st1a, st1a_coefficients
 from machine_models.governor import tgov1, tgov1_coefficients
 from machine_models.params import MachineParams, PSSParams
 from machine_models.pss import pss, pss_coefficients
@@ -153,6 +153,10 @@ class Plant:
         # the coefficient vectors of the device families, one row per machine (machine_models)
         self._C6 = coefficients(p)
         self._CX = st1a_coefficients(self.ex)
+        # a machine of an imported case without an exciter record holds its field voltage
+        # (grid_sim_node.data.held_exciter: TR = inf, so Vr stays at Vt0): no regulator limit, no ceiling
+        self.held_efd = ~np.isfinite(np.asarray(self.ex.TR, float))
+        self._CX[self.held_efd, X_LIMITED] = 0.0
         self._CP = pss_coefficients(self.pss, limits=config.pss_limits)
         # rows of the optional and of the control states in X (-1: absent), and the governor switch
         r = self.row
@@ -200,6 +204,8 @@ class Plant:
         rating = np.maximum(self.Te0 / 0.9, p.mva_base / 100.0)
         R = self.cfg.governor_droop / rating
         TSV, TCH = np.full(self.n, float(self.cfg.governor_tsv)), np.full(self.n, float(self.cfg.governor_tch))
+        if grid.governors:                        # an imported case: a machine without a governor record holds
+            R[:] = np.inf                         # its Tm (1/R = 0: Psv and Tm stay at Pc = Te0, docs/cases.md)
         for g, gp in grid.governors.items():      # an imported case's own TGOV1 / IEEEG1 data (docs/cases.md)
             R[g - 1], TSV[g - 1], TCH[g - 1] = gp.R, gp.TSV, gp.TCH
         if not grid.governors:                    # the 68-bus data: one typical set [choice C5], as scalars
@@ -236,6 +242,8 @@ class Plant:
         _plant_outputs(X, self._sol.Zgg, self._C6, self._CX, self._CP, self._rows, U, cplx, real)
         if self.ex.model == "ideal":
             real[4], real[5] = -np.inf, np.inf
+        elif self.held_efd.any():
+            real[4, self.held_efd], real[5, self.held_efd] = -np.inf, np.inf
         return dict(V=cplx[0], I=cplx[1], E=cplx[2], Id=real[0], Iq=real[1], Te=real[2], efd=real[3],
                     efd_lo=real[4], efd_hi=real[5])
 
@@ -342,8 +350,9 @@ class Plant:
         va = np.where(self.efd_direct, self.efd_cmd, va)
         efd = va
         if limited:
-            cl = ~self.efd_direct | bool(ex.limit_direct)
-            efd = np.where(cl, np.clip(va, Vt * ex.VRMIN, Vt * ex.VRMAX - ex.KC * Ifd), va)
+            cl = (~self.efd_direct | bool(ex.limit_direct)) & ~self.held_efd
+            with np.errstate(invalid="ignore"):          # a held machine's infinite ceiling at Vt = 0
+                efd = np.where(cl, np.clip(va, Vt * ex.VRMIN, Vt * ex.VRMAX - ex.KC * Ifd), va)
         dX = np.zeros_like(X)
         dX[0] = OMEGA_S * omega
         dX[1] = (Tm + self.tm_dist - Te - p.D * omega) / (2.0 * p.H)
@@ -614,12 +623,15 @@ def _first_crossing(X, Xn, k1, fn, left, mode, changed, g_hi, g_lo, n_hi, n_lo, 
         G0[k], G1[k] = (g_hi[i], n_hi[i]) if hi[k] else (g_lo[i], n_lo[i])
         allowed[k] = G0[k] != G1[k]
         lin[k] = min(max(G0[k] / (G0[k] - G1[k]), 0.0), 1.0) if allowed[k] else 2.0
-    while True:
+    best_th, best_i, best_new = 2.0, -1, 0
+    for _ in range(2 * m + 2):          # each machine is searched at most a few times (see below)
         k = -1
         for j in range(m):              # the candidate: the earliest linear estimate among those allowed
             if allowed[j] and (k < 0 or lin[j] < lin[k]):
                 k = j
         if k < 0:
+            if best_i >= 0:
+                return best_th, best_i, best_new
             return 1.0, changed[0], nat[changed[0]]
         i = changed[k]
         new = 0 if mode[i] != 0 else nat[i]
@@ -658,6 +670,12 @@ def _first_crossing(X, Xn, k1, fn, left, mode, changed, g_hi, g_lo, n_hi, n_lo, 
                 allowed[j] = False
         if not earlier:
             return th, i, new
+        if th < best_th:
+            best_th, best_i, best_new = th, i, new
+    # Two searches that each see the other's switching function flipped before their own instant (a
+    # machine at a terminal fault, Vt ~ 1e-4, whose switching functions barely leave zero): no order
+    # between them can be confirmed, so the earliest located instant is taken (NPCC, fault at bus 53).
+    return best_th, best_i, best_new
 
 
 @njit

@@ -253,3 +253,34 @@ def test_machines_without_excitation_to_control_get_no_law():
     assert list(loop.uncontrolled) == sorted(classical + no_exciter)
     assert all(loop.laws[i - 1].name == "AVR" for i in loop.uncontrolled)
     assert [i + 1 for i, law in enumerate(loop.laws) if law.name == "LYPF2"] == list(g.controllable)
+
+
+def test_machines_without_records_hold_efd_and_tm():
+    """NPCC: a machine without an exciter record holds Efd (24: 21 classical, 3 GENROU), one without a
+    governor record holds Tm (the 21 classical), exactly, through a fault at a classical machine's own
+    bus (53, G15: Vt ~ 1e-4 during the fault; this fault used to hang the crossing search); the others
+    move.  The compiled RHS equals the numpy reference with the held machines in the plant."""
+    from lyapgrid.closed_loop import ClosedLoop
+    g = load_case("npcc")
+    sim = Simulation(Scenario("f", fault={"bus": 53, "start": 0.1, "duration": 0.05}), grid=g,
+                     stop_on_loss_of_sync=False)
+    pl = sim.plant
+    held = [i + 1 for i in np.nonzero(pl.held_efd)[0]]
+    assert held == [i for i in range(1, g.n_gen + 1) if i not in g.controllable] and len(held) == 24
+    assert np.isinf(pl.gov.R[[i for i in range(g.n_gen) if i + 1 not in g.governors]]).all()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        X = pl.X * (1 + 0.05 * rng.normal(size=pl.X.shape)) + 0.02 * rng.normal(size=pl.X.shape)
+        a, b = pl.rhs(X), pl.rhs_reference(X)
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-10)
+    loop = ClosedLoop(sim, "PSS", "true")
+    tr = sim.run(1.5, loop).arrays()
+    assert sim.in_synchronism and np.all(np.isfinite(tr["X"]))
+    h = [i - 1 for i in held]
+    assert np.array_equal(tr["efd"][:, h], np.broadcast_to(tr["efd"][0, h], tr["efd"][:, h].shape))
+    assert np.isinf(tr["efd_hi"][:, h]).all() and np.isinf(tr["efd_lo"][:, h]).all()
+    names = list(tr["state_names"])
+    Tm = tr["X"][:, names.index("Tm_G01"):][:, :g.n_gen]
+    nog = [i for i in range(g.n_gen) if i + 1 not in g.governors]
+    assert np.array_equal(Tm[:, nog], np.broadcast_to(Tm[0, nog], Tm[:, nog].shape))
+    assert np.ptp(tr["efd"][:, 0]) > 0.1 and np.ptp(Tm[:, 0]) > 1e-3        # controllable, governed G1 moves

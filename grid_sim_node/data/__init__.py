@@ -96,6 +96,16 @@ def _st1a(rec: dict) -> ST1AParams:
                       VAMAX=_limit(rec.get("VAMAX"), 1), VAMIN=_limit(rec.get("VAMIN"), -1))
 
 
+def held_exciter(like: ST1AParams) -> ST1AParams:
+    """The exciter of a machine without an exciter record: its field voltage held at the initial value
+    (PSS/E runs such a machine with constant Efd).  The transducer never moves (TR = inf, so 1/TR = 0
+    and Vr stays at Vt0) and no limit applies, so Efd = KA (Vref - Vt0) = Efd0 whatever the network
+    does (the AVR reference Vref = Vt0 + Efd0/KA; such a machine gets no law, docs/cases.md)."""
+    inf = float("inf")
+    return ST1AParams(KA=like.KA, TR=inf, VRMAX=inf, VRMIN=-inf, KC=0.0, VIMAX=inf, VIMIN=-inf, TA=0.0,
+                      VAMAX=inf, VAMIN=-inf)
+
+
 def grid_from_case(raw: dict) -> GridData:
     """GridData of a case dict (the ``ieee68_tf.json`` schema; format_version 2 adds per-machine
     exciters and governors, classical machines, the mapping report)."""
@@ -109,7 +119,8 @@ def grid_from_case(raw: dict) -> GridData:
         if len({tuple(vars(p).items()) for p in per.values()}) <= 1 and len(per) == n:
             st1a = next(iter(per.values())) if per else default
         else:
-            st1a = stack([per.get(g, default) for g in range(1, n + 1)])
+            held = held_exciter(default)
+            st1a = stack([per.get(g, held) for g in range(1, n + 1)])
     else:
         st1a, exciter_gens = default, tuple(range(1, n + 1))
     pss = {}
