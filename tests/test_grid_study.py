@@ -116,3 +116,14 @@ def test_dse_command_on_another_case(tmp_path):
                           "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "controllable machine of kundur (1..4), got 13" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_noise_study_on_another_case(tmp_path):
+    """``study noise --case kundur``: LYPF2's cost grows with the TVE on Kundur's 4 machines too; no paper column."""
+    from lyapgrid.report import run_study
+    out = run_study("noise", {"case": "kundur", "controller": ["LYPF2"], "tve": [0.5, 2.0]}, tmp_path,
+                    progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    assert (res["case"], res["machines"]) == ("kundur", 4)
+    assert res["cost"]["2.0"]["LYPF2"]["total"] > res["cost"]["0.5"]["LYPF2"]["total"] > 0
+    assert "total paper" not in text and "sum over the 4 machines" in text and "on kundur" in text

@@ -32,6 +32,14 @@ def units_note(res) -> str:
     return UNITS_NOTE.format(n=res.get("machines", 16))
 
 
+def study_case(opts):
+    """(case, dyr, GridData) of a study's ``--case`` / ``--dyr`` (the 68-bus system by default); a bad name or
+    file is a one-line error before any run."""
+    from grid_sim_node.data import load_case
+    case, dyr = opts.get("case") or "ieee68", opts.get("dyr")
+    return case, dyr, load_case(case, dyr)
+
+
 def _paper(res) -> bool:
     """The paper's numbers apply: the 68-bus system (results saved before --case are its own)."""
     return res.get("case", "ieee68") == "ieee68"
@@ -70,11 +78,9 @@ def score(r, t0=10.0, t1=25.0) -> dict:
 
 
 def run(opts, progress):
-    from grid_sim_node.data import load_case
     laws = opts.get("controller") or available_laws(LAWS)
     states = opts.get("states", "estimated")
-    case, dyr = opts.get("case") or "ieee68", opts.get("dyr")
-    grid = load_case(case, dyr)                 # a bad name or file: one line before any run
+    case, dyr, grid = study_case(opts)
     specs = cost_specs(laws, states=states, tve=float(opts.get("tve", 0.1)), seed=int(opts.get("seed", 0)),
                        case=case, dyr=dyr)
     ideal = not opts.get("no_ideal") and not (states == "true" and float(opts.get("tve", 0.1)) == 0.0)

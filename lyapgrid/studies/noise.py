@@ -1,4 +1,5 @@
-"""Cost under PMU noise with the estimator in the loop (Table VIII, Fig. 13)."""
+"""Cost under PMU noise with the estimator in the loop (Table VIII, Fig. 13).  ``--case NAME``: the same on
+another grid (no paper column there)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +10,7 @@ from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
-from .cost import change_pct, cost_specs, score, units_note
+from .cost import _paper, change_pct, cost_specs, score, study_case, units_note
 
 NAME = "noise"
 TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
@@ -21,6 +22,8 @@ PAPER = {0.5: {"LYP1": 1303.5, "LYP2": 3e4, "LYPF1": 1170.61, "LYPF2": 117.35},
 
 
 def add_arguments(p):
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     add_law_arguments(p, LAWS)
     p.add_argument("--tve", type=float, action="append",
                    help="TVE level, percent; repeat the option for several (default 0.5 1 2)")
@@ -30,11 +33,12 @@ def add_arguments(p):
 def run(opts, progress):
     laws = opts.get("controller") or available_laws(LAWS)
     tves = opts.get("tve") or list(TVES)
+    case, dyr, grid = study_case(opts)
     specs = []
     for tve in tves:
-        specs += cost_specs(laws, states="estimated", tve=tve, seed=int(opts.get("seed", 0)))
+        specs += cost_specs(laws, states="estimated", tve=tve, seed=int(opts.get("seed", 0)), case=case, dyr=dyr)
     runs = run_many(specs, progress, exciter=exciter_choice(opts), **engine_options(opts))
-    res = {"laws": laws, "tves": tves, "cost": {}}
+    res = {"laws": laws, "tves": tves, "cost": {}, "case": grid.name, "machines": grid.n_gen}
     for s, r in zip(specs, runs):
         res["cost"].setdefault(str(s.tve_pct), {})[s.controller] = score(r)
     base = str(tves[0])
@@ -45,13 +49,15 @@ def run(opts, progress):
 
 def render(res) -> str:
     rows = []
+    paper = _paper(res)
     for tv in res["tves"]:
         for c in res["laws"]:
             v = res["cost"][str(tv)][c]
-            rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c],
-                         PAPER.get(tv, {}).get(c)])
-    return (md_table(["TVE", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", f"change vs {res['tves'][0]} % (%)",
-                      "total paper"], rows) + "\n\n" + units_note({}))
+            rows.append([f"{tv} %", c, v["CE"], v["SD"], v["total"], res["change_pct"][str(tv)][c]]
+                        + ([PAPER.get(tv, {}).get(c)] if paper else []))
+    head = ["TVE", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", f"change vs {res['tves'][0]} % (%)"]
+    where = "" if paper else f"case {res['case']} ({res['machines']} machines)\n\n"
+    return where + md_table(head + (["total paper"] if paper else []), rows) + "\n\n" + units_note(res)
 
 
 def COMMENT(res) -> str:
@@ -61,7 +67,8 @@ def COMMENT(res) -> str:
     parts = [f"{c} {v:+.1f} %" if v == v else f"{c} n/a" for c, v in ch.items()]
     lost = [f"{c} at {tv} % TVE ({v['note']})" for tv, per in res["cost"].items() for c, v in per.items() if v.get("note")]
     out = [f"Change of the total cost from {res['tves'][0]} % to {last} % TVE: " + ", ".join(parts)
-           + " (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)."]
+           + (" (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)." if _paper(res)
+              else f" on {res['case']} (the paper's Table VIII is the 68-bus system's).")]
     if lost:
         out.append("No cost for " + "; ".join(lost) + ".")
     out.append("The PSS baseline is an analog device on the true rotor speed (no PMU, no estimator), so noise "

@@ -61,7 +61,7 @@ def render(res) -> str:
             v = res["cost"][lab][c]
             rows.append([lab, c, v["CE"], v["SD"], v["total"], res["change_pct"][lab][c], PAPER[lab].get(c)])
     return (md_table(["case", "controller", "CE (pu^2)", "SD (rad^2+pu^2)", "total", "change vs base (%)", "total paper"],
-                     rows) + "\n\n" + units_note({}))
+                     rows) + "\n\n" + units_note(res))
 
 
 def figures(res, out):
