@@ -110,13 +110,13 @@ def rmse(res, model, t_min=None, t_max=None) -> dict:
 
 
 def table_vii(gen=13, tves=PAPER_TVE, seed=0, duration=10.0, scenario="fault54", progress=None, tuning=None,
-              config=None):
+              config=None, grid=None):
     """RMSE per state for generator ``gen`` at each TVE, both models.  {tve: {model: {state: rmse}}}."""
     out = {}
     runs = {}
     for tve in tves:
         r = run_tracking(scenario, tve_pct=tve, seed=seed, duration=duration, gens=[gen], progress=progress,
-                         tuning=tuning, config=config)
+                         tuning=tuning, config=config, grid=grid)
         out[tve] = {m: rmse(r, m)[gen] for m in r["est"]}
         runs[tve] = r
     return out, runs
@@ -127,7 +127,7 @@ def format_table_vii(tab, gen=13, scenario="fault54", paper=True) -> str:
     tves = sorted(tab)
     what = "fault at bus 54 (cleared 1.18 s, 53-54 opened)" if scenario == "fault54" else str(scenario)
     head = f"RMSE of G{gen} estimates, {what}, 0-10 s\n"
-    cols = "".join(f"  ours {t:g}%   paper {t:g}%" for t in tves)
+    cols = "".join(f"  ours {t:g}%   paper {t:g}%" if paper else f"  ours {t:g}%" for t in tves)
     lines = [head, f"{'model':6s} {'state (unit)':13s}" + cols]
     for m in ("sixth", "third"):
         if m not in tab[tves[0]]:
@@ -136,7 +136,7 @@ def format_table_vii(tab, gen=13, scenario="fault54", paper=True) -> str:
             cells = ""
             for t in tves:
                 pv = PAPER_TABLE_VII[s][PAPER_TVE.index(t)] if (paper and m == "sixth" and t in PAPER_TVE) else None
-                cells += f"  {tab[t][m][s]:9.3e}  " + (f"{pv:9.2e}" if pv is not None else f"{'-':>9s}")
+                cells += f"  {tab[t][m][s]:9.3e}  " + ((f"{pv:9.2e}" if pv is not None else f"{'-':>9s}") if paper else "")
             lines.append(f"{m:6s} {s + ' (' + STATE_UNITS[s] + ')':13s}" + cells)
     return "\n".join(lines)
 

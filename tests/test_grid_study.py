@@ -127,3 +127,15 @@ def test_noise_study_on_another_case(tmp_path):
     assert (res["case"], res["machines"]) == ("kundur", 4)
     assert res["cost"]["2.0"]["LYPF2"]["total"] > res["cost"]["0.5"]["LYPF2"]["total"] > 0
     assert "total paper" not in text and "sum over the 4 machines" in text and "on kundur" in text
+
+
+def test_dse_study_on_another_case(tmp_path):
+    """``study dse --case kundur``: Table VII's runs for Kundur's default machine, no paper columns."""
+    from lyapgrid.report import run_study
+    out = run_study("dse", {"case": "kundur"}, tmp_path, progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    assert (res["case"], res["generator"]) == ("kundur", 1) and set(res["table"]) == {"1.0", "1.5", "2.0"}
+    assert res["table"]["1.0"]["sixth"]["omega"] < res["table"]["1.0"]["third"]["omega"]
+    assert "paper" not in text.split("```")[1] and "On kundur" in text
+    with pytest.raises(UserError, match="not a controllable machine of kundur"):
+        run_study("dse", {"case": "kundur", "generator": 9}, tmp_path, progress=lambda *a, **k: None)
