@@ -139,3 +139,24 @@ def test_dse_study_on_another_case(tmp_path):
     assert "paper" not in text.split("```")[1] and "On kundur" in text
     with pytest.raises(UserError, match="not a controllable machine of kundur"):
         run_study("dse", {"case": "kundur", "generator": 9}, tmp_path, progress=lambda *a, **k: None)
+
+
+def test_atlas_on_another_case(tmp_path):
+    """``study atlas --case kundur --buses 7``: every line at Kundur's bus 7 whose opening keeps the network
+    connected, the grid named in every row of atlas.csv, no paper buses, the network picture of Kundur."""
+    import csv
+    from lyapgrid.report import run_study
+    from lyapgrid.studies.atlas import contingencies
+    faults, _ = contingencies([7], load_case("kundur"))
+    opts = {"case": "kundur", "buses": ["7"], "controllers": ["LYPF2"], "tol_ms": 16.0, "no_wtk": True,
+            "out": str(tmp_path / "atlas")}
+    out = run_study("atlas", opts, tmp_path / "atlas", progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    assert len(res["cases"]) == len(faults) > 0 and res["paper_buses"] == [] and res["settings"]["grid"] == "kundur"
+    assert all(r["cct_ms"] is not None and r["cct_ms"] > 100 for r in res["cases"])
+    rows = list(csv.DictReader(open(tmp_path / "atlas" / "atlas.csv")))
+    assert len(rows) == len(faults) and {r["grid"] for r in rows} == {"kundur"}
+    assert text.startswith(f"{len(faults)} cases on 1 bus: case kundur, ")
+    assert (tmp_path / "atlas" / "atlas_network.png").exists()
+    with pytest.raises(UserError, match="no bus 54"):
+        run_study("atlas", {**opts, "buses": ["54"], "out": None}, tmp_path / "x", progress=lambda *a, **k: None)

@@ -44,13 +44,15 @@ OUT_HELP = ("folder for atlas.csv (one row per case, written as each finishes: t
 CASE_COLUMNS = ("bus", "line", "circuit", "controller", "seed")
 RESULT_COLUMNS = ("cct_ms", "bracket_lo_ms", "bracket_hi_ms", "simulations", "note", "W_tk", "wtk_stable")
 RUN_COLUMNS = ("wall_s", "cpu_s", "worker", "finished_utc")
-SETTING_COLUMNS = ("states", "tve_pct", "exciter", "governors", "tol_ms", "wtk_clear_ms", "dt_s",
+SETTING_COLUMNS = ("grid", "states", "tve_pct", "exciter", "governors", "tol_ms", "wtk_clear_ms", "dt_s",
                    "fault_admittance_pu", "criterion", "lyapgrid_version", "code_version")
 COLUMNS = CASE_COLUMNS + RESULT_COLUMNS + RUN_COLUMNS + SETTING_COLUMNS
 CRITERION = "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing"
 
 
 def add_arguments(p):
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     p.add_argument("--controllers", nargs="+", metavar="LAW",
                    help=f"laws to screen, space- or comma-separated (default {' '.join(LAWS_PAPER)})")
     p.add_argument("--controller", action="append", metavar="LAW", help="one more law (repeatable)")
@@ -83,12 +85,14 @@ class Settings:
     governors: bool = True
     tol_ms: float = 1.0
     wtk_clear_ms: float | None = 180.0
+    grid: str = "ieee68"              # the case (--case: a shipped name, a JSON file or a FILE.raw ...)
+    dyr: str | None = None            # ... with its dyr
 
     def columns(self) -> dict:
         from grid_sim_node.plant import PlantConfig
         from lyapgrid import __version__, code_version
         cfg = PlantConfig()
-        return {"states": self.states, "tve_pct": self.tve_pct, "exciter": self.exciter,
+        return {"grid": self.grid + (f"+{self.dyr}" if self.dyr else ""), "states": self.states, "tve_pct": self.tve_pct, "exciter": self.exciter,
                 "governors": self.governors, "tol_ms": self.tol_ms, "wtk_clear_ms": self.wtk_clear_ms,
                 "dt_s": cfg.dt, "fault_admittance_pu": cfg.fault_admittance, "criterion": CRITERION,
                 "lyapgrid_version": __version__, "code_version": code_version()}
@@ -210,7 +214,9 @@ def parse_opts(opts):
             raise UserError(f"{name} must be a finite number > 0, got {v:g}")
     if not (math.isfinite(tve) and tve >= 0):
         raise UserError(f"--tve must be a finite number >= 0, got {tve:g}")
-    faults, excluded = contingencies(buses)
+    from grid_sim_node.data import imported_case
+    case, dyr = opts.get("case") or "ieee68", opts.get("dyr")
+    faults, excluded = contingencies(buses, imported_case(case, dyr))
     if opts.get("lines"):
         faults, excluded = _only_lines(faults, excluded, _names(opts.get("lines")))
     if buses is not None:
@@ -222,7 +228,7 @@ def parse_opts(opts):
     if states not in ("true", "estimated"):
         raise UserError(f"--states must be 'true' or 'estimated', got {states!r}")
     st = Settings(states=states, tve_pct=tve, exciter=exciter_choice(opts),
-                  governors=not opts.get("no_governor", False), tol_ms=tol, wtk_clear_ms=wtk)
+                  governors=not opts.get("no_governor", False), tol_ms=tol, wtk_clear_ms=wtk, grid=case, dyr=dyr)
     return faults, excluded, laws, list(range(seeds)), st
 
 
@@ -233,7 +239,7 @@ def run_case(case: Case) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     s = case.settings
     r = bisect_cct(case.fault, case.controller, s.states, s.exciter, case.seed, tol_ms=s.tol_ms,
-                   governors=s.governors, tve_pct=s.tve_pct)
+                   governors=s.governors, tve_pct=s.tve_pct, case=s.grid, dyr=s.dyr)
     lo, hi = r["bracket_ms"]
     row = {"bus": case.fault.bus, "line": _line(case.fault), "circuit": case.fault.circuit,
            "controller": case.controller, "seed": case.seed, "cct_ms": r["cct_ms"],
@@ -241,7 +247,7 @@ def run_case(case: Case) -> dict:
            "note": r.get("note", ""), "W_tk": None, "wtk_stable": None}
     if s.wtk_clear_ms is not None:
         w = wtk_of(wtk_run(case.fault, case.controller, s.states, s.exciter, s.governors, case.seed,
-                           clear_s=s.wtk_clear_ms / 1000.0, tve_pct=s.tve_pct))
+                           clear_s=s.wtk_clear_ms / 1000.0, tve_pct=s.tve_pct, case=s.grid, dyr=s.dyr))
         row.update(W_tk=w["W_tk_raw"], wtk_stable=w["stable"])
     row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
                worker=f"{socket.gethostname()}:{os.getpid()}")
@@ -407,7 +413,8 @@ def run(opts, progress):
     res = {"settings": {**asdict(st), **{k: want[k] for k in ("dt_s", "fault_admittance_pu", "criterion",
                                                               "lyapgrid_version", "code_version")}},
            "controllers": laws, "seeds": seeds, "buses": sorted({f.bus for f in faults}),
-           "paper_buses": list(PAPER_BUSES), "cases": records, "excluded": excluded,
+           "paper_buses": list(PAPER_BUSES) if st.grid == "ieee68" and not st.dyr else [],
+           "cases": records, "excluded": excluded,
            "computed": len(todo), "resumed": len(cases) - len(todo),
            "table": str(table.path) if table is not None else None,
            "wall_s": time.perf_counter() - t0,
@@ -491,7 +498,9 @@ def summary(res) -> dict:
 
 def _settings_line(res) -> str:
     s = res["settings"]
-    return (f"states {s['states']}, TVE {s['tve_pct']:g} %, seeds {len(res['seeds'])}, exciter {s['exciter']}, "
+    grid = s.get("grid", "ieee68")
+    return ((f"case {grid}" + (f" + {s['dyr']}" if s.get("dyr") else "") + ", " if grid != "ieee68" else "")
+            + f"states {s['states']}, TVE {s['tve_pct']:g} %, seeds {len(res['seeds'])}, exciter {s['exciter']}, "
             f"{'TGOV1' if s['governors'] else 'Tm constant'}, bisection to {s['tol_ms']:g} ms, W_tk "
             + (f"of the {s['wtk_clear_ms']:g} ms clearing" if s["wtk_clear_ms"] else "not computed")
             + f", code {s['code_version']}")
@@ -566,7 +575,9 @@ def figures(res, out):
     laws = res["controllers"]
     if not res["cases"]:
         return []
-    grid = load_grid()
+    from grid_sim_node.data import imported_case
+    st = res.get("settings", {})
+    grid = imported_case(st.get("grid"), st.get("dyr")) or load_grid()
     G = nx.Graph(grid_graph(grid))
     pos = _layout(G)
     gens = {int(b) for b in grid.gen_bus}
@@ -601,8 +612,10 @@ def figures(res, out):
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0.0, vmax))
     fig.colorbar(sm, ax=axs.ravel().tolist(), shrink=0.6, extend="max" if top > vmax else "neither",
                  label="CCT (ms) of the weakest line at the bus")
-    fig.suptitle(f"Transient-stability atlas, {len(res['cases'])} cases: CCT per bus (rings: the paper's buses "
-                 f"{', '.join(map(str, res['paper_buses']))}; squares: generator buses; grey: not screened)", fontsize=10)
+    rings = (f"rings: the paper's buses {', '.join(map(str, res['paper_buses']))}; " if res["paper_buses"] else
+             f"{grid.name}; ")
+    fig.suptitle(f"Transient-stability atlas, {len(res['cases'])} cases: CCT per bus ({rings}squares: generator "
+                 "buses; grey: not screened)", fontsize=10)
     f1 = out / "atlas_network.png"
     fig.savefig(f1, dpi=110, bbox_inches="tight")
     plt.close(fig)

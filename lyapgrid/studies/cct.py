@@ -69,14 +69,14 @@ def _exciter_opt(opts) -> str:
 
 
 def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", seed=0, post=10.0, governors=True,
-              info=None, tve_pct=0.1, case="ieee68"):
+              info=None, tve_pct=0.1, case="ieee68", dyr=None):
     """Does the fault (a paper bus of ``FAULTS`` or a :class:`Fault`) cleared after ``duration`` s keep
     synchronism (criterion C17, ``post`` s after clearing)?  ``info`` (a dict) receives the run's max angle
-    from the COI (deg).  ``case``: the grid (a :class:`Fault` names its buses)."""
+    from the COI (deg).  ``case`` (and ``dyr`` for a FILE.raw): the grid (a :class:`Fault` names its buses)."""
     from lyapgrid.metrics import synchronism
     spec = RunSpec(scenario=_scenario_of(fault_bus), controller=controller, duration=1.0 + duration + post,
                    states=states, fault_start=1.0, fault_duration=duration, exciter=exciter, governors=governors,
-                   seed=seed, tve_pct=tve_pct, keep=("t", "X", "state_names", "H"), case=case)
+                   seed=seed, tve_pct=tve_pct, keep=("t", "X", "state_names", "H"), case=case, dyr=dyr)
     r = execute(spec)
     if info is not None:
         info["max_angle_from_coi_deg"] = float(r["max_angle_sep_deg"])
@@ -86,7 +86,7 @@ def is_stable(fault_bus, controller, duration, states="true", exciter="st1a", se
 
 
 def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=0.05, hi=0.6, tol_ms=1.0,
-               hi_max=1.2, governors=True, tve_pct=0.1, case="ieee68"):
+               hi_max=1.2, governors=True, tve_pct=0.1, case="ieee68", dyr=None):
     """CCT in ms by bisection; returns dict with cct_ms, bracket and number of simulations.  ``fault_bus``:
     a paper bus (54, 47, 60) or a :class:`Fault` (any bus, any line at it; of the grid ``case``)."""
     n = 0
@@ -94,7 +94,7 @@ def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=
 
     def stable(d):
         return is_stable(fault_bus, controller, d, states, exciter, seed, governors=governors, info=info,
-                         tve_pct=tve_pct, case=case)
+                         tve_pct=tve_pct, case=case, dyr=dyr)
     stable_lo = stable(lo); n += 1
     if not stable_lo:
         return {"cct_ms": None, "note": f"unstable already at {1000 * lo:.0f} ms", "bracket_ms": [0, 1000 * lo],
@@ -120,13 +120,13 @@ def bisect_cct(fault_bus, controller, states="true", exciter="st1a", seed=0, lo=
 
 
 def wtk_run(fault, controller, states="true", exciter="st1a", governors=True, seed=0, clear_s=0.18,
-            duration=30.0, tve_pct=0.1):
+            duration=30.0, tve_pct=0.1, case="ieee68", dyr=None):
     """The run of the transient-energy index: the fault (paper bus or :class:`Fault`) at 1 s cleared
     after ``clear_s``, integrated on for ``duration`` s even if synchronism is lost."""
     return execute(RunSpec(scenario=_scenario_of(fault), controller=controller, duration=duration, states=states,
                            fault_start=1.0, fault_duration=clear_s, exciter=exciter, governors=governors,
                            seed=seed, tve_pct=tve_pct, stop_on_loss=False,
-                           keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p")))
+                           keep=("t", "X", "state_names", "H", "Vt", "intertie_60_61_p"), case=case, dyr=dyr))
 
 
 def wtk_of(r) -> dict:

@@ -96,7 +96,7 @@ def _job(args):
         return args, _modes(case, dyr, law, exciter)
     _, case, dyr, fault, law, exciter, tol = args
     try:
-        return args, bisect_cct(fault, law, "true", exciter, tol_ms=tol, case=case)
+        return args, bisect_cct(fault, law, "true", exciter, tol_ms=tol, case=case, dyr=dyr)
     except Exception as e:                      # a law that cannot run on this case: said, not fatal
         return args, {"cct_ms": None, "note": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
 
