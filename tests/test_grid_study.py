@@ -160,3 +160,14 @@ def test_atlas_on_another_case(tmp_path):
     assert (tmp_path / "atlas" / "atlas_network.png").exists()
     with pytest.raises(UserError, match="no bus 54"):
         run_study("atlas", {**opts, "buses": ["54"], "out": None}, tmp_path / "x", progress=lambda *a, **k: None)
+
+
+def test_compat_study_on_another_case(tmp_path):
+    """``study compat --case kundur``: the sixth-order laws keep Kundur's equilibrium, the third-order ones
+    move it (the paper's Fig. 5 finding, on another grid); one Efd shift per machine of the case."""
+    from lyapgrid.report import run_study
+    out = run_study("compat", {"case": "kundur", "duration": 3.0}, tmp_path, progress=lambda *a, **k: None)
+    res = out["result"]
+    assert res["case"] == "kundur" and all(len(v["efd_shift"]) == 4 for v in res["laws"].values())
+    assert res["moved"] == {"LYP1": True, "LYP2": True, "LYPF1": False, "LYPF2": False}
+    assert "Undisturbed base case of kundur" in out["text"]

@@ -9,7 +9,8 @@ paper observes a transition to a new steady state (NOTES 1.5, choice C9 R).
 
 Per law: Efd shift per machine (mean over the last 2 s minus the initial value), the final COI
 frequency (Hz), the largest speed deviation of any machine (pu), the terminal-voltage shift and
-whether the end state is still moving.
+whether the end state is still moving.  ``--case NAME``: the same on another grid (every shipped case is a
+60 Hz system, as the frequencies below assume).
 """
 from __future__ import annotations
 
@@ -33,14 +34,16 @@ MOVED_TOL = 1e-6
 
 
 def add_arguments(p):
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     add_law_arguments(p, LAWS, seed=False)
     p.add_argument("--duration", type=float, default=20.0, help="seconds of undisturbed run (default 20)")
     add_execution_arguments(p)
 
 
-def compat_spec(law, duration=20.0) -> RunSpec:
+def compat_spec(law, duration=20.0, case="ieee68", dyr=None) -> RunSpec:
     return RunSpec(scenario="none", controller=law, duration=float(duration), states="true", tve_pct=0.0,
-                   keep=KEEP, stop_on_loss=False, tag=f"base case {law}")
+                   keep=KEEP, stop_on_loss=False, tag=f"base case {law}", case=case, dyr=dyr)
 
 
 def score(r, window=2.0) -> dict:
@@ -76,11 +79,14 @@ def moved(v: dict) -> bool:
 
 
 def run(opts, progress):
+    from .cost import study_case
     laws = opts.get("controller") or available_laws(LAWS)
     duration = float(opts.get("duration", 20.0) or 20.0)
-    runs = run_many([compat_spec(c, duration) for c in laws], progress, exciter=exciter_choice(opts), **engine_options(opts))
+    case, dyr, grid = study_case(opts)
+    runs = run_many([compat_spec(c, duration, case, dyr) for c in laws], progress, exciter=exciter_choice(opts),
+                    **engine_options(opts))
     res = {"laws": {}, "order": list(laws), "duration_s": duration, "states": "true", "tve_pct": 0.0,
-           "traj": {}}
+           "traj": {}, "case": grid.name, "machines": grid.n_gen}
     for c, r in zip(laws, runs):
         res["laws"][c] = score(r)
         from lyapgrid.metrics import coi
@@ -99,12 +105,15 @@ def render(res) -> str:
                      v["max_abs_efd_shift"], v["max_abs_vt_shift"], "yes" if moved(v) else "no"])
     head = md_table(["law", "final COI f (Hz)", "f shift (mHz)", "max |speed dev| (pu)", "max |dEfd| (pu)",
                      "max |dVt| (pu)", f"new equilibrium (|dEfd| or |speed dev| > {MOVED_TOL:g} pu)"], rows)
-    per = [[f"G{i + 1}"] + [f"{res['laws'][c]['efd_shift'][i]:+.4f}" for c in laws] for i in range(16)]
+    n = len(res["laws"][laws[0]]["efd_shift"]) if laws else 0
+    per = [[f"G{i + 1}"] + [f"{res['laws'][c]['efd_shift'][i]:+.4f}" for c in laws] for i in range(n)]
     tab = md_table(["machine"] + [f"dEfd {c}" for c in laws], per)
-    return (f"Undisturbed base case, {res['duration_s']:g} s, true states, TVE 0.\n\n{head}\n\n"
+    case = res.get("case", "ieee68")
+    return (f"Undisturbed base case{'' if case == 'ieee68' else f' of {case}'}, {res['duration_s']:g} s, true states, "
+            f"TVE 0.\n\n{head}\n\n"
             f"Efd shift per machine (mean of the last 2 s minus the initial value, pu):\n\n{tab}\n\n"
-            "paper (Fig. 5): LYP1 and LYP2 move to a new steady state (frequency changes); LYPF1 and LYPF2 "
-            "stay at the pre-calculated equilibrium.")
+            "paper (Fig. 5, the 68-bus system): LYP1 and LYP2 move to a new steady state (frequency changes); "
+            "LYPF1 and LYPF2 stay at the pre-calculated equilibrium.")
 
 
 def figures(res, out):
