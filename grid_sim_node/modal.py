@@ -30,6 +30,15 @@ Local modes (machines of one area against each other) leave every area COI nearl
 this system) and are not counted, even when the machines involved belong to different areas.
 The groups reported are the areas on each side and their machines with |shape| >= ``significant``
 on that side.  Areas: NETS G1-G9, NYPS G10-G13, and the equivalents G14, G15, G16.
+
+A case without areas of its own (fewer than two; ``areas="coherency"``) gets them from its slow modes
+[choice, docs/cases.md]: the k electromechanical modes inside ``band`` give every machine a row of k
+in-phase speed-shape components (each mode normalized to its largest machine entry), and machines whose
+rows are close swing together (slow coherency).  The rows are grouped by k-means (deterministic: the
+first centre is the machine of largest inertia, each further one the machine farthest from the centres so
+far, then Lloyd iterations) into 2 .. min(k + 1, ceil(sqrt(n_gen / 2))) areas, the count with the best mean
+silhouette (how much closer each machine is to its own group than to the next), named C1, C2, ... in the order of their lowest machine
+number; ``ModalResult.meta["areas"]`` and ``["areas_from"]`` say which areas were used and how.
 """
 from __future__ import annotations
 
@@ -224,9 +233,65 @@ def damping_pct(lam):
     return 100.0 * z
 
 
+def _kmeans(S, r, w, iterations=100):
+    """Deterministic k-means of the rows of S into r groups: the first centre is the row of largest ``w``,
+    each further one the row farthest from the centres so far, then Lloyd iterations.  Labels (n,)."""
+    centres = [S[int(np.argmax(w))]]
+    for _ in range(r - 1):
+        d = np.min([np.sum((S - c) ** 2, axis=1) for c in centres], axis=0)
+        centres.append(S[int(np.argmax(d))])
+    C = np.array(centres)
+    label = np.full(len(S), -1)
+    for _ in range(iterations):
+        new = np.argmin(((S[:, None, :] - C[None, :, :]) ** 2).sum(axis=2), axis=1)
+        if np.array_equal(new, label):
+            break
+        label = new
+        C = np.array([S[label == j].mean(axis=0) if np.any(label == j) else C[j] for j in range(r)])
+    return label
+
+
+def _silhouette(S, label) -> float:
+    """Mean silhouette of a grouping (1: tight, well-separated groups; a machine alone in its group: 0)."""
+    D = np.sqrt(((S[:, None, :] - S[None, :, :]) ** 2).sum(axis=2))
+    out = []
+    for i in range(len(S)):
+        own = label == label[i]
+        if own.sum() <= 1:
+            out.append(0.0)
+            continue
+        a = D[i, own].sum() / (own.sum() - 1)
+        b = min(D[i, label == j].mean() for j in set(label.tolist()) if j != label[i])
+        out.append((b - a) / max(a, b) if max(a, b) > 0 else 0.0)
+    return float(np.mean(out))
+
+
+def coherent_areas(shapes: np.ndarray, gens, inertia=None) -> dict:
+    """Areas of coherent machines from their speed-shape rows (``shapes``: n_gen x k, the in-phase
+    components of k slow modes): the grouping into 2 .. min(k + 1, ceil(sqrt(n / 2))) areas (deterministic
+    k-means; the usual rule of thumb bounds the count of groups of n points) with the best mean silhouette
+    (the fewer areas on a tie).  {"C1": (gens), ...} in the order of the lowest machine."""
+    S = np.asarray(shapes, float)
+    n, k = S.shape
+    gens = list(gens)
+    if k == 0 or n < 3:
+        return {"C1": tuple(gens)}
+    w = np.ones(n) if inertia is None else np.asarray(inertia, float)
+    best, best_score = None, -np.inf
+    for r in range(2, max(2, min(k + 1, n - 1, int(np.ceil(np.sqrt(n / 2.0))))) + 1):
+        label = _kmeans(S, r, w)
+        score = _silhouette(S, label)
+        if score > best_score + 1e-12:
+            best, best_score = label, score
+    groups = sorted({tuple(g for g, lab in zip(gens, best) if lab == j) for j in set(best.tolist())},
+                    key=lambda t: t[0])
+    return {f"C{j + 1}": g for j, g in enumerate(groups)}
+
+
 def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4, significant=0.1,
             area_significant=0.2, inertia=None, zero_tol=1e-4, meta=None) -> ModalResult:
-    """Eigen-analysis of ``M`` (continuous ``A``, or step-map Jacobian with ``step=T``); see module doc."""
+    """Eigen-analysis of ``M`` (continuous ``A``, or step-map Jacobian with ``step=T``); see module doc.
+    ``areas``: {name: machines}, None for the 68-bus ``AREAS``, or ``"coherency"`` (from the slow modes)."""
     M = np.asarray(M, dtype=float)
     names = tuple(state_names)
     n = M.shape[0]
@@ -284,6 +349,26 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
     modes = []
     gens = sorted(omega_idx)
     wgt = np.ones(len(gens)) if inertia is None else np.asarray(inertia, float)[[g - 1 for g in gens]]
+    meta = dict(meta or {})
+    if isinstance(areas, str):
+        if areas != "coherency":
+            raise ValueError(f"areas: a dict, None or 'coherency', got {areas!r}")
+        slow = []                                  # the electromechanical modes inside the band
+        for i in range(n):
+            if i in zero_set or not np.isfinite(lam[i]) or lam[i].imag <= 1e-9 or aliased[i] or not gens:
+                continue
+            f = float(lam[i].imag / (2 * np.pi))
+            p = absP[:, i]
+            if not (band[0] <= f <= band[1] and p[is_em].sum() >= em_share * (p.sum() or 1.0)
+                    and is_em[int(np.argmax(p))]):
+                continue
+            w = np.array([Phi[omega_idx[g], i] for g in gens])
+            ref = w[int(np.argmax(np.abs(w)))]
+            slow.append((w / ref).real if abs(ref) > 0 else w.real)
+        areas = coherent_areas(np.array(slow).T if slow else np.zeros((len(gens), 0)), gens, wgt)
+        meta["areas"] = {a: list(g) for a, g in areas.items()}
+        meta["areas_from"] = (f"coherency of the {len(slow)} electromechanical modes in {band[0]:g}-{band[1]:g} Hz "
+                              "(the case has fewer than two areas)")
     for i in range(n):
         if i in zero_set or not np.isfinite(lam[i]) or lam[i].imag <= 1e-9:
             continue
@@ -329,7 +414,7 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
                           state_names=names))
     modes.sort(key=lambda m: m.freq_hz)
     return ModalResult(eigenvalues=lam, mu=mu, right=Phi, left=Psi, state_names=names, modes=modes,
-                       zero_modes=zero_modes, band=tuple(band), step=step, meta=dict(meta or {}))
+                       zero_modes=zero_modes, band=tuple(band), step=step, meta=meta)
 
 
 def _area_key(a):

@@ -218,6 +218,14 @@ def _pin_blas():
         os.environ.setdefault(v, "1")
 
 
+def case_areas(grid):
+    """The areas that name a case's inter-area modes: the 68-bus ``modal.AREAS`` (None), the case's own
+    where it has two or more, else ``"coherency"`` (from its slow modes, ``grid_sim_node.modal``)."""
+    if grid is None:
+        return None
+    return dict(grid.areas) if len(grid.areas or {}) >= 2 else "coherency"
+
+
 def closed_loop_modes(controller="PSS", scenario="none", band=(0.1, 1.0), config: PlantConfig = PlantConfig(),
                       exchange_dt=0.01, settle=None, settle_tol=1e-5, freeze=True, rel_step=DEFAULT_REL_STEP,
                       em_share=0.4, significant=0.1, return_map=False, grid=None):
@@ -251,7 +259,7 @@ def closed_loop_modes(controller="PSS", scenario="none", band=(0.1, 1.0), config
             "stationarity": st.to_dict(), "repeatability": sm.repeatability()}
     meta["case"] = sm.sim.grid.name
     res = analyze(Jr, names, step=sm.T, band=band, em_share=em_share, significant=significant,
-                  inertia=2.0 * sm.plant.p.H, meta=meta, areas=None if grid is None else (grid.areas or None))
+                  inertia=2.0 * sm.plant.p.H, meta=meta, areas=case_areas(grid))
     t3 = time.perf_counter()
     res.meta["timing_s"] = {"build": t_build, "jacobian": t_jac, "eigen_participation": t3 - t2,
                             "linearize_eigen_total": t3 - t1}

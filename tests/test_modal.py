@@ -242,3 +242,33 @@ def test_cli_modes(tmp_path):
     r = subprocess.run([sys.executable, "-m", "lyapgrid.cli", "modes", "--band", "1", "0.5", "--out", str(out)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--band" in r.stderr
+
+
+def test_coherent_areas_group_machines_that_swing_together():
+    from grid_sim_node.modal import coherent_areas
+    # two slow modes: machines 1-3 vs 4-6 on the first, 4-5 vs 6 on the second
+    S = np.array([[1.0, 0.0], [0.9, 0.05], [0.95, -0.05], [-0.8, 0.6], [-0.85, 0.55], [-0.7, -0.9]])
+    assert coherent_areas(S[:, :1], [1, 2, 3, 4, 5, 6]) == {"C1": (1, 2, 3), "C2": (4, 5, 6)}
+    assert coherent_areas(np.zeros((6, 0)), [1, 2, 3, 4, 5, 6]) == {"C1": (1, 2, 3, 4, 5, 6)}
+    a = coherent_areas(S, [1, 2, 3, 4, 5, 6])                  # at most ceil(sqrt(3)) = 2 groups of 6
+    assert a == {"C1": (1, 2, 3), "C2": (4, 5, 6)}
+    assert coherent_areas(np.tile(S, (4, 1)), list(range(1, 25))) == {   # 24 machines: up to 4 groups
+        "C1": tuple(g for g in range(1, 25) if (g - 1) % 6 < 3),
+        "C2": tuple(g for g in range(1, 25) if (g - 1) % 6 in (3, 4)),
+        "C3": tuple(g for g in range(1, 25) if (g - 1) % 6 == 5)}
+
+
+def test_a_case_without_areas_gets_them_from_its_slow_modes():
+    """Kundur with its two areas merged into one: slow coherency finds them again (G1, G2 vs G3, G4) and the
+    inter-area mode is the one the case's own areas name."""
+    from dataclasses import replace
+    from grid_sim_node.data import load_case
+    from lyapgrid.linearize import closed_loop_modes
+    g = load_case("kundur")
+    one = replace(g, areas={"ALL": (1, 2, 3, 4)})
+    own, coh = closed_loop_modes("AVR", grid=g), closed_loop_modes("AVR", grid=one)
+    assert coh.meta["areas"] == {"C1": [1, 2], "C2": [3, 4]} and "coherency" in coh.meta["areas_from"]
+    assert "areas" not in own.meta
+    a, b = own.inter_area_modes(), coh.inter_area_modes()
+    assert len(a) == len(b) == 1 and abs(a[0].eigenvalue - b[0].eigenvalue) < 1e-12
+    assert sorted(map(sorted, b[0].groups)) == [[1, 2], [3, 4]]
