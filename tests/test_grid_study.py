@@ -171,3 +171,20 @@ def test_compat_study_on_another_case(tmp_path):
     assert res["case"] == "kundur" and all(len(v["efd_shift"]) == 4 for v in res["laws"].values())
     assert res["moved"] == {"LYP1": True, "LYP2": True, "LYPF1": False, "LYPF2": False}
     assert "Undisturbed base case of kundur" in out["text"]
+
+
+def test_grid_study_on_a_case_without_areas_names_modes_by_coherent_areas(tmp_path):
+    """A JSON case (Kundur's data) without area records: the AVR loop's coherent areas (G1, G2 / G3, G4)
+    name the inter-area mode of every law of the table."""
+    from lyapgrid.report import run_study
+    g = load_case("kundur")
+    f = tmp_path / "kundur_no_areas.json"
+    f.write_text(json.dumps({**g.raw, "areas": {}, "name": "kundur_no_areas"}))
+    out = run_study("grid", {"case": str(f), "controller": ["PSS", "LYPF2"], "no_cct": True}, tmp_path / "o",
+                    progress=lambda *a, **k: None)
+    res = out["result"]
+    assert res["areas"] == {"C1": [1, 2], "C2": [3, 4]} and "coherency" in res["areas_from"]
+    for law in ("AVR", "PSS", "LYPF2"):
+        ia = res["modes"][law]["inter_area"]
+        assert len(ia) == 1 and sorted(map(sorted, ia[0]["groups"])) == [["C1"], ["C2"]], (law, ia)
+    assert "coherency" in out["text"] and "C1 G1, G2" in out["text"]

@@ -92,8 +92,8 @@ def parse_fault(text: str) -> Fault:
 def _job(args):
     kind = args[0]
     if kind == "modes":
-        _, case, dyr, law, exciter = args
-        return args, _modes(case, dyr, law, exciter)
+        _, case, dyr, law, exciter, areas = args
+        return args, _modes(case, dyr, law, exciter, areas)
     _, case, dyr, fault, law, exciter, tol = args
     try:
         return args, bisect_cct(fault, law, "true", exciter, tol_ms=tol, case=case, dyr=dyr)
@@ -101,16 +101,22 @@ def _job(args):
         return args, {"cct_ms": None, "note": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
 
 
-def _modes(case, dyr, law, exciter):
+def _modes(case, dyr, law, exciter, areas=None, result=False):
+    """One law's modes (Tm constant).  ``areas``: the areas that name inter-area modes when the case has
+    none of its own (the AVR loop's coherent areas, the same for every law of the table)."""
     from dataclasses import replace
     from grid_sim_node.plant import PlantConfig, exciter_params
     from lyapgrid.linearize import closed_loop_modes
     grid = _grid(case, dyr)
+    if areas:
+        grid = replace(grid, areas={a: tuple(g) for a, g in areas.items()})
     cfg = replace(PlantConfig(exciter=exciter_params(exciter)), governors=False)
     try:
         r = closed_loop_modes(law, grid=grid, config=cfg, settle=SETTLE.get(law))
     except Exception as e:
         return {"error": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
+    if result:
+        return r
     em = [m for m in r.modes if m.electromechanical and m.freq_hz >= 0.1]
     worst = min(em, key=lambda m: m.damping_pct) if em else None
     u = r.unstable_counts()
@@ -131,11 +137,19 @@ def run(opts, progress):
         f.scenario().validate_values(grid)
     tol = float(opts.get("tol_ms", 16.0))
     jobs = []
+    areas, areas_from = {k: list(v) for k, v in (grid.areas or {}).items()}, "the case's area records"
+    if not opts.get("no_modes") and len(areas) < 2:
+        # no areas of its own: the coherent areas of the AVR loop's slow modes name every law's inter-area modes
+        progress("areas from the slow modes of the AVR loop (the case has fewer than two)")
+        r = _modes(case, dyr, "AVR", exciter, result=True)
+        if not isinstance(r, dict):
+            areas, areas_from = r.meta["areas"], r.meta["areas_from"] + ", AVR loop"
     if not opts.get("no_modes"):
-        jobs += [("modes", case, dyr, law, exciter) for law in ["AVR"] + list(laws)]
+        jobs += [("modes", case, dyr, law, exciter, areas if areas_from != "the case's area records" else None)
+                 for law in ["AVR"] + list(laws)]
     if not opts.get("no_cct"):
         jobs += [("cct", case, dyr, f, law, exciter, tol) for f in faults for law in laws]
-    res = {"case": grid.name, "machines": grid.n_gen, "areas": {k: list(v) for k, v in (grid.areas or {}).items()},
+    res = {"case": grid.name, "machines": grid.n_gen, "areas": areas, "areas_from": areas_from,
            "laws": list(laws), "exciter": exciter, "tol_ms": tol,
            "faults": [{"bus": f.bus, "line": list(f.line), "label": f.label} for f in faults],
            "modes": {}, "cct": {f.label: {} for f in faults}}
@@ -161,7 +175,10 @@ def _ia(v):
 
 def render(res) -> str:
     txt = [f"Case **{res['case']}**, {res['machines']} machines, areas "
-           + (", ".join(f"{a} ({len(g)})" for a, g in res["areas"].items()) or "none given") + f"; exciter {res['exciter']}."]
+           + (", ".join(f"{a} ({len(g)})" for a, g in res["areas"].items()) or "none given")
+           + (f" ({res['areas_from']}: " + "; ".join(f"{a} G{', G'.join(map(str, g))}" for a, g in res["areas"].items())
+              + ")" if res.get("areas_from", "the case's area records") != "the case's area records" else "")
+           + f"; exciter {res['exciter']}."]
     if res["modes"]:
         rows = []
         for law, v in res["modes"].items():
