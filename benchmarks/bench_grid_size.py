@@ -18,7 +18,7 @@ Per case (Kundur 4, the 68-bus system 16, WECC 29, NPCC 48 machines; ``lyapgrid 
 
 each in-process figure the minimum over ``--repeat``, then the growth exponent b of cost ~ a n^b fitted by
 least squares on log-log.  NPCC's 24 machines that are not controllable (21 classical, 3 without an
-exciter record) keep the AVR and get no nodes (their in-process UKFs still run).
+exciter record) keep the AVR and get no estimator and no nodes.
 """
 from __future__ import annotations
 

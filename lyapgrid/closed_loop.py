@@ -72,6 +72,12 @@ class ClosedLoop:
         self.states = states
         self.estimators = None
         self.bank = None
+        # estimators for the controlled machines only (an uncontrolled one's AVR reads no estimate; the ROS
+        # graph gives it no DSE node either): slot j of the estimators is machine _ctl_idx[j]
+        self._ctl_idx = np.array([i for i in range(sim.plant.n) if i + 1 not in self.uncontrolled], dtype=int)
+        self._slot = {int(i): j for j, i in enumerate(self._ctl_idx)}
+        self._every = len(self._ctl_idx) == sim.plant.n
+        est_ctx = [self.ctx[i] for i in self._ctl_idx]
         if states == "estimated":
             if estimator_factory is None and estimator not in (None, "", "sixth"):
                 # a named estimator: a process model of the UKF ('third') or a plugin (docs/plugins.md)
@@ -90,10 +96,10 @@ class ClosedLoop:
                 from dse_node.factory import make_bank_for_contexts
                 from dse_node.tuning import TVE_FLOOR_PCT
                 tve = max(float(getattr(getattr(sim, "pmu", None), "tve_pct", 0.1)), TVE_FLOOR_PCT)
-                self.bank = make_bank_for_contexts(self.ctx, tuning=DSETuning(tve_pct=tve))
+                self.bank = make_bank_for_contexts(est_ctx, tuning=DSETuning(tve_pct=tve))
                 self.estimators = self.bank.filters        # per-generator read-only views (counters, x, P)
             else:
-                self.estimators = [estimator_factory(c) for c in self.ctx]
+                self.estimators = [estimator_factory(c) for c in est_ctx]
                 import inspect
                 self._pass_efd_start = [("efd_start" in inspect.signature(e.update).parameters)
                                         for e in self.estimators]
@@ -133,21 +139,29 @@ class ClosedLoop:
             tms = X[sim.plant.row["Tm"]].tolist()
         elif self.bank is not None:
             efd_now, efd_start = self._efd_applied(frame, sim)
-            bank_est = self.bank.estimates(frame.step, frame.t, frame.V, frame.I, efd_now, efd_start)
+            if self._every:
+                bank_est = self.bank.estimates(frame.step, frame.t, frame.V, frame.I, efd_now, efd_start)
+            else:
+                ix = self._ctl_idx
+                bank_est = self.bank.estimates(frame.step, frame.t, frame.V[ix], frame.I[ix], efd_now[ix],
+                                               None if efd_start is None else efd_start[ix])
         else:
             efd_now, efd_start = self._efd_applied(frame, sim)
             efd_now = efd_now.tolist()
             efd_start = [None] * n if efd_start is None else efd_start.tolist()
         for i, law in enumerate(self.laws):
             meas = LocalMeasurement(frame.step, frame.t, Vs[i], Is[i])
+            j = i if self._every else self._slot.get(i)
             if self.estimators is None:
                 est = LocalEstimate(frame.step, frame.t, xs[i], True, tms[i])
+            elif j is None:                      # no estimator: its AVR reads none (NaN in estimates_log)
+                est = LocalEstimate(frame.step, frame.t, np.full(len(SIXTH_STATES), np.nan), False, None)
             elif self.bank is not None:
-                est = bank_est[i]
-            elif self._pass_efd_start[i]:
-                est = self.estimators[i].update(meas, efd=efd_now[i], efd_start=efd_start[i])
+                est = bank_est[j]
+            elif self._pass_efd_start[j]:
+                est = self.estimators[j].update(meas, efd=efd_now[i], efd_start=efd_start[i])
             else:
-                est = self.estimators[i].update(meas, efd=efd_now[i])
+                est = self.estimators[j].update(meas, efd=efd_now[i])
             est_row.append(est.x)
             cmd = law.step(meas, est)
             if cmd.mode == "efd":

@@ -67,12 +67,16 @@ class LinkedController:
     def _estimate_and_command(self, i, payload):
         meas, efd_now, efd_start, true = payload
         loop = self.loop
+        j = loop._slot.get(i)                # the machine's estimator (None: uncontrolled, its AVR reads none)
         if loop.estimators is None:
             est = true
-        elif loop._pass_efd_start[i]:
-            est = loop.estimators[i].update(meas, efd=efd_now, efd_start=efd_start)
+        elif j is None:
+            from machine_models.signals import LocalEstimate
+            est = LocalEstimate(meas.step, meas.t, np.full(6, np.nan), False, None)
+        elif loop._pass_efd_start[j]:
+            est = loop.estimators[j].update(meas, efd=efd_now, efd_start=efd_start)
         else:
-            est = loop.estimators[i].update(meas, efd=efd_now)
+            est = loop.estimators[j].update(meas, efd=efd_now)
         return loop.laws[i].step(meas, est)
 
     def __call__(self, frame, sim):

@@ -284,3 +284,18 @@ def test_machines_without_records_hold_efd_and_tm():
     nog = [i for i in range(g.n_gen) if i + 1 not in g.governors]
     assert np.array_equal(Tm[:, nog], np.broadcast_to(Tm[0, nog], Tm[:, nog].shape))
     assert np.ptp(tr["efd"][:, 0]) > 0.1 and np.ptp(Tm[:, 0]) > 1e-3        # controllable, governed G1 moves
+
+
+def test_uncontrolled_machines_get_no_estimator():
+    """NPCC on estimated states: one UKF per controllable machine (24), none for the 24 others (their AVR
+    reads no estimate: NaN in the estimates log), and the loop still rides through a fault."""
+    from lyapgrid.closed_loop import ClosedLoop
+    g = load_case("npcc")
+    sim = Simulation(Scenario("f", fault={"bus": int(g.gen_bus[0]), "start": 0.1, "duration": 0.05}), grid=g)
+    loop = ClosedLoop(sim, "LYPF2", "estimated")
+    assert len(loop.estimators) == len(g.controllable) == 24 and len(loop.laws) == 48
+    sim.run(0.6, loop)
+    E = np.array(loop.estimates_log)
+    unc = [i - 1 for i in loop.uncontrolled]
+    assert np.isnan(E[:, unc]).all() and np.isfinite(E[:, [i - 1 for i in g.controllable]]).all()
+    assert sim.in_synchronism
