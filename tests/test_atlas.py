@@ -215,8 +215,11 @@ def read_csv(path) -> list:
 
 def lyapgrid_atlas(out, *extra, env=None, wait=True, case=TINY):
     cmd = [sys.executable, "-m", "lyapgrid", "study", "atlas", *case, "--out", str(out), "--json", *extra]
+    # SIGINT at its default in the child, as under a terminal's Ctrl-C: a test run started in the background
+    # by a non-interactive shell inherits SIGINT ignored, and Python then keeps it ignored (no KeyboardInterrupt)
     p = subprocess.Popen(cmd, env=env or _env(), cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, start_new_session=True)
+                         text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     if not wait:
         return p
     out_, err = p.communicate(timeout=600)
