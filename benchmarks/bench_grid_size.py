@@ -34,8 +34,8 @@ CASES = (("kundur", 4), ("ieee68", 16), ("wecc", 29), ("npcc", 48))
 
 
 def _grid(name):
-    from grid_sim_node.data import imported_case, load_grid
-    return imported_case(name) or load_grid()
+    from grid_sim_node.data import load_case
+    return load_case(name)
 
 
 def loop_cost(name, duration):

@@ -350,6 +350,17 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
     gens = sorted(omega_idx)
     wgt = np.ones(len(gens)) if inertia is None else np.asarray(inertia, float)[[g - 1 for g in gens]]
     meta = dict(meta or {})
+
+    def em_of(p):
+        """Share of the delta/omega states in a mode's participation ``p``, and whether its largest NPF is one."""
+        return float(p[is_em].sum() / (p.sum() or 1.0)), bool(is_em[int(np.argmax(p))])
+
+    def speed_shape(i):
+        """Mode i's speed shape over ``gens``, normalized to its largest machine entry."""
+        w = np.array([Phi[omega_idx[g], i] for g in gens])
+        ref = w[int(np.argmax(np.abs(w)))]
+        return w / ref if abs(ref) > 0 else w
+
     if isinstance(areas, str):
         if areas != "coherency":
             raise ValueError(f"areas: a dict, None or 'coherency', got {areas!r}")
@@ -358,13 +369,9 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
             if i in zero_set or not np.isfinite(lam[i]) or lam[i].imag <= 1e-9 or aliased[i] or not gens:
                 continue
             f = float(lam[i].imag / (2 * np.pi))
-            p = absP[:, i]
-            if not (band[0] <= f <= band[1] and p[is_em].sum() >= em_share * (p.sum() or 1.0)
-                    and is_em[int(np.argmax(p))]):
-                continue
-            w = np.array([Phi[omega_idx[g], i] for g in gens])
-            ref = w[int(np.argmax(np.abs(w)))]
-            slow.append((w / ref).real if abs(ref) > 0 else w.real)
+            share, top_em = em_of(absP[:, i])
+            if band[0] <= f <= band[1] and share >= em_share and top_em:
+                slow.append(speed_shape(i).real)
         areas = coherent_areas(np.array(slow).T if slow else np.zeros((len(gens), 0)), gens, wgt)
         meta["areas"] = {a: list(g) for a, g in areas.items()}
         meta["areas_from"] = (f"coherency of the {len(slow)} electromechanical modes in {band[0]:g}-{band[1]:g} Hz "
@@ -375,17 +382,13 @@ def analyze(M, state_names, step=None, band=(0.1, 1.0), areas=None, em_share=0.4
         p = absP[:, i]
         pmax = p.max() or 1.0
         npf = p / pmax
-        share = float(p[is_em].sum() / (p.sum() or 1.0))
-        top_em = bool(is_em[int(np.argmax(p))])
+        share, top_em = em_of(p)
         electromech = share >= em_share and top_em
         f = float(lam[i].imag / (2 * np.pi))
         shape = {}
         groups, gareas, inter, area_shape = [[], []], [[], []], False, {}
         if gens:
-            w = np.array([Phi[omega_idx[g], i] for g in gens])
-            k = int(np.argmax(np.abs(w)))
-            ref = w[k]
-            ws = w / ref if abs(ref) > 0 else w
+            ws = speed_shape(i)
             shape = {g: complex(ws[j]) for j, g in enumerate(gens)}
             proj = ws.real
             sig = np.abs(ws) >= significant

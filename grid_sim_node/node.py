@@ -51,8 +51,8 @@ def build_simulation(cfg: dict):
     from .plant import PlantConfig, exciter_params
     from .scenario import parse_scenario
     from .simulation import Simulation
-    from .data import imported_case, load_grid
-    grid = imported_case(cfg.get("case"), cfg.get("dyr")) or load_grid()
+    from .data import load_case
+    grid = load_case(cfg.get("case") or "ieee68", cfg.get("dyr"))
     sc = parse_scenario(cfg["scenario"], name=cfg["scenario"].get("name", "scenario"), grid=grid)
     p = {**DEFAULTS["plant"], **cfg.get("plant", {})}
     pc = PlantConfig(exciter=exciter_params(str(p.get("exciter", "st1a"))), dt=float(p["dt"]),

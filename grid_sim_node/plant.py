@@ -28,7 +28,7 @@ import numpy as np
 
 from machine_models import OMEGA_S, ST1AParams, TGOV1Params, init_sixth_order, stack
 from machine_models._jit import njit
-from machine_models.exciter import NATURAL, X_LIMITED, ceiling, st1a, st1a_coefficients
+from machine_models.exciter import NATURAL, ceiling, st1a, st1a_coefficients
 from machine_models.governor import tgov1, tgov1_coefficients
 from machine_models.params import MachineParams, PSSParams
 from machine_models.pss import pss, pss_coefficients
@@ -154,9 +154,8 @@ class Plant:
         self._C6 = coefficients(p)
         self._CX = st1a_coefficients(self.ex)
         # a machine of an imported case without an exciter record holds its field voltage
-        # (grid_sim_node.data.held_exciter: TR = inf, so Vr stays at Vt0): no regulator limit, no ceiling
+        # (grid_sim_node.data.held_exciter: TR = inf, so Vr stays at Vt0; st1a_coefficients: no limits)
         self.held_efd = ~np.isfinite(np.asarray(self.ex.TR, float))
-        self._CX[self.held_efd, X_LIMITED] = 0.0
         self._CP = pss_coefficients(self.pss, limits=config.pss_limits)
         # rows of the optional and of the control states in X (-1: absent), and the governor switch
         r = self.row

@@ -78,11 +78,11 @@ def load(path, repair: bool = True):
 
 def _run_grid(meta: dict):
     """The case the run simulated (``case_files`` in the metadata; bags without it: the 68-bus system)."""
-    from grid_sim_node.data import imported_case, load_grid
+    from grid_sim_node.data import load_case
     from grid_sim_node.data.psse import CaseError
     files = meta.get("case_files") or {}
     try:
-        return imported_case(files.get("case"), files.get("dyr")) or load_grid()
+        return load_case(files.get("case") or "ieee68", files.get("dyr"))
     except CaseError as e:
         raise UserError(f"the bag's case ({files.get('case')}): {e}") from None
 

@@ -64,8 +64,7 @@ class ClosedLoop:
         # a machine that is not controllable (a classical GENCLS machine, a constant voltage behind x'd, or
         # one without an exciter record) gets no law: it keeps the AVR (Vss = 0), whatever the assignment;
         # the ROS graph gives it no estimator or controller node either (docs/cases.md)
-        ctl = set(sim.grid.controllable)
-        self.uncontrolled = tuple(g for g in range(1, sim.plant.n + 1) if g not in ctl)
+        self.uncontrolled = sim.grid.uncontrolled
         self.names = ["AVR" if i + 1 in self.uncontrolled else nm for i, nm in enumerate(self.names)]
         self.ctx = local_contexts(sim)
         self.laws = [make_law(nm, c) for nm, c in zip(self.names, self.ctx)]
@@ -74,7 +73,7 @@ class ClosedLoop:
         self.bank = None
         # estimators for the controlled machines only (an uncontrolled one's AVR reads no estimate; the ROS
         # graph gives it no DSE node either): slot j of the estimators is machine _ctl_idx[j]
-        self._ctl_idx = np.array([i for i in range(sim.plant.n) if i + 1 not in self.uncontrolled], dtype=int)
+        self._ctl_idx = np.array(sim.grid.controllable, dtype=int) - 1
         self._slot = {int(i): j for j, i in enumerate(self._ctl_idx)}
         self._every = len(self._ctl_idx) == sim.plant.n
         est_ctx = [self.ctx[i] for i in self._ctl_idx]

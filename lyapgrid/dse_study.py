@@ -178,6 +178,20 @@ def default_generator(grid) -> int:
     return ctl[0]
 
 
+def check_generator(grid, gen) -> int:
+    """``gen`` (None: ``default_generator``) if it is a controllable machine of ``grid`` (None: the 68-bus
+    system), else a one-line UserError naming the case's machines."""
+    from grid_sim_node.data import machine_span
+    from lyapgrid.errors import UserError
+    gen = default_generator(grid) if gen is None else int(gen)
+    ctl = list(grid.controllable) if grid is not None else list(range(1, 17))
+    if gen not in ctl:
+        name = grid.name if grid is not None else "ieee68"
+        raise UserError(f"--generator: not a controllable machine of {name}; choose a controllable machine of "
+                        f"{name} ({machine_span(ctl)}), got {gen}")
+    return gen
+
+
 def default_scenario(grid):
     """The DSE study's disturbance: fault54 on the 68-bus system, else the case's first default bus fault
     (``lyapgrid.studies.grid.default_faults``: at the largest machine, cleared by opening a line at that bus),

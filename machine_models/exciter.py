@@ -114,10 +114,12 @@ def st1a(c, Vr, Va, Vt, Ifd, u_ref, direct, efd_cmd, mode):
 def st1a_coefficients(ex) -> np.ndarray:
     """The coefficient vector of ``st1a`` for an ``ST1AParams`` (N_COEF_X,), or (n, N_COEF_X) when its
     fields are arrays: KA, 1/TR, VRMAX, VRMIN, KC, VIMAX, VIMIN, TA, VAMAX, VAMIN and the flags limited
-    (421.5 model), limit_direct, lag (TA > 0)."""
+    (421.5 model; never for a held field voltage, TR = inf: ``grid_sim_node.data.held_exciter``), limit_direct,
+    lag (TA > 0)."""
     f = lambda v: np.asarray(v, dtype=float)      # noqa: E731
     cols = [f(ex.KA), 1.0 / f(ex.TR), f(ex.VRMAX), f(ex.VRMIN), f(ex.KC), f(ex.VIMAX), f(ex.VIMIN), f(ex.TA),
-            f(ex.VAMAX), f(ex.VAMIN), f(float(ex.model != "ideal")), f(float(bool(ex.limit_direct))),
+            f(ex.VAMAX), f(ex.VAMIN), (ex.model != "ideal") * np.isfinite(f(ex.TR)).astype(float),
+            f(float(bool(ex.limit_direct))),
             (f(ex.TA) > 0).astype(float)]
     return np.ascontiguousarray(np.stack(np.broadcast_arrays(*cols), axis=-1))
 

@@ -61,6 +61,12 @@ class GridData:
         return self.exciter_gens or tuple(range(1, self.n_gen + 1))
 
     @property
+    def uncontrolled(self) -> tuple:
+        """The other machines (classical, or without an exciter record): on their AVR, no estimator, no law."""
+        ctl = set(self.controllable)
+        return tuple(g for g in range(1, self.n_gen + 1) if g not in ctl)
+
+    @property
     def slack_buses(self) -> tuple:
         return tuple(b["bus"] for b in self.raw["buses"] if b["type"] == "slack")
 
@@ -153,6 +159,14 @@ def load_case(case: str = "ieee68", dyr: str | None = None) -> GridData:
     :class:`CaseError` with a one-line message naming the file and line."""
     from .cases import resolve_case
     return resolve_case(case, dyr)
+
+
+def machine_span(gens) -> str:
+    """Machine numbers for a message: '1..16' when contiguous, else the first ones."""
+    gens = sorted(gens)
+    if gens and gens == list(range(gens[0], gens[-1] + 1)):
+        return f"{gens[0]}..{gens[-1]}"
+    return ", ".join(map(str, gens[:8])) + (" ..." if len(gens) > 8 else "")
 
 
 def imported_case(case: str | None = "ieee68", dyr: str | None = None) -> GridData | None:

@@ -25,19 +25,13 @@ def add_arguments(p):
 
 def run(args):
     from grid_sim_node.data import imported_case
-    from ..dse_study import PAPER_TVE, default_generator, default_scenario, format_table_vii, tracking_study
+    from ..dse_study import PAPER_TVE, check_generator, default_scenario, format_table_vii, tracking_study
     from ..errors import UserError
     from ..metrics import STATE_UNITS
     from ..progress import bar
     from ._common import check_positive
     grid = imported_case(args.case, args.dyr)
-    ctl = list(grid.controllable) if grid is not None else list(range(1, 17))
-    if args.generator is None:
-        args.generator = default_generator(grid)
-    if args.generator not in ctl:
-        span = f"1..{ctl[-1]}" if ctl == list(range(1, ctl[-1] + 1)) else ", ".join(map(str, ctl[:8])) + " ..."
-        raise UserError(f"--generator must be a controllable machine of {grid.name if grid else 'ieee68'} "
-                        f"({span}), got {args.generator}")
+    args.generator = check_generator(grid, args.generator)
     scenario = args.scenario or default_scenario(grid)
     if not (args.tve >= 0):
         raise UserError(f"--tve must be >= 0, got {args.tve}")

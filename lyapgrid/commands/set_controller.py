@@ -36,6 +36,7 @@ def add_arguments(p):
 def _generators(spec, have=None, case: str = "ieee68") -> list:
     """The generators ``spec`` names, checked against the run's generators with controller nodes
     (``have``; None: a graph that did not say, the 68-bus system's 1..16)."""
+    from grid_sim_node.data import machine_span as _span
     from ..errors import UserError
     import msgs_schema as ms
     have = list(have) if have else list(range(1, ms.N_GEN + 1))
@@ -53,14 +54,6 @@ def _generators(spec, have=None, case: str = "ieee68") -> list:
             raise UserError(f"--gen {g}: the run's generators with a controller node are {_span(have)} (case {case})")
         out.append(g)
     return out
-
-
-def _span(gens) -> str:
-    """'1..16' for a contiguous list, else the first numbers."""
-    gens = sorted(gens)
-    if gens == list(range(gens[0], gens[-1] + 1)):
-        return f"{gens[0]}..{gens[-1]}"
-    return ", ".join(map(str, gens[:8])) + (" ..." if len(gens) > 8 else "")
 
 
 def _graph(args) -> dict:

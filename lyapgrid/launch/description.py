@@ -417,10 +417,10 @@ class LaunchDescription:
 
 def case_grid(sim_parameters: dict):
     """GridData of a simulator's ``case`` / ``dyr`` parameters (the 68-bus system by default)."""
-    from grid_sim_node.data import imported_case, load_grid
+    from grid_sim_node.data import load_case
     from grid_sim_node.data.cases import CaseError
     try:
-        return imported_case(sim_parameters.get("case"), sim_parameters.get("dyr")) or load_grid()
+        return load_case(sim_parameters.get("case") or "ieee68", sim_parameters.get("dyr"))
     except CaseError as e:
         raise DescriptionError(f"launch description: case: {e}") from None
 

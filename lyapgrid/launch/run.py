@@ -130,7 +130,7 @@ class Launch:
             self.cfg = dict(
                 case=str(sp.get("case", "ieee68")), dyr=sp.get("dyr"), case_name=grid.name,
                 n_gen=grid.n_gen, n_bus=grid.n_bus, generators=gens,
-                uncontrolled_machines=[g for g in range(1, grid.n_gen + 1) if g not in gens],
+                uncontrolled_machines=list(grid.uncontrolled),
                 scenario=sc.to_dict(), duration=float(sp.get("duration", 1.0)),
                 exchange_dt=float(sp.get("exchange_dt", 0.01)), tve_pct=float(sp.get("tve_pct", 0.1)),
                 seed=int(sp.get("seed", 0)),

@@ -570,14 +570,13 @@ def figures(res, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import networkx as nx
-    from grid_sim_node.data import load_grid
+    from grid_sim_node.data import load_case
     out = Path(out)
     laws = res["controllers"]
     if not res["cases"]:
         return []
-    from grid_sim_node.data import imported_case
     st = res.get("settings", {})
-    grid = imported_case(st.get("grid"), st.get("dyr")) or load_grid()
+    grid = load_case(st.get("grid") or "ieee68", st.get("dyr"))
     G = nx.Graph(grid_graph(grid))
     pos = _layout(G)
     gens = {int(b) for b in grid.gen_bus}

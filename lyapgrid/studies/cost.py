@@ -40,7 +40,7 @@ def study_case(opts):
     return case, dyr, load_case(case, dyr)
 
 
-def _paper(res) -> bool:
+def on_paper_grid(res) -> bool:
     """The paper's numbers apply: the 68-bus system (results saved before --case are its own)."""
     return res.get("case", "ieee68") == "ieee68"
 
@@ -114,7 +114,7 @@ def change_pct(new: float, ref: float) -> float:
 
 def render(res) -> str:
     rows = []
-    paper = _paper(res)
+    paper = on_paper_grid(res)
     for c in res["laws"]:
         v = res["cost"][c]
         p = PAPER.get(c, (None,) * 3)
@@ -144,12 +144,12 @@ def COMMENT(res) -> str:
     tot = {c: v["total"] for c, v in res["cost"].items()}
     lost = [f"{c} ({v['note']})" for c, v in res["cost"].items() if v.get("note")]
     paper = sorted((c for c in PAPER if c in tot), key=lambda c: PAPER[c][2])
-    if not _paper(res):
+    if not on_paper_grid(res):
         out = [f"Total-cost ordering on {res['case']}: {' < '.join(res['ordering_total'])} (the 68-bus paper's: "
                f"{' < '.join(paper)})."]
     else:
         out = [f"Total-cost ordering, ours: {' < '.join(res['ordering_total'])}; paper: {' < '.join(paper)}."]
-    if _paper(res) and "PSS" in tot and np.isfinite(tot["PSS"]) and tot["PSS"] > 0:
+    if on_paper_grid(res) and "PSS" in tot and np.isfinite(tot["PSS"]) and tot["PSS"] > 0:
         out.append("Totals relative to PSS, ours / paper: " + ", ".join(
             f"{c} {tot[c] / tot['PSS']:.3g} / {PAPER[c][2] / PAPER['PSS'][2]:.3g}"
             for c in tot if c in PAPER and np.isfinite(tot[c])) + ".")
@@ -162,7 +162,7 @@ def COMMENT(res) -> str:
         out.append("Cost with estimator and PMU noise over the ideal cost: " + ", ".join(f"{c} {v:.3g}x" for c, v in amp.items())
                    + ". Where this is far above 1, the law amplifies measurement noise into Efd (the control effort "
                    "is then mostly noise), which the paper's Table VIII does not show.")
-    if _paper(res):
+    if on_paper_grid(res):
         out.append("Absolute values differ from the paper's because the paper does not state its SD units or frame "
                    "and its governor data; we use the COI frame (NOTES C18) and typical TGOV1 data.")
     return " ".join(out)

@@ -27,13 +27,8 @@ def run(opts, progress):
     from lyapgrid import dse_study
     from lyapgrid.options import exciter_choice
     from grid_sim_node.data import imported_case
-    from lyapgrid.errors import UserError
     grid = imported_case(opts.get("case"), opts.get("dyr"))
-    gen = opts.get("generator")
-    gen = dse_study.default_generator(grid) if gen is None else int(gen)
-    ctl = list(grid.controllable) if grid is not None else list(range(1, 17))
-    if gen not in ctl:
-        raise UserError(f"--generator {gen}: not a controllable machine of {grid.name if grid else 'ieee68'}")
+    gen = dse_study.check_generator(grid, opts.get("generator"))
     scenario = dse_study.default_scenario(grid)
     progress(f"tracking G{gen} at TVE {dse_study.PAPER_TVE}")
     tab, runs = dse_study.table_vii(gen=gen, seed=int(opts.get("seed", 0)), scenario=scenario, grid=grid,
@@ -47,7 +42,8 @@ def run(opts, progress):
 
 def render(res) -> str:
     from lyapgrid import dse_study
-    paper = res.get("case", "ieee68") == "ieee68"
+    from .cost import on_paper_grid
+    paper = on_paper_grid(res)
     text = dse_study.format_table_vii({float(k): v for k, v in res["table"].items()}, res["generator"],
                                       res.get("scenario", "fault54"), paper=paper)
     if not paper:
@@ -66,7 +62,8 @@ def COMMENT(res) -> str:
     grows = all(a < b for a, b in zip(*(lambda v: (v[:-1], v[1:]))([w[k] for k in sorted(w, key=float)])))
     ratios = ", ".join(f"{float(k):g} %: {w[k] / PAPER_OMEGA_SIXTH[k]:.2f}" for k in sorted(w, key=float)
                        if k in PAPER_OMEGA_SIXTH)
-    if res.get("case", "ieee68") != "ieee68":
+    from .cost import on_paper_grid
+    if not on_paper_grid(res):
         return (f"On {res['case']}: the sixth-order speed RMSE of G{res['generator']} grows with TVE: "
                 f"{'yes' if grows else 'no'}; the third-order estimator's speed RMSE is "
                 f"{res['third_over_sixth_omega_1pct']:.1f} times the sixth-order one (Table VII is the 68-bus "

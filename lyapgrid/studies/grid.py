@@ -138,15 +138,17 @@ def run(opts, progress):
     tol = float(opts.get("tol_ms", 16.0))
     jobs = []
     areas, areas_from = {k: list(v) for k, v in (grid.areas or {}).items()}, "the case's area records"
-    if not opts.get("no_modes") and len(areas) < 2:
+    coherent = not opts.get("no_modes") and len(areas) < 2
+    if coherent:
         # no areas of its own: the coherent areas of the AVR loop's slow modes name every law's inter-area modes
         progress("areas from the slow modes of the AVR loop (the case has fewer than two)")
         r = _modes(case, dyr, "AVR", exciter, result=True)
-        if not isinstance(r, dict):
+        if isinstance(r, dict):                 # the AVR loop could not be linearized: the case's own areas
+            coherent = False
+        else:
             areas, areas_from = r.meta["areas"], r.meta["areas_from"] + ", AVR loop"
     if not opts.get("no_modes"):
-        jobs += [("modes", case, dyr, law, exciter, areas if areas_from != "the case's area records" else None)
-                 for law in ["AVR"] + list(laws)]
+        jobs += [("modes", case, dyr, law, exciter, areas if coherent else None) for law in ["AVR"] + list(laws)]
     if not opts.get("no_cct"):
         jobs += [("cct", case, dyr, f, law, exciter, tol) for f in faults for law in laws]
     res = {"case": grid.name, "machines": grid.n_gen, "areas": areas, "areas_from": areas_from,

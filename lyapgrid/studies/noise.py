@@ -10,7 +10,7 @@ from lyapgrid.execution import add_execution_arguments, engine_options
 from lyapgrid.options import exciter_choice
 
 from .common import add_law_arguments, available_laws, md_table, run_many
-from .cost import _paper, change_pct, cost_specs, score, study_case, units_note
+from .cost import change_pct, cost_specs, on_paper_grid, score, study_case, units_note
 
 NAME = "noise"
 TITLE = "Control cost at 0.5, 1 and 2 % TVE with the DSE in the loop (Table VIII, Fig. 13)"
@@ -49,7 +49,7 @@ def run(opts, progress):
 
 def render(res) -> str:
     rows = []
-    paper = _paper(res)
+    paper = on_paper_grid(res)
     for tv in res["tves"]:
         for c in res["laws"]:
             v = res["cost"][str(tv)][c]
@@ -67,7 +67,7 @@ def COMMENT(res) -> str:
     parts = [f"{c} {v:+.1f} %" if v == v else f"{c} n/a" for c, v in ch.items()]
     lost = [f"{c} at {tv} % TVE ({v['note']})" for tv, per in res["cost"].items() for c, v in per.items() if v.get("note")]
     out = [f"Change of the total cost from {res['tves'][0]} % to {last} % TVE: " + ", ".join(parts)
-           + (" (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)." if _paper(res)
+           + (" (paper, 0.5 -> 2 %: LYP1 +1.5 %, LYP2 +20 %, LYPF1 +1.3 %, LYPF2 +4.0 %)." if on_paper_grid(res)
               else f" on {res['case']} (the paper's Table VIII is the 68-bus system's).")]
     if lost:
         out.append("No cost for " + "; ".join(lost) + ".")
