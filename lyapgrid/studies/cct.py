@@ -10,7 +10,6 @@ ST1A ceilings by default, ``--exciter ideal`` for the paper's unlimited one), th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import numpy as np
 from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
 from lyapgrid.options import exciter_choice
 
+from .case_events import Fault  # noqa: F401  (re-exported: a fault anywhere on any grid)
 from .common import LAWS_PAPER, RunSpec, add_law_arguments, available_laws, execute, md_table
 
 NAME = "cct"
@@ -27,24 +27,6 @@ PAPER_CCT = {54: {"PSS": 190, "LYP1": 385, "LYP2": 125, "LYPF1": 330, "LYPF2": 3
              47: {"PSS": 187, "LYP1": 368.2, "LYP2": 121, "LYPF1": 324.5, "LYPF2": 343},
              60: {"PSS": 189, "LYP1": 383.1, "LYP2": 122.8, "LYPF1": 328, "LYPF2": 345.5}}
 PAPER_WTK = {"PSS": 1.531, "LYP1": 0.112, "LYP2": 4.576, "LYPF1": 0.121, "LYPF2": 0.117}
-
-
-@dataclass(frozen=True)
-class Fault:
-    """A three-phase fault at ``bus`` cleared by opening circuit ``circuit`` of ``line`` = (a, b), any bus
-    and line of the grid (the atlas); the paper's three are ``FAULTS`` (shipped scenarios)."""
-    bus: int
-    line: tuple
-    circuit: int = 1
-
-    @property
-    def label(self) -> str:
-        return f"bus {self.bus}, line {self.line[0]}-{self.line[1]}" + (f" (circuit {self.circuit})"
-                                                                        if self.circuit != 1 else "")
-
-    def scenario(self, start=1.0, duration=0.18):
-        from grid_sim_node.scenario import fault_scenario
-        return fault_scenario(self.bus, self.line, self.circuit, start=start, duration=duration)
 
 
 def _scenario_of(fault):

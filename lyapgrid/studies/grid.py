@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from lyapgrid.execution import add_execution_arguments, engine_options, map_tasks
 
-from .cct import Fault, bisect_cct
+from .case_events import case_faults, default_faults, parse_fault  # noqa: F401  (re-exported for the tests)
+from .cct import bisect_cct
 from .common import LAWS_PAPER, add_law_arguments, available_laws, md_table
 
 NAME = "grid"
@@ -42,51 +43,6 @@ def add_arguments(p):
 def _grid(case, dyr=None):
     from grid_sim_node.data import load_case
     return load_case(case, dyr)
-
-
-def default_faults(grid, count=2) -> list:
-    """``count`` faults of the case: at the buses of the largest machines (by rating) or, for a machine
-    behind its step-up transformer, at the transformer's network side, each cleared by opening a line at
-    that bus whose loss leaves the network connected (networkx), one fault per bus."""
-    import networkx as nx
-    br = grid.raw["branches"]
-    G = nx.MultiGraph()
-    G.add_nodes_from(int(b) for b in grid.bus_numbers)
-    for b in br:
-        G.add_edge(int(b["from"]), int(b["to"]), key=b["id"])
-    order = sorted(range(grid.n_gen), key=lambda i: -float(grid.machine_stack.mva_base[i]))
-    out, used = [], set()
-    for i in order:
-        gbus = int(grid.gen_bus[i])
-        sides = [gbus] + [int(b["to"] if b["from"] == gbus else b["from"]) for b in br
-                          if gbus in (b["from"], b["to"]) and b["kind"] == "transformer"]
-        for bus in sides:
-            if bus in used:
-                continue
-            for b in br:
-                if b["kind"] != "line" or bus not in (b["from"], b["to"]):
-                    continue
-                H = G.copy()
-                H.remove_edge(int(b["from"]), int(b["to"]), key=b["id"])
-                if nx.is_connected(H):
-                    out.append(Fault(bus, (int(b["from"]), int(b["to"])), int(b.get("circuit", 1))))
-                    used.add(bus)
-                    break
-            if bus in used:
-                break
-        if len(out) == count:
-            break
-    return out
-
-
-def parse_fault(text: str) -> Fault:
-    from lyapgrid.errors import UserError
-    try:
-        bus, line = text.split(":")
-        a, b = line.split("-")
-        return Fault(int(bus), (int(a), int(b)))
-    except ValueError:
-        raise UserError(f"--fault {text!r}: write BUS:A-B, e.g. 2:2-7") from None
 
 
 def _job(args):
@@ -132,9 +88,7 @@ def run(opts, progress):
     grid = _grid(case, dyr)
     laws = opts.get("controller") or available_laws(LAWS_PAPER)
     exciter = opts.get("exciter") or "st1a"
-    faults = [parse_fault(f) if isinstance(f, str) else f for f in (opts.get("fault") or [])] or default_faults(grid)
-    for f in faults:                            # a bus or line the case does not have: one line, before any run
-        f.scenario().validate_values(grid)
+    faults = case_faults(grid, opts.get("fault"))   # a bus or line the case lacks: one line, before any run
     tol = float(opts.get("tol_ms", 16.0))
     jobs = []
     areas, areas_from = {k: list(v) for k, v in (grid.areas or {}).items()}, "the case's area records"
