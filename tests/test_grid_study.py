@@ -188,3 +188,45 @@ def test_grid_study_on_a_case_without_areas_names_modes_by_coherent_areas(tmp_pa
         ia = res["modes"][law]["inter_area"]
         assert len(ia) == 1 and sorted(map(sorted, ia[0]["groups"])) == [["C1"], ["C2"]], (law, ia)
     assert "coherency" in out["text"] and "C1 G1, G2" in out["text"]
+
+
+def test_cct_study_on_another_case(tmp_path):
+    """``study cct --case kundur``: three faults chosen on Kundur's topology, W_tk of the first, the
+    ideal-exciter variant of the first, no paper rows or paper-scaled W_tk; a paper bus number there
+    is refused with the way to name a fault."""
+    from lyapgrid.report import run_study
+    from lyapgrid.studies.case_events import default_faults
+    out = run_study("cct", {"case": "kundur", "controller": ["PSS", "LYPF2"], "tol_ms": 100.0,
+                            "limits_variant": True}, tmp_path, progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    want = [f.label for f in default_faults(load_case("kundur"), 3)]
+    assert (res["case"], res["machines"]) == ("kundur", 4) and list(res["cct"]) == want
+    assert res["wtk_fault"] == want[0] and list(res["cct_limits_variant"]) == [want[0]]
+    lf2 = [res["cct"][f]["LYPF2"]["cct_ms"] for f in want]
+    assert all(v is not None and v > 50 for v in lf2)
+    w = res["wtk"]
+    assert w["LYPF2"]["W_tk_raw"] > 0 and w["PSS"]["ratio_to_pss"] == 1.0 and "W_tk_paper_scale" not in w["LYPF2"]
+    from tests.test_report import tables
+    tabs = tables("\n" + text + "\n")
+    assert len(tabs) == 3 and not any("paper" in " ".join(row) for _, rows in tabs for row in rows)
+    assert "The paper's ordering on the 68-bus system" in text
+    assert len(out["figures"]) == 2 and all(Path(f).exists() for f in out["figures"])
+    with pytest.raises(UserError, match="BUS:A-B"):
+        run_study("cct", {"case": "kundur", "fault": ["54"], "controller": ["PSS"]}, tmp_path,
+                  progress=lambda *a, **k: None)
+    with pytest.raises(ScenarioError, match="999"):
+        run_study("cct", {"case": "kundur", "fault": ["999:5-6"], "controller": ["PSS"]}, tmp_path,
+                  progress=lambda *a, **k: None)
+
+
+def test_cct_study_cli_takes_case_and_any_fault(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "cct", "--case", "kundur", "--fault", "6:5-6",
+                        "--controller", "LYPF2", "--tol-ms", "100", "--no-wtk", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    res = res.get("result", res)
+    assert res["cct_ms"] is not None and res["cct_ms"] > 50 and res["case"] == "kundur"
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "cct", "--fault", "12", "--controller", "PSS",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode != 0 and "buses 47, 54, 60" in r.stderr and "Traceback" not in r.stderr

@@ -6,6 +6,9 @@ by more than 180 deg at any time, or the residual slip 10 s after clearing excee
 (NOTES 6.3 [choice C17]).  The result depends on the fault admittance (1e6 pu), the exciter (IEEE 421.5
 ST1A ceilings by default, ``--exciter ideal`` for the paper's unlimited one), the governors
 (``--no-governor`` holds Tm) and the step: all recorded with the result.
+
+``--case NAME`` runs the study on another grid: three faults chosen on its topology
+(``case_events.default_faults``) or ``--fault BUS:A-B``; W_tk of the first; no paper columns there.
 """
 from __future__ import annotations
 
@@ -29,20 +32,62 @@ PAPER_CCT = {54: {"PSS": 190, "LYP1": 385, "LYP2": 125, "LYPF1": 330, "LYPF2": 3
 PAPER_WTK = {"PSS": 1.531, "LYP1": 0.112, "LYP2": 4.576, "LYPF1": 0.121, "LYPF2": 0.117}
 
 
+def fault_key(fault) -> str:
+    """A fault's key in the result: the paper bus ("54") or the label of a :class:`Fault`."""
+    return fault.label if isinstance(fault, Fault) else str(fault)
+
+
+def _fault_arg(v):
+    """A ``--fault`` value: a paper bus (54, 47, 60) as int, anything else as ``BUS:A-B`` (a Fault)."""
+    from .case_events import parse_fault
+    if isinstance(v, Fault):
+        return v
+    if str(v).strip().isdigit():
+        if int(v) in FAULTS:
+            return int(v)
+        from lyapgrid.errors import UserError
+        raise UserError(f"--fault {v}: the paper's faults are buses {', '.join(map(str, sorted(FAULTS)))}; "
+                        "name any other as BUS:A-B (the line opened to clear it), e.g. 27:27-53")
+    return parse_fault(v)
+
+
+def study_faults(opts, grid) -> list:
+    """The faults of ``opts`` on ``grid``: on the 68-bus system the paper's buses (default all three) or
+    ``BUS:A-B``; on another case ``BUS:A-B`` or three faults chosen by ``case_events.default_faults``."""
+    from .case_events import case_faults
+    from .cost import on_paper_grid
+    given = [_fault_arg(v) for v in (opts.get("fault") or [])]
+    if on_paper_grid({"case": grid.name}):
+        for f in given:
+            if isinstance(f, Fault):
+                f.scenario().validate_values(grid)
+        return given or sorted(FAULTS)
+    if any(not isinstance(f, Fault) for f in given):
+        from lyapgrid.errors import UserError
+        raise UserError(f"--fault {next(f for f in given if not isinstance(f, Fault))}: on case {grid.name} name the "
+                        "fault as BUS:A-B (the line opened to clear it)")
+    return case_faults(grid, given, count=3)
+
+
 def _scenario_of(fault):
     """The scenario of a paper bus (its shipped file) or of a :class:`Fault`."""
     return fault.scenario() if isinstance(fault, Fault) else FAULTS[fault][0]
 
 
 def add_arguments(p):
-    p.add_argument("--fault", type=int, action="append", choices=sorted(FAULTS),
-                   help="fault bus (54, 47, 60); repeatable; default all three")
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
+    p.add_argument("--fault", action="append", metavar="BUS|BUS:A-B",
+                   help="the paper's fault bus (54, 47, 60), or any fault as BUS:A-B (cleared by opening line A-B); "
+                        "repeatable; default the paper's three, or on another --case three chosen on its topology")
     add_law_arguments(p, LAWS_PAPER, states="true")
     p.add_argument("--tol-ms", type=float, default=1.0, help="bisection tolerance on the fault duration, ms (default 1)")
     p.add_argument("--no-governor", action="store_true", help="hold Tm constant (no TGOV1)")
-    p.add_argument("--no-wtk", action="store_true", help="skip the W_tk runs (180 ms fault at 54, 30 s)")
+    p.add_argument("--no-wtk", action="store_true",
+                   help="skip the W_tk runs (180 ms fault at 54, or at the first fault of another case, 30 s)")
     p.add_argument("--limits-variant", action="store_true",
-                   help="also bisect the bus-54 fault with the paper's ideal (unlimited) exciter, all laws")
+                   help="also bisect the bus-54 fault (another case: its first fault) with the paper's ideal "
+                        "(unlimited) exciter, all laws")
     add_execution_arguments(p)
 
 
@@ -118,18 +163,21 @@ def wtk_of(r) -> dict:
     return {"W_tk_raw": w["W_tk"], "k_n": w["k_n"], "stable": synchronism(r)["stable"] and r["in_synchronism"]}
 
 
+PLOTTED = (1, 8, 13)      # the machines the 68-bus figures show (another case: its three largest)
+
+
 def _job(args):
     kind = args[0]
     if kind in ("cct", "cct_lim"):
-        _, fb, c, states, exc, gov, seed, tol = args
-        return (kind, fb, c, bisect_cct(fb, c, states, exc, seed, tol_ms=tol, governors=gov))
-    _, c, states, exc, gov, seed = args
+        _, fb, c, states, exc, gov, seed, tol, case, dyr = args
+        return (kind, fb, c, bisect_cct(fb, c, states, exc, seed, tol_ms=tol, governors=gov, case=case, dyr=dyr))
+    _, fb, c, states, exc, gov, seed, case, dyr, shown = args
     from lyapgrid.metrics import block
-    r = wtk_run(54, c, states, exc, gov, seed)
-    return ("wtk", None, c, {**wtk_of(r),
-                             "traj": {"t": r["t"], "slip": block(r, "omega")[:, [0, 7, 12]] - 0 * 1,
-                                      "Vt": r["Vt"][:, [0, 7, 12]], "tie": r["intertie_60_61_p"],
-                                      "omega_all": block(r, "omega"), "H": r["H"]}})
+    r = wtk_run(fb, c, states, exc, gov, seed, case=case, dyr=dyr)
+    cols = [g - 1 for g in shown]
+    return ("wtk", fb, c, {**wtk_of(r),
+                           "traj": {"t": r["t"], "Vt": r["Vt"][:, cols], "tie": r["intertie_60_61_p"],
+                                    "omega_all": block(r, "omega"), "H": r["H"], "machines": list(shown)}})
 
 
 def _job_label(job, out):
@@ -137,48 +185,72 @@ def _job_label(job, out):
         return f"{job[0]} {' '.join(map(str, job[1:3]))}"
     kind, fb, c, val = out
     if kind == "cct_lim":
-        return f"CCT fault 54, ideal exciter, {c}: {val['cct_ms']} ms"
+        return f"CCT fault {fault_key(fb)}, ideal exciter, {c}: {val['cct_ms']} ms"
     if kind == "cct":
-        return f"CCT fault {fb} {c}: {val['cct_ms']} ms ({val['simulations']} runs)"
+        return f"CCT fault {fault_key(fb)} {c}: {val['cct_ms']} ms ({val['simulations']} runs)"
     return f"W_tk {c}: {val['W_tk_raw']:.4g}"
 
 
 def run(opts, progress):
-    faults = opts.get("fault") or sorted(FAULTS)
+    from .case_events import largest_machines
+    from .cost import on_paper_grid, study_case
+    case, dyr, grid = study_case(opts)
+    paper = on_paper_grid({"case": grid.name})
+    faults = study_faults(opts, grid)
+    # W_tk and the ideal-exciter variant: the paper's bus 54, or the first fault of another case
+    wtk_fault = (54 if 54 in faults else None) if paper else faults[0]
+    shown = PLOTTED if paper else tuple(largest_machines(grid, 3))
     laws = opts.get("controller") or available_laws(LAWS_PAPER)
     states = opts.get("states", "true")
     exc = _exciter_opt(opts)
     gov = not opts.get("no_governor", False)
     seed = int(opts.get("seed", 0))
     tol = float(opts.get("tol_ms", 1.0))
-    jobs = [("cct", fb, c, states, exc, gov, seed, tol) for fb in faults for c in laws]
-    if not opts.get("no_wtk") and 54 in faults:
-        jobs += [("wtk", c, states, exc, gov, seed) for c in laws]
+    jobs = [("cct", fb, c, states, exc, gov, seed, tol, case, dyr) for fb in faults for c in laws]
+    if not opts.get("no_wtk") and wtk_fault is not None:
+        jobs += [("wtk", wtk_fault, c, states, exc, gov, seed, case, dyr, shown) for c in laws]
+    lim_fault = 54 if paper else faults[0]
     variant = bool(opts.get("limits_variant")) and exc != "ideal"
     if variant:
-        jobs += [("cct_lim", 54, c, states, "ideal", gov, seed, tol) for c in laws]
-    res = {"cct": {str(fb): {} for fb in faults}, "wtk": {}, "laws": laws, "states": states,
+        jobs += [("cct_lim", lim_fault, c, states, "ideal", gov, seed, tol, case, dyr) for c in laws]
+    res = {"cct": {fault_key(fb): {} for fb in faults}, "wtk": {}, "laws": laws, "states": states,
+           "case": grid.name, "machines": grid.n_gen,
+           "faults": [{"key": fault_key(f), "label": _label(f)} for f in faults],
            "exciter": exc, "governors": gov, "efd_limits": exc != "ideal",
            "criterion": "max |delta - delta_COI| > 180 deg, or residual slip > 1e-3 pu 10 s after clearing",
            "fault_admittance_pu": 1e6}
+    if wtk_fault is not None and not opts.get("no_wtk"):
+        res["wtk_fault"] = _label(wtk_fault)
     if variant:
-        res["cct_limits_variant"] = {"54": {}}
+        res["cct_limits_variant"] = {fault_key(lim_fault): {}}
+        res["variant_fault"] = _label(lim_fault)
     for kind, fb, c, val in map_tasks(_job, jobs, progress=progress, label=_job_label, unit="jobs", name="cct",
                                       **engine_options(opts)):
         if kind == "cct_lim":
-            res["cct_limits_variant"]["54"][c] = val
+            res["cct_limits_variant"][fault_key(fb)][c] = val
         elif kind == "cct":
-            res["cct"][str(fb)][c] = val
+            res["cct"][fault_key(fb)][c] = val
         else:
             res["wtk"][c] = val
     if res["wtk"]:
         ref = res["wtk"].get("PSS", {}).get("W_tk_raw")
         for c, v in res["wtk"].items():
             v["ratio_to_pss"] = (v["W_tk_raw"] / ref) if ref else None
-            v["W_tk_paper_scale"] = (1.531 * v["W_tk_raw"] / ref) if ref else None
+            if paper:
+                v["W_tk_paper_scale"] = (PAPER_WTK["PSS"] * v["W_tk_raw"] / ref) if ref else None
     if len(faults) == 1 and len(laws) == 1:
-        res["cct_ms"] = res["cct"][str(faults[0])][laws[0]]["cct_ms"]
+        res["cct_ms"] = res["cct"][fault_key(faults[0])][laws[0]]["cct_ms"]
     return res
+
+
+def _label(fault) -> str:
+    """A fault in words: "bus 54, line 53-54" for a paper bus or any :class:`Fault`."""
+    return fault.label if isinstance(fault, Fault) else f"bus {fault}, line {FAULTS[int(fault)][1]}"
+
+
+def fault_labels(res) -> dict:
+    """key -> label of a result's faults (results saved before --case list only paper buses)."""
+    return {f["key"]: f["label"] for f in res.get("faults", [])} or {k: _label(int(k)) for k in res["cct"]}
 
 
 _EXC_TITLE = {"st1a": "ST1A 421.5 (ceilings Vt*VRMIN..Vt*VRMAX on every path)",
@@ -214,38 +286,54 @@ def _cell(v: dict):
 
 
 def render(res) -> str:
+    from .cost import on_paper_grid
     laws = res["laws"]
+    paper = on_paper_grid(res)
+    names = fault_labels(res)
     rows = []
     for fb, per in res["cct"].items():
-        line = FAULTS[int(fb)][1]
-        rows.append([f"bus {fb}, line {line} (ours)"] + [_cell(per.get(c, {})) for c in laws])
-        rows.append([f"bus {fb}, line {line} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
-    txt = ["CCT (ms), exciter " + {**_EXC_TITLE, **_EXC_TITLE_OLD}.get(_exciter_of(res), "?")
+        rows.append([names[fb] + (" (ours)" if paper else "")] + [_cell(per.get(c, {})) for c in laws])
+        if paper and fb in map(str, PAPER_CCT):
+            rows.append([f"{names[fb]} (paper)"] + [PAPER_CCT[int(fb)].get(c) for c in laws])
+    where = "" if paper else f"case {res['case']} ({res['machines']} machines; faults chosen on its topology), "
+    txt = [where + "CCT (ms), exciter " + {**_EXC_TITLE, **_EXC_TITLE_OLD}.get(_exciter_of(res), "?")
            + (", TGOV1" if res.get("governors", True) else ", Tm constant") + f", states {res['states']}"
            + "; '> T' = stable for every fault up to T ms (angles in the notes), '-' = no bracket", "",
            md_table(["case"] + laws, rows)]
-    notes = [f"{c} bus {fb}: {v['note']}" for fb, per in res["cct"].items() for c, v in per.items() if v.get("note")]
+    notes = [f"{c} {'bus ' + fb if fb.isdigit() else names[fb]}: {v['note']}" for fb, per in res["cct"].items()
+             for c, v in per.items() if v.get("note")]
     if "cct_limits_variant" in res:
-        per = res["cct_limits_variant"]["54"]
+        (key, per), = res["cct_limits_variant"].items()
+        vname = res.get("variant_fault", names.get(key, "bus 54, line 53-54"))
         caption, case, note = _variant_of(res)
-        txt += ["", f"Variant: {caption}",
-                "", md_table(["case"] + laws, [[f"bus 54, line 53-54, {case} (ours)"] + [per.get(c, {}).get("cct_ms") for c in laws],
-                                           ["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws]])]
-        notes += [f"{c} bus 54 {note}: {v['note']}" for c, v in per.items() if v.get("note")]
+        vrows = [[f"{vname}, {case}" + (" (ours)" if paper else "")] + [per.get(c, {}).get("cct_ms") for c in laws]]
+        if paper:
+            vrows.append(["bus 54, line 53-54 (paper)"] + [PAPER_CCT[54].get(c) for c in laws])
+        txt += ["", f"Variant: {caption}", "", md_table(["case"] + laws, vrows)]
+        notes += [f"{c} {'bus 54' if paper else vname} {note}: {v['note']}" for c, v in per.items() if v.get("note")]
     if notes:
         txt += ["", "Notes: " + "; ".join(notes) + "."]
     if res["wtk"]:
-        rows = [["W_tk raw (pu^2, k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws],
-                ["W_tk scaled to PSS = 1.531"] + [res["wtk"].get(c, {}).get("W_tk_paper_scale") for c in laws],
-                ["stable (180 ms fault)"] + [res["wtk"].get(c, {}).get("stable") for c in laws],
-                ["W_tk paper"] + [PAPER_WTK.get(c) for c in laws]]
-        txt += ["", "Transient energy W_tk, 180 ms fault at bus 54 cleared by opening 53-54, 30 s",
-                "", md_table(["index"] + laws, rows)]
+        rows = [["W_tk raw (pu^2, k_n = 1/sum M)"] + [res["wtk"].get(c, {}).get("W_tk_raw") for c in laws]]
+        if paper:
+            rows.append(["W_tk scaled to PSS = 1.531"] + [res["wtk"].get(c, {}).get("W_tk_paper_scale") for c in laws])
+        rows.append(["stable (180 ms fault)"] + [res["wtk"].get(c, {}).get("stable") for c in laws])
+        if paper:
+            rows.append(["W_tk paper"] + [PAPER_WTK.get(c) for c in laws])
+        else:
+            rows.append(["W_tk relative to PSS"] + [res["wtk"].get(c, {}).get("ratio_to_pss") for c in laws])
+        wf = res.get("wtk_fault", "bus 54, line 53-54")
+        txt += ["", f"Transient energy W_tk, 180 ms fault at {wf.split(', line ')[0]} cleared by opening "
+                    f"{wf.split(', line ')[-1]}, 30 s", "", md_table(["index"] + laws, rows)]
     return "\n".join(txt)
 
 
 def COMMENT(res) -> str:
-    """Agreement with Tables IV-V in words, computed from the result."""
+    """Agreement with Tables IV-V in words, computed from the result (on another case: its own orderings,
+    beside the paper's 68-bus ones)."""
+    from .cost import on_paper_grid
+    if not on_paper_grid(res):
+        return _comment_other_case(res)
     per = res["cct"].get("54", {})
     cc = {c: v.get("cct_ms") for c, v in per.items()}
     fin = {c: v for c, v in cc.items() if v is not None}
@@ -271,7 +359,8 @@ def COMMENT(res) -> str:
                 never.setdefault(fb, []).append((c, v.get("max_angle_from_coi_deg")))
     for fb, lst in sorted(never.items()):
         angs = [a for _, a in lst if a is not None and a == a]
-        out.append(f"A fault at bus {fb} (line {FAULTS[int(fb)][1]} opened) is survived by {', '.join(c for c, _ in lst)} "
+        where = fault_labels(res)[fb].replace(", line ", " (line ")
+        out.append(f"A fault at {where} opened) is survived by {', '.join(c for c, _ in lst)} "
                    f"for every duration up to 1.2 s" + (f": even then no machine goes further than "
                                                         f"{max(angs):.0f} deg from the centre of inertia" if angs else "")
                    + " (in this data set the fault is electrically far from every machine), so the paper's nearly "
@@ -289,6 +378,25 @@ def COMMENT(res) -> str:
     return " ".join(out)
 
 
+def _comment_other_case(res) -> str:
+    names = fault_labels(res)
+    out = []
+    for fb, per in res["cct"].items():
+        fin = {c: v["cct_ms"] for c, v in per.items() if v.get("cct_ms") is not None}
+        if fin:
+            out.append(f"CCT ordering on {res['case']}, {names[fb]}: {' > '.join(sorted(fin, key=fin.get, reverse=True))}.")
+    paper = [c for c in sorted(PAPER_CCT[54], key=PAPER_CCT[54].get, reverse=True) if c in res["laws"]]
+    out.append(f"The paper's ordering on the 68-bus system: {' > '.join(paper)}.")
+    if res["wtk"]:
+        r = {c: v.get("ratio_to_pss") for c, v in res["wtk"].items()}
+        fin_r = {c: v for c, v in r.items() if v is not None and np.isfinite(v)}
+        if fin_r:
+            out.append(f"W_tk relative to PSS ({res.get('wtk_fault')}): "
+                       + ", ".join(f"{c} {v:.3g}" for c, v in fin_r.items()) + "; the paper's, 68-bus: "
+                       + ", ".join(f"{c} {PAPER_WTK[c] / PAPER_WTK['PSS']:.3g}" for c in fin_r if c in PAPER_WTK) + ".")
+    return " ".join(out)
+
+
 def figures(res, out):
     import matplotlib
     matplotlib.use("Agg")
@@ -297,23 +405,33 @@ def figures(res, out):
     files = []
     if not res["wtk"]:
         return files
-    fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    shown = next(iter(res["wtk"].values()))["traj"].get("machines", list(PLOTTED))
+    wf = res.get("wtk_fault", "bus 54, line 53-54")
+    fig, axs = plt.subplots(len(shown), 1, figsize=(8, 8), sharex=True, squeeze=False)
+    axs = axs[:, 0]
     for c, v in res["wtk"].items():
         tr = v["traj"]
         M = 2 * np.asarray(tr["H"])
         wc = tr["omega_all"] @ M / M.sum()
-        for ax, j, g in zip(axs, range(3), (1, 8, 13)):
+        for ax, g in zip(axs, shown):
             ax.plot(tr["t"], tr["omega_all"][:, g - 1] - wc, label=c)
             ax.set_ylabel(f"slip G{g} (pu)")
     axs[0].legend(fontsize=7); axs[-1].set_xlabel("time (s)")
-    axs[0].set_title("180 ms fault at bus 54 (53-54 opened): slips from COI")
+    axs[0].set_title(f"180 ms fault at {wf.split(', line ')[0]} ({wf.split(', line ')[-1]} opened): slips from COI")
     fig.tight_layout(); f = out / "cct_slips.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
-    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    tie = any(np.any(np.asarray(v["traj"]["tie"])) for v in res["wtk"].values())   # only the 68-bus 60-61 intertie
+    fig, axs = plt.subplots(2 if tie else 1, 1, figsize=(8, 6 if tie else 3.5), sharex=True, squeeze=False)
+    axs = axs[:, 0]
+    g = shown[-1]
     for c, v in res["wtk"].items():
         tr = v["traj"]
-        axs[0].plot(tr["t"], 100 * np.asarray(tr["tie"]), label=c)
-        axs[1].plot(tr["t"], tr["Vt"][:, 2], label=c)
-    axs[0].set_ylabel("P 60->61 (MW)"); axs[1].set_ylabel("Vt G13 (pu)"); axs[1].set_xlabel("time (s)")
-    axs[0].legend(fontsize=7); axs[0].set_title("Intertie flow and G13 terminal voltage")
+        if tie:
+            axs[0].plot(tr["t"], 100 * np.asarray(tr["tie"]), label=c)
+        axs[-1].plot(tr["t"], tr["Vt"][:, len(shown) - 1], label=c)
+    if tie:
+        axs[0].set_ylabel("P 60->61 (MW)")
+    axs[-1].set_ylabel(f"Vt G{g} (pu)"); axs[-1].set_xlabel("time (s)")
+    axs[0].legend(fontsize=7); axs[0].set_title("Intertie flow and G13 terminal voltage" if tie
+                                                else f"Terminal voltage of G{g}")
     fig.tight_layout(); f = out / "cct_intertie_voltage.png"; fig.savefig(f, dpi=110); plt.close(fig); files.append(f)
     return files
