@@ -310,7 +310,7 @@ def continuous_plant_modes(controller="AVR", scenario="none", band=(0.1, 1.0), c
 
 # -------------------------------------------------------------------- mode tracking by continuation
 def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), exchange_dt=0.01, band=(0.1, 1.0),
-                ds0=0.05, ds_min=1.0 / 512, max_jump=0.4, rel_step=DEFAULT_REL_STEP):
+                ds0=0.05, ds_min=1.0 / 512, max_jump=0.4, rel_step=DEFAULT_REL_STEP, grid=None):
     """Follow the inter-area eigenvalues of the open loop while ``law`` is blended in (NOTES 6.1).
 
     ``lyap_controller_node.blend.BlendedLaw`` scales every machine's command from its AVR (s = 0) to
@@ -318,18 +318,21 @@ def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), excha
     shifted equilibrium is 1e-4 pu away, immaterial here) and each tracked eigenvalue moves to the
     nearest eigenvalue of the next s (greedy one-to-one assignment); a step whose largest jump
     exceeds ``max_jump`` 1/s is halved (down to ``ds_min``).  Laws with ``freeze()`` are frozen
-    (LYPF2: gamma = gamma0).  Returns ``{"law", "path": [(s, [lambda...]), ...], "final": [Mode
+    (LYPF2: gamma = gamma0).  ``grid``: the case (default the 68-bus data file), whose areas name the
+    open-loop inter-area modes (:func:`case_areas`).  Returns ``{"law", "path": [(s, [lambda...]), ...], "final": [Mode
     dicts of the s = 1 eigenvalues reached], "start": [...]}``."""
     from lyap_controller_node.blend import BlendedLaw
     from lyap_controller_node.registry import make_law
     _pin_blas()
-    sm = StepMap("AVR", scenario, config=config, exchange_dt=exchange_dt, freeze=False)
+    sm = StepMap("AVR", scenario, config=config, exchange_dt=exchange_dt, freeze=False, grid=grid)
     z_plant = sm.plant.flat_state().copy()
+
+    uncontrolled = set(sm.sim.grid.uncontrolled)       # keep their AVR, as in the closed loop
 
     def linearized(s):
         laws = []
         for c in sm.loop.ctx:
-            inner = make_law(law, c)
+            inner = make_law("AVR" if c.gen in uncontrolled else law, c)
             if hasattr(inner, "freeze"):
                 inner.freeze()
             laws.append(BlendedLaw(inner, s))
@@ -358,7 +361,7 @@ def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), excha
 
     inertia = 2.0 * sm.plant.p.H
     J0, n0 = linearized(0.0)
-    res0 = analyze(J0, n0, step=sm.T, band=band, inertia=inertia)
+    res0 = analyze(J0, n0, step=sm.T, band=band, inertia=inertia, areas=case_areas(grid))
     start = res0.inter_area_modes()
     cur = [m.eigenvalue for m in start]
     path = [(0.0, list(cur))]
@@ -375,7 +378,7 @@ def track_modes(law, scenario="none", config: PlantConfig = PlantConfig(), excha
         path.append((s, list(cur)))
         if jump < max_jump / 4:
             ds = min(ds * 2, ds0)
-    res1 = analyze(Jr, names, step=sm.T, band=band, inertia=inertia)
+    res1 = analyze(Jr, names, step=sm.T, band=band, inertia=inertia, areas=case_areas(grid))
     final = []
     for lam in cur:
         m = min(res1.modes, key=lambda m: abs(m.eigenvalue - lam))

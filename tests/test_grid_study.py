@@ -230,3 +230,37 @@ def test_cct_study_cli_takes_case_and_any_fault(tmp_path):
     r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "cct", "--fault", "12", "--controller", "PSS",
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode != 0 and "buses 47, 54, 60" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_modes_study_on_another_case(tmp_path):
+    """``study modes --case kundur``: Kundur's one inter-area mode in every table, tracked from the open
+    loop to LYPF2, named by Kundur's own areas; no paper rows; the PSS caveat (no PSS records)."""
+    from lyapgrid.report import run_study
+    from tests.test_report import tables
+    out = run_study("modes", {"case": "kundur", "controller": ["AVR", "LYPF2"]}, tmp_path,
+                    progress=lambda *a, **k: None)
+    res, text = out["result"], out["text"]
+    assert (res["case"], res["machines"], res["areas_from"]) == ("kundur", 4, "the case's area records")
+    avr = res["tm_constant"]["AVR"]["table"]
+    assert len(avr) == 1 and 0.6 < avr[0]["freq_hz"] < 0.8              # Kundur's inter-area mode
+    tr = res["tracked"]["LYPF2"]
+    assert len(tr["final"]) == 1 and tr["final"][0]["damping_pct"] > avr[0]["damping_pct"] + 5
+    assert abs(tr["start"][0]["freq_hz"] - avr[0]["freq_hz"]) < 1e-6
+    tabs = tables("\n" + text + "\n")
+    assert len(tabs) == 4 and not any("paper" in " ".join(r) for _, rows in tabs for r in rows)
+    assert "no paper rows" in text and len(out["figures"]) == 2
+
+
+def test_modes_study_cli_on_a_case_without_areas(tmp_path):
+    """The command line on a JSON case without areas: the coherent areas of the AVR loop name the modes."""
+    g = load_case("kundur")
+    f = tmp_path / "kundur_no_areas.json"
+    f.write_text(json.dumps({**g.raw, "areas": {}, "name": "kundur_no_areas"}))
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "modes", "--case", str(f), "--controller", "AVR",
+                        "--controller", "LYPF2", "--no-track", "--json", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    res = res.get("result", res)
+    assert res["areas"] == {"C1": [1, 2], "C2": [3, 4]} and res["areas_coherent"] and res["case_source"] == str(f)
+    assert len(res["tm_constant"]["LYPF2"]["table"]) == 1 and (tmp_path / "o" / "eigenvalues_LYPF2.png").exists()

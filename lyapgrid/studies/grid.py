@@ -57,22 +57,17 @@ def _job(args):
         return args, {"cct_ms": None, "note": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
 
 
-def _modes(case, dyr, law, exciter, areas=None, result=False):
+def _modes(case, dyr, law, exciter, areas=None):
     """One law's modes (Tm constant).  ``areas``: the areas that name inter-area modes when the case has
     none of its own (the AVR loop's coherent areas, the same for every law of the table)."""
-    from dataclasses import replace
-    from grid_sim_node.plant import PlantConfig, exciter_params
     from lyapgrid.linearize import closed_loop_modes
-    grid = _grid(case, dyr)
-    if areas:
-        grid = replace(grid, areas={a: tuple(g) for a, g in areas.items()})
-    cfg = replace(PlantConfig(exciter=exciter_params(exciter)), governors=False)
+    from .modes import study_grid
+    grid = study_grid(case, dyr, areas)
+    cfg = _config(exciter)
     try:
         r = closed_loop_modes(law, grid=grid, config=cfg, settle=SETTLE.get(law))
     except Exception as e:
         return {"error": f"{type(e).__name__}: {str(e).splitlines()[0]}"}
-    if result:
-        return r
     em = [m for m in r.modes if m.electromechanical and m.freq_hz >= 0.1]
     worst = min(em, key=lambda m: m.damping_pct) if em else None
     u = r.unstable_counts()
@@ -83,7 +78,14 @@ def _modes(case, dyr, law, exciter, areas=None, result=False):
             "unstable_eigenvalues": u["unstable_eigenvalues"], "states": len(r.state_names)}
 
 
+def _config(exciter):
+    from dataclasses import replace
+    from grid_sim_node.plant import PlantConfig, exciter_params
+    return replace(PlantConfig(exciter=exciter_params(exciter)), governors=False)
+
+
 def run(opts, progress):
+    from .modes import mode_areas
     case, dyr = opts.get("case") or "wecc", opts.get("dyr")
     grid = _grid(case, dyr)
     laws = opts.get("controller") or available_laws(LAWS_PAPER)
@@ -91,16 +93,10 @@ def run(opts, progress):
     faults = case_faults(grid, opts.get("fault"))   # a bus or line the case lacks: one line, before any run
     tol = float(opts.get("tol_ms", 16.0))
     jobs = []
-    areas, areas_from = {k: list(v) for k, v in (grid.areas or {}).items()}, "the case's area records"
-    coherent = not opts.get("no_modes") and len(areas) < 2
-    if coherent:
-        # no areas of its own: the coherent areas of the AVR loop's slow modes name every law's inter-area modes
-        progress("areas from the slow modes of the AVR loop (the case has fewer than two)")
-        r = _modes(case, dyr, "AVR", exciter, result=True)
-        if isinstance(r, dict):                 # the AVR loop could not be linearized: the case's own areas
-            coherent = False
-        else:
-            areas, areas_from = r.meta["areas"], r.meta["areas_from"] + ", AVR loop"
+    areas, areas_from, coherent = ({k: list(v) for k, v in (grid.areas or {}).items()}, "the case's area records",
+                                   False)
+    if not opts.get("no_modes"):    # no areas of its own: the AVR loop's coherent areas name every law's modes
+        areas, areas_from, coherent = mode_areas(grid, _config(exciter), progress)
     if not opts.get("no_modes"):
         jobs += [("modes", case, dyr, law, exciter, areas if coherent else None) for law in ["AVR"] + list(laws)]
     if not opts.get("no_cct"):
