@@ -55,8 +55,10 @@ def add_arguments(p):
 
 
 def cost_specs(laws, scenario="tm-step", states="estimated", tve=0.1, seed=0, case="ieee68", dyr=None):
+    """One 25 s run per law; ``scenario``: a name or a Scenario object (its name in the tag)."""
+    name = getattr(scenario, "name", scenario)
     return [RunSpec(scenario=scenario, controller=c, duration=25.0, states=states, tve_pct=tve, seed=seed,
-                    tag=f"{scenario} {c} TVE {tve}" + ("" if case == "ieee68" and not dyr else f" {case}"),
+                    tag=f"{name} {c} TVE {tve}" + ("" if case == "ieee68" and not dyr else f" {case}"),
                     keep=("t", "X", "state_names", "efd", "Vt", "H"), case=case, dyr=dyr)
             for c in laws]
 
