@@ -16,6 +16,12 @@
 * ``s_per_sim_s``: the whole in-process closed loop (plant RK4 + network + 16 laws, true states,
   TVE 0) per simulated second, undisturbed base case.
 
+``--case NAME`` (or ``--case FILE.raw --dyr FILE.dyr``): the same on another grid.  The recorded run
+is then the case's first default fault (``case_events.default_faults``) and the laws are timed over its
+controllable machines only (the others keep their AVR and have no law); ``s_per_sim_s`` is that case's
+whole loop.  The flop counts are per machine and the same on every case; the paper's seconds per
+simulated second are the 68-bus system's, so its columns appear on that system only.
+
 Paper (VI-J): every Lyapunov design uses fewer than 1e5 FLOPS; a 100 s simulation with DSEs and
 controllers took 29.4, 32.8, 32.9 and 38.7 s (LYP1, LYP2, LYPF1, LYPF2) on a PC, i.e. 0.29-0.39 s per
 simulated second; LYPF2 ran in real time on an OP5600 core.
@@ -105,6 +111,8 @@ def flop_count(law: str) -> dict:
 
 
 def add_arguments(p):
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     p.add_argument("--controller", action="append", metavar="LAW",
                    help="law(s) to time, repeat the option for several (default LYP1 LYP2 LYPF1 LYPF2)")
     p.add_argument("--frames", type=int, default=300, help="recorded frames replayed per pass (default 300)")
@@ -113,26 +121,45 @@ def add_arguments(p):
                    help="simulated seconds of the closed-loop timing run per law (default 5)")
 
 
-def record_inputs(frames=300, tve_pct=0.1, seed=0):
-    """PMU frames and true-state estimates of all 16 machines over a bus-54 fault run (t = 0.5 s on)."""
-    from grid_sim_node.scenario import load_scenario
+def _paper(grid) -> bool:
+    """The 68-bus system (``grid`` None is its data file)."""
+    from .case_events import PAPER_CASE
+    return grid is None or grid.name == PAPER_CASE
+
+
+def fault_of(grid=None):
+    """(scenario, label) of the recorded run: the bus-54 fault on the 68-bus system, the case's first
+    default fault elsewhere."""
+    if _paper(grid):
+        return "fault54", "bus 54, line 53-54"
+    from .case_events import default_faults
+    f = default_faults(grid, 1)[0]
+    return f.scenario(), f.label
+
+
+def record_inputs(frames=300, tve_pct=0.1, seed=0, grid=None):
+    """PMU frames and true-state estimates of the controllable machines (all 16 of the 68-bus system,
+    the default) over the fault run of :func:`fault_of` (t = 0.5 s on); returns (their contexts, frames)."""
+    from grid_sim_node.scenario import Scenario, load_scenario
     from lyapgrid.closed_loop import build_run
     from machine_models.signals import LocalEstimate, LocalMeasurement
-    sim, loop = build_run(load_scenario("fault54"), controllers="LYPF2", states="true", tve_pct=tve_pct,
-                          seed=seed, stop_on_loss_of_sync=False)
+    sc, _ = fault_of(grid)
+    sim, loop = build_run(sc if isinstance(sc, Scenario) else load_scenario(sc), controllers="LYPF2",
+                          states="true", tve_pct=tve_pct, seed=seed, stop_on_loss_of_sync=False, grid=grid)
+    idx = [g - 1 for g in sim.grid.controllable]   # the laws exist for the controllable machines only
     rec = []
     k_start = int(round(0.5 / sim.T))
     while len(rec) < frames:
         fr = sim.frame()
         if sim.k >= k_start:
             row = []
-            for i in range(16):
+            for i in idx:
                 e = loop.true_estimate(i, fr.step, fr.t)
                 row.append((LocalMeasurement(fr.step, fr.t, complex(fr.V[i]), complex(fr.I[i])), e))
             rec.append(row)
         sim.apply(loop(fr, sim))
         sim.advance()
-    return loop.ctx, rec
+    return [loop.ctx[i] for i in idx], rec
 
 
 def time_law(law_name, ctxs, rec, repeat=3) -> float:
@@ -149,24 +176,28 @@ def time_law(law_name, ctxs, rec, repeat=3) -> float:
     return 1e6 * best / (len(rec) * len(ctxs))
 
 
-def closed_loop_speed(law, sim_seconds=5.0) -> float:
+def closed_loop_speed(law, sim_seconds=5.0, grid=None) -> float:
+    """Wall seconds per simulated second of the undisturbed closed loop of ``grid`` (default the 68-bus system)."""
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.closed_loop import build_run
-    sim, loop = build_run(load_scenario("none"), controllers=law, states="true", tve_pct=0.0)
+    sim, loop = build_run(load_scenario("none", grid), controllers=law, states="true", tve_pct=0.0, grid=grid)
     t0 = time.perf_counter()
     sim.run(sim_seconds, loop, record=False)
     return (time.perf_counter() - t0) / sim_seconds
 
 
-def closed_loop_breakdown(law, states="estimated", sim_seconds=5.0, scenario="fault54", tve_pct=0.1) -> dict:
+def closed_loop_breakdown(law, states="estimated", sim_seconds=5.0, scenario=None, tve_pct=0.1, grid=None) -> dict:
     """Wall seconds per simulated second of the in-process loop and where they go: ``plant`` (the
     integration over each exchange interval, events, synchronism check), ``frame`` (network solution
     and PMU noise at the frame instant), ``record`` (trajectory sample), ``estimators`` (the bank's
     update of all 16 UKFs), ``laws`` (the 16 laws and the loop's per-generator glue).  Measured with
-    perf_counter around each part of :meth:`Simulation.run`'s loop (same order, same work)."""
-    from grid_sim_node.scenario import load_scenario
+    perf_counter around each part of :meth:`Simulation.run`'s loop (same order, same work).  ``grid``: the
+    case (default the 68-bus system); ``scenario`` (a name or a Scenario): default :func:`fault_of` it."""
+    from grid_sim_node.scenario import Scenario, load_scenario
     from lyapgrid.closed_loop import build_run
-    sim, loop = build_run(load_scenario(scenario), controllers=law, states=states, tve_pct=tve_pct)
+    sc = fault_of(grid)[0] if scenario is None else scenario
+    sc = sc if isinstance(sc, Scenario) else load_scenario(sc, grid)
+    sim, loop = build_run(sc, controllers=law, states=states, tve_pct=tve_pct, grid=grid)
     acc = dict(plant=0.0, frame=0.0, record=0.0, estimators=0.0, laws=0.0)
     bank = loop.bank
     if bank is not None:
@@ -209,49 +240,65 @@ def closed_loop_breakdown(law, states="estimated", sim_seconds=5.0, scenario="fa
 
 def run(opts, progress):
     from .common import available_laws
+    from .cost import on_paper_grid, study_case
     laws = opts.get("controller") or available_laws(LAWS)
     frames, repeat = int(opts.get("frames", 300) or 300), int(opts.get("repeat", 3) or 3)
     sim_s = float(opts.get("sim_seconds", 5.0) or 5.0)
-    ctxs, rec = record_inputs(frames)
-    progress(f"recorded {len(rec)} frames x 16 machines")
+    case, dyr, grid = study_case(opts)
+    ctxs, rec = record_inputs(frames, grid=grid)
+    n = len(ctxs)
+    progress(f"recorded {len(rec)} frames x {n} machines")
     res = {"laws": {}, "order": list(laws), "frames": len(rec), "repeat": repeat,
            "flop_method": "estimated from the code line by line (FLOP_COUNTS), elementary functions weighted "
                           f"{SPECIAL_WEIGHT}", "exchange_rate_hz": 100.0,
-           "paper": {"flops_bound": PAPER_FLOPS_BOUND, "s_per_100_s": PAPER_S_PER_100S}}
+           "paper": {"flops_bound": PAPER_FLOPS_BOUND, "s_per_100_s": PAPER_S_PER_100S},
+           "case": grid.name, "machines": grid.n_gen, "machines_timed": n, "inputs_fault": fault_of(grid)[1]}
+    paper = on_paper_grid(res)
     for law in laws:
         us = time_law(law, ctxs, rec, repeat)
         fc = flop_count(law) if law in FLOP_COUNTS else {"flops_per_step": None, "arithmetic": None,
                                                           "special": None, "items": []}
-        sps = closed_loop_speed(law, sim_s)
-        res["laws"][law] = {"us_per_step": us, "us_per_frame_16": 16 * us,
+        sps = closed_loop_speed(law, sim_s, grid=grid)
+        res["laws"][law] = {"us_per_step": us, "us_per_frame_16": 16 * us, "us_per_frame": n * us,
                             "flops_per_step": fc["flops_per_step"], "arithmetic_flops": fc["arithmetic"],
                             "special_calls": fc["special"],
                             "flops_per_s_at_100hz": None if fc["flops_per_step"] is None else 100.0 * fc["flops_per_step"],
-                            "s_per_sim_s": sps, "flop_items": fc["items"],
-                            "paper_s_per_sim_s": PAPER_S_PER_100S.get(law, float("nan")) / 100.0}
+                            "s_per_sim_s": sps, "flop_items": fc["items"]}
+        if paper:
+            res["laws"][law]["paper_s_per_sim_s"] = PAPER_S_PER_100S.get(law, float("nan")) / 100.0
         progress(f"{law}: {us:.1f} us/step, {fc['flops_per_step']} flops/step, {sps:.3f} s per simulated s")
     base = res["laws"].get("LYP1", {}).get("s_per_sim_s")
     if base:
         for law, v in res["laws"].items():
             v["closed_loop_ratio_to_LYP1"] = v["s_per_sim_s"] / base
-            v["paper_ratio_to_LYP1"] = PAPER_S_PER_100S.get(law, float("nan")) / PAPER_S_PER_100S["LYP1"]
+            if paper:
+                v["paper_ratio_to_LYP1"] = PAPER_S_PER_100S.get(law, float("nan")) / PAPER_S_PER_100S["LYP1"]
     return res
 
 
 def render(res) -> str:
     from .common import md_table
+    from .cost import on_paper_grid
+    paper = on_paper_grid(res)
     rows = []
     for law in res["order"]:
         v = res["laws"][law]
         rows.append([law, v["us_per_step"], v["flops_per_step"], v["special_calls"], v["flops_per_s_at_100hz"],
-                     v["s_per_sim_s"], v.get("closed_loop_ratio_to_LYP1", ""), v["paper_s_per_sim_s"],
-                     v.get("paper_ratio_to_LYP1", "")])
+                     v["s_per_sim_s"], v.get("closed_loop_ratio_to_LYP1", "")]
+                    + ([v["paper_s_per_sim_s"], v.get("paper_ratio_to_LYP1", "")] if paper else []))
     t = md_table(["law", "us per step (1 machine)", "flops per step", "of which elem. functions",
-                  "flops/s at 100 Hz", "closed loop s per sim s (true states)", "ratio to LYP1",
-                  "paper s per sim s (with DSE)", "paper ratio"], rows)
-    return (f"{t}\n\nTiming: {res['frames']} recorded frames x 16 machines, best of {res['repeat']}.  "
-            f"FLOPs: {res['flop_method']}.\n"
-            "paper: all Lyapunov designs below 1e5 FLOPS; 0.29-0.39 s per simulated second on a PC (with DSEs).")
+                  "flops/s at 100 Hz", "closed loop s per sim s (true states)", "ratio to LYP1"]
+                 + (["paper s per sim s (with DSE)", "paper ratio"] if paper else []), rows)
+    n = res.get("machines_timed", 16)
+    if paper:
+        return (f"{t}\n\nTiming: {res['frames']} recorded frames x {n} machines, best of {res['repeat']}.  "
+                f"FLOPs: {res['flop_method']}.\n"
+                "paper: all Lyapunov designs below 1e5 FLOPS; 0.29-0.39 s per simulated second on a PC (with DSEs).")
+    return (f"case {res['case']} ({res['machines']} machines, {n} with a law); recorded inputs: the fault at "
+            f"{res['inputs_fault']}\n\n{t}\n\nTiming: {res['frames']} recorded frames x {n} machines, best of "
+            f"{res['repeat']}.  FLOPs: {res['flop_method']} (per machine, the same on every case).\n"
+            "paper: all Lyapunov designs below 1e5 FLOPS per machine; its seconds per simulated second are the "
+            "68-bus system's (no paper column here).")
 
 
 def figures(res, out):
