@@ -3,6 +3,12 @@
 The report states the modelling choices, puts the paper's numbers beside ours for every table,
 comments on agreement, and says for each of the paper's qualitative conclusions whether our runs
 reproduce it (computed from the results, not written by hand).
+
+``--case NAME`` writes the same report for another grid (issue 12): every study runs on that case with
+the events of ``lyapgrid.studies.case_events``, the tables have no paper columns, the conclusions table
+asks whether each of the paper's conclusions holds there, and the modelling section lists the case's
+mapping notes.  ``study grid`` (another case beside the 68-bus one) is left out: it would repeat the
+modes and CCT tables of the same case.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ DEFAULT_OPTS = {"atlas": {"buses": ["54", "47", "60", "27", "41"], "lines": ["53
 EXCITER_PASSES = ("st1a", "ideal")
 ONE_PASS = ("modes", "computation", "ceilings", "atlas", "grid")   # grid: another case, with the default exciter
 PASS_TITLE = {"st1a": "with the IEEE 421.5 ceilings (default)", "ideal": "with the paper's ideal exciter"}
+PAPER_CASE = "ieee68"
 
 CHOICES = """\
 * Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA
@@ -49,6 +56,37 @@ CHOICES = """\
 """
 
 
+def case_options(grid) -> dict:
+    """Study options of a report on another case: the reduced atlas screens the buses of five faults of
+    ``case_events.default_faults`` (the 68-bus report's screens the paper's buses)."""
+    from lyapgrid.studies.case_events import default_faults
+    faults = default_faults(grid, 5)
+    return {"atlas": {"buses": sorted({str(f.bus) for f in faults}, key=int),
+                      "lines": sorted({f"{f.line[0]}-{f.line[1]}" for f in faults}), "tol_ms": 16.0, "no_wtk": True}}
+
+
+def case_section(grid) -> str:
+    """The modelling section of a report on another case: the case, its source and its mapping notes
+    (the models are the 68-bus report's; docs/cases.md)."""
+    raw = grid.raw
+    prov = raw.get("provenance") or {}
+    lines = [f"* Case **{grid.name}**: {raw.get('title', '').strip()}; {grid.n_bus} buses, {grid.n_gen} machines, "
+             f"{len(grid.controllable)} controllable (an estimator and a controller each); source "
+             f"{prov.get('source', prov.get('raw', 'a user file'))}.",
+             "* Models as in the 68-bus report: IEEE Model 2.2 machines, ST1A exciters with the IEEE 421.5 "
+             "ceilings (`--exciter ideal`: none), TGOV1 governors, constant-impedance loads, RK4 at 5 ms, laws "
+             "at 100 Hz; every law with its 68-bus gains per unit of each machine's rating, LYPF2 with its own "
+             "LQR per machine (docs/cases.md).",
+             "* Events: the paper's buses do not exist here; faults at the largest machines, each cleared by "
+             "opening a line whose loss leaves the network connected, and load events at the largest loads "
+             "(lyapgrid/studies/case_events.py).",
+             "* How the case's records were mapped:"]
+    for m in raw.get("mapping", []):
+        gens = m.get("gens") or []
+        lines.append(f"  * {m['topic']}: {m['note']}" + (f" ({len(gens)} machines)" if gens else ""))
+    return "\n".join(lines)
+
+
 def verdicts(results: dict) -> list:
     """(claim, reproduced: True/False/None, evidence) for the paper's qualitative conclusions."""
     out = []
@@ -65,12 +103,14 @@ def verdicts(results: dict) -> list:
                               f"max |speed dev| {v['max_speed_dev_pu']:.2g} pu, final f {v['final_freq_hz']:.6f} Hz"
                               for k, v in laws.items())))
     r = results.get("cct")
-    if r and "54" in r.get("cct", {}):
-        cc = {k: v["cct_ms"] for k, v in r["cct"]["54"].items()}
+    first = (r.get("faults") or [{"key": "54", "label": "bus 54"}])[0] if r else None
+    if r and first["key"] in r.get("cct", {}):           # bus 54, or the first fault of another case
+        cc = {k: v["cct_ms"] for k, v in r["cct"][first["key"]].items()}
         want = [k for k in ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2") if k in cc]
         vals = [cc[k] if cc[k] is not None else float("inf") for k in want]
         ok = all(a > b for a, b in zip(vals, vals[1:])) if len(want) == 5 else None
-        out.append(("CCT ordering LYP1 > LYPF2 > LYPF1 > PSS > LYP2 (bus 54)", ok,
+        where = "bus 54" if first["key"] == "54" else first["label"]
+        out.append((f"CCT ordering LYP1 > LYPF2 > LYPF1 > PSS > LYP2 ({where})", ok,
                     ", ".join(f"{k} {cc[k]} ms" for k in want)))
     m = results.get("modes")
     if m:
@@ -181,24 +221,34 @@ def _verdict_rows(results: dict, ideal: dict | None):
 
 
 def render_report(results: dict, figures: dict, timing: dict, version: str, generated: str | None = None,
-                  note: str = "", ideal: dict | None = None, figures_ideal: dict | None = None) -> str:
+                  note: str = "", ideal: dict | None = None, figures_ideal: dict | None = None,
+                  case: dict | None = None) -> str:
     """The report's Markdown from the studies' results (``results[name]`` as ``run`` returns it, or as
     report.json stores it: tables re-rendered from saved results are the same).  ``ideal``: the same
-    studies run with the paper's ideal exciter (each table is then shown both ways)."""
+    studies run with the paper's ideal exciter (each table is then shown both ways).  ``case``: another
+    grid's {"name", "machines", "section"} (``write_report``), None for the 68-bus system."""
     from lyapgrid.studies.common import md_table
     names = [n for n in ORDER if n in results] + [n for n in results if n not in ORDER]
     ideal = ideal or {}
     figures_ideal = figures_ideal or {}
     header, vrows = _verdict_rows(results, ideal)
-    lines = ["# lyapgrid report: Lyapunov excitation control of the IEEE 68-bus system",
+    system = "the IEEE 68-bus system" if not case else f"case {case['name']} ({case['machines']} machines)"
+    lines = [f"# lyapgrid report: Lyapunov excitation control of {system}",
              "", f"Code version `{version}`; generated {generated or time.strftime('%Y-%m-%d %H:%M:%S')}; "
-             f"total {sum(timing.values()):.0f} s." + (f" {note}" if note else ""), "",
-             "Every number below is computed by this project from its own runs; the paper's numbers stand beside "
-             "ours. Absolute values depend on modelling choices the paper does not state (governor data, exciter "
-             "limits, SD frame); orderings and ratios are the comparable part.", "",
-             "## Modelling choices", "", CHOICES, "",
-             "## The paper's conclusions: reproduced?", "",
-             md_table(header, vrows)]
+             f"total {sum(timing.values()):.0f} s." + (f" {note}" if note else ""), ""]
+    if not case:
+        lines += ["Every number below is computed by this project from its own runs; the paper's numbers stand "
+                  "beside ours. Absolute values depend on modelling choices the paper does not state (governor "
+                  "data, exciter limits, SD frame); orderings and ratios are the comparable part.", "",
+                  "## Modelling choices", "", CHOICES, "",
+                  "## The paper's conclusions: reproduced?", ""]
+    else:
+        lines += ["Every number below is computed by this project from its own runs on this case. The paper studied "
+                  "the 68-bus system only, so no table has paper columns; the conclusions table asks whether each "
+                  "of its conclusions holds on this grid.", "",
+                  "## The case and the modelling choices", "", case["section"], "",
+                  f"## The paper's conclusions: do they hold on {case['name']}?", ""]
+    lines.append(md_table(header, vrows))
     for name in names:
         mod = study(name)
         lines += ["", f"## {mod.TITLE}", ""]
@@ -217,13 +267,24 @@ def render_report(results: dict, figures: dict, timing: dict, version: str, gene
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None, exciters=EXCITER_PASSES) -> dict:
+def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None, exciters=EXCITER_PASSES,
+                 case=PAPER_CASE, dyr=None) -> dict:
     """Run ``studies`` once per exciter in ``exciters`` (the first is the main one; studies in ONE_PASS run
-    once) and write README.md, report.json and the figures (figures of the second pass get a suffix)."""
+    once) and write README.md, report.json and the figures (figures of the second pass get a suffix).
+    ``case`` (and ``dyr``): another grid for every study (module doc)."""
     from lyapgrid.studies.common import json_default, strip_arrays
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     opts_by_study = opts_by_study or {}
+    defaults, info, on_case = DEFAULT_OPTS, None, {}
+    if case != PAPER_CASE or dyr:
+        from grid_sim_node.data import load_case
+        grid = load_case(case, dyr)              # a bad name or file: one line, before any study runs
+        if "grid" in studies:
+            progress("   (study grid left out: it would repeat this case's modes and CCT tables)")
+        studies = [s for s in studies if s != "grid"]
+        defaults, on_case = case_options(grid), {"case": case, "dyr": dyr}
+        info = {"name": grid.name, "machines": grid.n_gen, "section": case_section(grid)}
+    out.mkdir(parents=True, exist_ok=True)
     passes = {e: ({}, {}) for e in exciters}         # exciter -> (results, figures)
     timing = {}
     for name in studies:
@@ -234,7 +295,7 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None, e
             t0 = time.perf_counter()
             tag = name if k == 0 else f"{name} ({exc})"
             progress(f"== {tag}: {mod.TITLE}")
-            opts = {**DEFAULT_OPTS.get(name, {}), **opts_by_study.get(name, {}), "exciter": exc}
+            opts = {**defaults.get(name, {}), **opts_by_study.get(name, {}), "exciter": exc, **on_case}
             res = mod.run(opts, lambda m, n=tag: progress(f"   {n}: {m}"))
             sub = out if k == 0 else out / exc
             sub.mkdir(parents=True, exist_ok=True)
@@ -248,12 +309,14 @@ def write_report(out: Path, studies=ORDER, progress=print, opts_by_study=None, e
     version = code_version()
     when = time.strftime("%Y-%m-%d %H:%M:%S")
     (out / "README.md").write_text(render_report(results, figs, timing, version, generated=when, ideal=ideal,
-                                                 figures_ideal=figs_ideal))
+                                                 figures_ideal=figs_ideal, case=info))
     v = verdicts(results)
     summary = {"verdicts": [{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v],
                "timing_s": timing, "code_version": version, "figures": figs, "exciter": main,
-               "generated": when,
+               "generated": when, "case": info["name"] if info else PAPER_CASE,
                "results": {k: strip_arrays(r) for k, r in results.items()}}
+    if info:
+        summary["case_info"] = info
     if ideal:
         vi = verdicts({**results, **ideal})
         summary.update(verdicts_ideal=[{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in vi],
@@ -298,7 +361,7 @@ def rerender_report(out) -> dict:
         note += f" Section '{name}': {info}"
     (out / "README.md").write_text(render_report(results, figs, timing, computed_by, note=note,
                                                  generated=when, ideal=saved.get("results_ideal"),
-                                                 figures_ideal=saved.get("figures_ideal")))
+                                                 figures_ideal=saved.get("figures_ideal"), case=saved.get("case_info")))
     v = verdicts(results)
     saved.update(verdicts=[{"claim": c, "reproduced": ok, "evidence": e} for c, ok, e in v], figures=figs,
                  generated=when, rendered_by=version)

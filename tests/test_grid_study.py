@@ -264,3 +264,40 @@ def test_modes_study_cli_on_a_case_without_areas(tmp_path):
     res = res.get("result", res)
     assert res["areas"] == {"C1": [1, 2], "C2": [3, 4]} and res["areas_coherent"] and res["case_source"] == str(f)
     assert len(res["tm_constant"]["LYPF2"]["table"]) == 1 and (tmp_path / "o" / "eigenvalues_LYPF2.png").exists()
+
+
+def test_report_on_another_case(tmp_path):
+    """``lyapgrid report --case kundur``: the case's section and mapping notes instead of the 68-bus
+    choices, the paper's CCT conclusion asked of Kundur's first fault, no paper column in any table,
+    ``study grid`` left out; re-rendered from report.json it is the same report."""
+    from lyapgrid.report import rerender_report, write_report
+    from lyapgrid.studies.case_events import default_faults
+    from tests.test_report import tables
+    laws = ["PSS", "LYP1", "LYP2", "LYPF1", "LYPF2"]
+    summary = write_report(tmp_path, studies=["cct", "grid"], progress=lambda m: None, exciters=("st1a",),
+                           opts_by_study={"cct": {"controller": laws, "tol_ms": 100.0, "no_wtk": True}},
+                           case="kundur")
+    first = default_faults(load_case("kundur"), 1)[0].label
+    assert summary["case"] == "kundur" and list(summary["timing_s"]) == ["cct"]
+    (claim, ok, ev), = [(v["claim"], v["reproduced"], v["evidence"]) for v in summary["verdicts"]]
+    assert claim == f"CCT ordering LYP1 > LYPF2 > LYPF1 > PSS > LYP2 ({first})" and ok in (True, False)
+    assert all(f"{c} " in ev for c in laws)
+    text = (tmp_path / "README.md").read_text()
+    assert text.startswith("# lyapgrid report: Lyapunov excitation control of case kundur (4 machines)")
+    assert "do they hold on kundur?" in text and "EXDC2" in text and "TF v3.3" not in text
+    tabs = tables(text)
+    assert len(tabs) >= 3 and not any("paper" in h.lower() for _, rows in tabs for h in rows[0])
+    rerender_report(tmp_path)
+    assert (tmp_path / "README.md").read_text().split("\n")[0] == text.split("\n")[0]
+
+
+def test_report_command_takes_case(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "lyapgrid", "report", "--case", "kundur", "--studies", "compat",
+                        "--exciters", "st1a", "--controllers", "LYP1,LYPF2", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    (v,) = doc["verdicts"]
+    assert v["reproduced"] is True and "LYP1 moved" in v["evidence"] and "LYPF2 kept" in v["evidence"]
+    saved = json.loads((tmp_path / "report.json").read_text())
+    assert saved["case"] == "kundur" and saved["results"]["compat"]["case"] == "kundur"

@@ -9,7 +9,9 @@ HELP = "run every study and write report/README.md (tables beside the paper's) w
 
 def add_arguments(p):
     from lyapgrid.report import ORDER
-    p.add_argument("--out", default="report", help="output folder (default report/)")
+    p.add_argument("--out", default=None, help="output folder (default report/, or report-NAME/ with --case NAME)")
+    from lyapgrid.run_options import add_case_arguments
+    add_case_arguments(p)
     p.add_argument("--studies", nargs="+", default=None, choices=ORDER, metavar="STUDY",
                    help=f"subset of studies (default all: {' '.join(ORDER)})")
     p.add_argument("--exciters", default="st1a,ideal", metavar="LIST",
@@ -25,7 +27,11 @@ def add_arguments(p):
 
 
 def run(args):
-    from lyapgrid.report import ORDER, rerender_report, write_report
+    from pathlib import Path
+    from lyapgrid.report import ORDER, PAPER_CASE, rerender_report, write_report
+    case, dyr = args.case or PAPER_CASE, args.dyr
+    if args.out is None:
+        args.out = "report" if case == PAPER_CASE and not dyr else f"report-{Path(case).stem}"
     if args.rerender:
         saved = rerender_report(args.out)
         if not args.json:
@@ -54,9 +60,10 @@ def run(args):
         opts_by_study = {s: {"controller": laws} for s in studies}
     from lyapgrid.execution import engine_options, session
     with session(**engine_options(args)):          # one cluster for every study of the report
-        summary = write_report(args.out, studies, progress=log, exciters=exciters, opts_by_study=opts_by_study)
+        summary = write_report(args.out, studies, progress=log, exciters=exciters, opts_by_study=opts_by_study,
+                               case=case, dyr=dyr)
     if not args.json:
-        print(f"wrote {args.out}/README.md ({len(studies)} studies, {sum(summary['timing_s'].values()):.0f} s)")
+        print(f"wrote {args.out}/README.md ({len({k.split(' (')[0] for k in summary['timing_s']})} studies, {sum(summary['timing_s'].values()):.0f} s)")
         for v in summary["verdicts"]:
             print(f"  [{'yes' if v['reproduced'] else ('no' if v['reproduced'] is False else 'n/a'):>3s}] {v['claim']}")
     return {"out": args.out, "verdicts": summary["verdicts"], "timing_s": summary["timing_s"]}
