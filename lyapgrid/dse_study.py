@@ -196,12 +196,8 @@ def default_scenario(grid):
     """The DSE study's disturbance: fault54 on the 68-bus system, else the case's first default bus fault
     (``lyapgrid.studies.case_events.default_faults``: at the largest machine, cleared by opening a line at that bus),
     applied at 1 s for 80 ms."""
-    if grid is None or grid.name == "ieee68":
-        return "fault54"
-    from grid_sim_node.scenario import fault_scenario
-    from lyapgrid.studies.case_events import default_faults
-    f = default_faults(grid, count=1)[0]
-    return fault_scenario(f.bus, f.line, f.circuit, start=1.0, duration=0.08, grid=grid)
+    from lyapgrid.studies.case_events import default_scenario as case_default
+    return case_default(grid, duration=0.08)
 
 
 def tracking_study(scenario="fault54", gen=13, tve_pct=1.0, duration=10.0, seed=0, out="runs/dse", table=True,

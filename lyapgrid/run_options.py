@@ -30,8 +30,13 @@ def add_plant_arguments(p, exchange_dt_default=None):
 
 
 def add_run_arguments(p, default_scenario="fault54", default_duration=None):
-    p.add_argument("--scenario", default=default_scenario,
-                   help=f"shipped scenario name (list: lyapgrid scenarios) or a TOML file (default {default_scenario})")
+    p.add_argument("--scenario", default=None,
+                   help=f"shipped scenario name (list: lyapgrid scenarios) or a TOML file (default {default_scenario}; "
+                        "on another --case a fault at its largest machine: lyapgrid scenarios --case NAME)")
+    p.add_argument("--fault", default=None, metavar="BUS:A-B",
+                   help="instead of --scenario: a three-phase fault at BUS at t = 1 s, cleared after 180 ms (or "
+                        "--fault-duration) by opening line A-B, on any case")
+    p.set_defaults(_default_scenario=default_scenario)
     p.add_argument("--duration", type=float, default=default_duration,
                    help="simulated seconds (default: the scenario's, else 20)")
     p.add_argument("--controller", default=None,
@@ -59,6 +64,35 @@ def case_grid(args):
     """GridData of ``args.case`` / ``args.dyr``; a bad name or file is a one-line error (CaseError)."""
     from grid_sim_node.data import load_case
     return load_case(getattr(args, "case", "ieee68") or "ieee68", getattr(args, "dyr", None))
+
+
+def run_scenario(args, grid=None):
+    """The Scenario of ``--scenario`` or ``--fault BUS:A-B`` on ``grid`` (None: the 68-bus system); neither
+    given: the command's default (fault54), or on another case a fault at its largest machine, said on stderr."""
+    from grid_sim_node.scenario import load_scenario
+    from lyapgrid.studies.case_events import default_scenario, parse_fault
+    fault = getattr(args, "fault", None)
+    if fault and args.scenario:
+        raise UserError("give --scenario or --fault, not both")
+    if fault:
+        f = parse_fault(fault)
+        from grid_sim_node.scenario import fault_scenario
+        return fault_scenario(f.bus, f.line, f.circuit, grid=grid or _paper_grid())
+    if args.scenario:
+        return load_scenario(args.scenario, grid or _paper_grid())
+    default = getattr(args, "_default_scenario", "fault54")
+    if grid is None or grid.name == "ieee68":
+        return load_scenario(default, grid or _paper_grid())
+    sc = default_scenario(grid)
+    prog = " ".join(["lyapgrid"] + ([args.command] if getattr(args, "command", None) else []))
+    print(f"{prog}: no --scenario on case {grid.name}: a fault at its largest machine "
+          f"({sc.description.rstrip('.')}); --fault BUS:A-B or --scenario FILE for another", file=sys.stderr)
+    return sc
+
+
+def _paper_grid():
+    from grid_sim_node.data import load_grid
+    return load_grid()
 
 
 def check_positive(value, option: str) -> float:
@@ -92,15 +126,13 @@ def resolve_run(args):
     """Scenario and run settings: command line over scenario file over defaults, every value checked.
     Then (nothing left to refuse) prints a warning on stderr for each scenario event the run ends
     before, and returns them under ``warnings``."""
-    from grid_sim_node.data import imported_case, load_grid
-    from grid_sim_node.scenario import load_scenario
+    from grid_sim_node.data import imported_case
     # --case (simulate): another grid; the 68-bus data file otherwise (also for commands without the option)
     other = imported_case(getattr(args, "case", None), getattr(args, "dyr", None))
-    grid = other or load_grid()
     for opt, v in (("--fault-start", args.fault_start), ("--fault-duration", args.fault_duration)):
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise UserError(f"{opt} must be a finite number >= 0, got {v}")
-    sc = load_scenario(args.scenario, grid).with_fault_timing(args.fault_start, args.fault_duration)
+    sc = run_scenario(args, other).with_fault_timing(args.fault_start, args.fault_duration)
     run = sc.run
     controller = args.controller or run.get("controller") or (sc.controller if sc.controller else None) or "PSS"
     if isinstance(controller, str) and "," in controller:

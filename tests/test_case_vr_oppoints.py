@@ -109,7 +109,7 @@ def test_events_on_the_paper_grid_and_on_small_cases(monkeypatch, kundur):
     from lyapgrid.errors import UserError
     from lyapgrid.studies.cost import cost_specs
     g68 = load_case("ieee68")
-    assert [(e[0], e[1], e[3]) for e in vr.case_events(g68)] == [(lab, sc, sc.startswith("fault")) for lab, sc, _ in vr.EVENTS]
+    assert [(e[0], e[1], e[3]) for e in vr.study_events(g68)] == [(lab, sc, sc.startswith("fault")) for lab, sc, _ in vr.EVENTS]
     assert oppoints.case_points(g68) == list(oppoints.CASES) and vr.shown_machines(g68) == [1, 8, 13]
     # a Scenario object in cost_specs: its name in the tag
     _, sc = oppoints.case_points(kundur)[1]
@@ -117,12 +117,12 @@ def test_events_on_the_paper_grid_and_on_small_cases(monkeypatch, kundur):
     one_fault = case_events.default_faults(kundur, 1)
     monkeypatch.setattr(case_events, "default_faults", lambda grid, count=2: one_fault)
     monkeypatch.setattr(case_events, "largest_loads", lambda grid, count=2: [8])
-    assert [e[0] for e in vr.case_events(kundur)] == ["I fault bus 5, line 5-6", "III load +10 % 8"]
+    assert [e[0] for e in vr.study_events(kundur)] == ["I fault bus 5, line 5-6", "III load +10 % 8"]
     assert [p[0] for p in oppoints.case_points(kundur)] == ["I base", "II +50 MW bus 8"]
     monkeypatch.setattr(case_events, "default_faults", lambda grid, count=2: [])
     monkeypatch.setattr(case_events, "largest_loads", lambda grid, count=2: [])
     with pytest.raises(UserError, match="case kundur has no bus fault"):
-        vr.case_events(kundur)
+        vr.study_events(kundur)
     with pytest.raises(UserError, match="case kundur has no load"):
         oppoints.case_points(kundur)
 

@@ -301,3 +301,31 @@ def test_report_command_takes_case(tmp_path):
     assert v["reproduced"] is True and "LYP1 moved" in v["evidence"] and "LYPF2 kept" in v["evidence"]
     saved = json.loads((tmp_path / "report.json").read_text())
     assert saved["case"] == "kundur" and saved["results"]["compat"]["case"] == "kundur"
+
+
+def test_simulate_and_scenarios_on_another_case(tmp_path):
+    """``simulate --case kundur`` without a scenario runs the fault at its largest machine (and says so)
+    instead of refusing the 68-bus fault54; ``--fault BUS:A-B`` names any fault; ``scenarios --case``
+    says which shipped scenarios apply and lists the case's own faults and loads."""
+    def cli(*a):
+        return subprocess.run([sys.executable, "-m", "lyapgrid", *a], capture_output=True, text=True, timeout=300,
+                              cwd=REPO)
+    r = cli("simulate", "--case", "kundur", "--duration", "1.5", "--json", "--out", str(tmp_path / "a"))
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["scenario"] == "fault5-line5-6" and "no --scenario on case kundur" in r.stderr
+    r = cli("simulate", "--case", "kundur", "--fault", "9:8-9", "--fault-duration", "0.05", "--duration", "1.5",
+            "--json", "--out", str(tmp_path / "b"))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["scenario"] == "fault9-line8-9" and doc["in_synchronism"] and "no --scenario" not in r.stderr
+    for bad, why in ((("--fault", "99:8-9"), "bus 99 does not exist"), (("--fault", "9:8-9", "--scenario", "none"),
+                                                                        "not both"), (("--fault", "9-8"), "BUS:A-B")):
+        r = cli("simulate", "--case", "kundur", *bad, "--out", str(tmp_path / "c"))
+        assert r.returncode != 0 and why in r.stderr and "Traceback" not in r.stderr
+    r = cli("scenarios", "--case", "kundur", "--json")
+    doc = json.loads(r.stdout)
+    applies = {d["name"]: d["applies"] for d in doc["scenarios"]}
+    assert applies["tm-step"] and applies["none"] and not applies["fault54"] and not applies["load-step"]
+    assert doc["case_faults"] == ["5:5-6", "6:5-6", "9:8-9"] and doc["case_loads"] == [8, 7]
+    r = cli("scenarios", "--json")
+    assert all(d["applies"] for d in json.loads(r.stdout)["scenarios"])

@@ -180,7 +180,7 @@ def options_from_args(args) -> LaunchOptions:
     from grid_sim_node.plant import exciter_name
     from lyapgrid.closed_loop import controller_assignment
     from lyapgrid.run_options import resolve_run
-    for k, default in (("scenario", "fault54"), ("dt", 0.005), ("exciter", "st1a")):
+    for k, default in (("dt", 0.005), ("exciter", "st1a")):     # no --scenario: resolve_run's default
         if getattr(args, k, None) is None:
             setattr(args, k, default)
     r = resolve_run(args)
@@ -203,7 +203,7 @@ def options_from_args(args) -> LaunchOptions:
         stream_qos=args.stream_qos.replace("-", "_"))
 
 
-_RUN_OPTIONS = ("scenario", "duration", "controller", "states", "tve", "seed", "exchange_dt", "dt", "exciter",
+_RUN_OPTIONS = ("scenario", "fault", "duration", "controller", "states", "tve", "seed", "exchange_dt", "dt", "exciter",
                 "fault_start", "fault_duration", "command_timeout", "dse_model")
 # --stream-qos has a default (reliable): with --file it is the launch file's business (the sim's stream_qos)
 _RUN_FLAGS = ("efd_limits", "no_governor", "no_dse_batch")

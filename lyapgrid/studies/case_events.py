@@ -92,6 +92,16 @@ def case_faults(grid, given=None, count=2) -> list:
     return faults
 
 
+def default_scenario(grid, duration=0.18):
+    """The run of a command given no ``--scenario``: the paper's ``fault54`` on the 68-bus system, else the
+    case's first default fault (at its largest machine) at 1 s, cleared after ``duration`` s."""
+    if grid is None or grid.name == PAPER_CASE:
+        return "fault54"
+    f = default_faults(grid, count=1)[0]
+    from grid_sim_node.scenario import fault_scenario
+    return fault_scenario(f.bus, f.line, f.circuit, start=1.0, duration=duration, grid=grid)
+
+
 def largest_loads(grid, count=2) -> list:
     """Bus numbers of the ``count`` largest active loads of the power flow, largest first."""
     loads = [(float(b.get("pload") or 0.0), int(b["bus"])) for b in grid.raw["buses"]]

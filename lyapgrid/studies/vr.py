@@ -39,7 +39,7 @@ def add_arguments(p):
     add_execution_arguments(p)
 
 
-def case_events(grid) -> list:
+def study_events(grid) -> list:
     """(label, scenario, event time, is a fault) of the study's events on ``grid``: the paper's on the 68-bus
     system; on another case its two default faults and a step of its two largest loads (module doc).  No
     event at all is a one-line error."""
@@ -76,7 +76,7 @@ def run(opts, progress):
     fd = float(opts.get("fault_duration", 0.1))
     case, dyr, grid = study_case(opts)
     paper = on_paper_grid({"case": grid.name})
-    events = case_events(grid)
+    events = study_events(grid)
     suffix = "" if case == "ieee68" and not dyr else f" {case}"
     specs = []
     for label, sc, t_ev, fault in events:
