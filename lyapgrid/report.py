@@ -105,13 +105,19 @@ def verdicts(results: dict) -> list:
     r = results.get("cct")
     first = (r.get("faults") or [{"key": "54", "label": "bus 54"}])[0] if r else None
     if r and first["key"] in r.get("cct", {}):           # bus 54, or the first fault of another case
-        cc = {k: v["cct_ms"] for k, v in r["cct"][first["key"]].items()}
-        want = [k for k in ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2") if k in cc]
-        vals = [cc[k] if cc[k] is not None else float("inf") for k in want]
+        from lyapgrid.studies.cct import _cell
+        from lyapgrid.studies.ceilings import ranked_value
+        per = r["cct"][first["key"]]
+        want = [k for k in ("LYP1", "LYPF2", "LYPF1", "PSS", "LYP2") if k in per]
+        vals = [ranked_value(per[k]) for k in want]     # a censored CCT at its bound: "> 1200" or "< 50" ms
         ok = all(a > b for a, b in zip(vals, vals[1:])) if len(want) == 5 else None
         where = "bus 54" if first["key"] == "54" else first["label"]
+
+        def words(v):
+            c = _cell(v)
+            return f"{c} ms" if c is not None else v.get("note", "no bracket")
         out.append((f"CCT ordering LYP1 > LYPF2 > LYPF1 > PSS > LYP2 ({where})", ok,
-                    ", ".join(f"{k} {cc[k]} ms" for k in want)))
+                    ", ".join(f"{k} {words(per[k])}" for k in want)))
     m = results.get("modes")
     if m:
         tab = m["tm_constant"]

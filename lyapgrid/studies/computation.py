@@ -130,11 +130,9 @@ def _paper(grid) -> bool:
 def fault_of(grid=None):
     """(scenario, label) of the recorded run: the bus-54 fault on the 68-bus system, the case's first
     default fault elsewhere."""
-    if _paper(grid):
-        return "fault54", "bus 54, line 53-54"
-    from .case_events import default_faults
-    f = default_faults(grid, 1)[0]
-    return f.scenario(), f.label
+    from .case_events import default_faults, default_scenario
+    sc = default_scenario(grid)
+    return sc, ("bus 54, line 53-54" if _paper(grid) else default_faults(grid, 1)[0].label)
 
 
 def record_inputs(frames=300, tve_pct=0.1, seed=0, grid=None):
