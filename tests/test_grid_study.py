@@ -18,6 +18,12 @@ from lyapgrid.studies.cct import Fault
 REPO = Path(__file__).resolve().parent.parent
 
 
+def lyapgrid(*args, timeout=300):
+    """``python -m lyapgrid ARGS`` from the repository, output captured."""
+    return subprocess.run([sys.executable, "-m", "lyapgrid", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
 def test_default_faults_open_a_line_that_leaves_the_network_connected():
     g = load_case("wecc")
     faults = gs.default_faults(g)
@@ -220,15 +226,13 @@ def test_cct_study_on_another_case(tmp_path):
 
 
 def test_cct_study_cli_takes_case_and_any_fault(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "cct", "--case", "kundur", "--fault", "6:5-6",
-                        "--controller", "LYPF2", "--tol-ms", "100", "--no-wtk", "--json", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    r = lyapgrid("study", "cct", "--case", "kundur", "--fault", "6:5-6", "--controller", "LYPF2", "--tol-ms", "100",
+                 "--no-wtk", "--json", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     res = res.get("result", res)
     assert res["cct_ms"] is not None and res["cct_ms"] > 50 and res["case"] == "kundur"
-    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "cct", "--fault", "12", "--controller", "PSS",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    r = lyapgrid("study", "cct", "--fault", "12", "--controller", "PSS", "--out", tmp_path, timeout=120)
     assert r.returncode != 0 and "buses 47, 54, 60" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -256,9 +260,8 @@ def test_modes_study_cli_on_a_case_without_areas(tmp_path):
     g = load_case("kundur")
     f = tmp_path / "kundur_no_areas.json"
     f.write_text(json.dumps({**g.raw, "areas": {}, "name": "kundur_no_areas"}))
-    r = subprocess.run([sys.executable, "-m", "lyapgrid", "study", "modes", "--case", str(f), "--controller", "AVR",
-                        "--controller", "LYPF2", "--no-track", "--json", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    r = lyapgrid("study", "modes", "--case", f, "--controller", "AVR", "--controller", "LYPF2", "--no-track",
+                 "--json", "--out", tmp_path / "o")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     res = res.get("result", res)
@@ -292,9 +295,8 @@ def test_report_on_another_case(tmp_path):
 
 
 def test_report_command_takes_case(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "lyapgrid", "report", "--case", "kundur", "--studies", "compat",
-                        "--exciters", "st1a", "--controllers", "LYP1,LYPF2", "--json", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    r = lyapgrid("report", "--case", "kundur", "--studies", "compat", "--exciters", "st1a", "--controllers",
+                 "LYP1,LYPF2", "--json", "--out", tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     (v,) = doc["verdicts"]
@@ -307,9 +309,7 @@ def test_simulate_and_scenarios_on_another_case(tmp_path):
     """``simulate --case kundur`` without a scenario runs the fault at its largest machine (and says so)
     instead of refusing the 68-bus fault54; ``--fault BUS:A-B`` names any fault; ``scenarios --case``
     says which shipped scenarios apply and lists the case's own faults and loads."""
-    def cli(*a):
-        return subprocess.run([sys.executable, "-m", "lyapgrid", *a], capture_output=True, text=True, timeout=300,
-                              cwd=REPO)
+    cli = lyapgrid
     r = cli("simulate", "--case", "kundur", "--duration", "1.5", "--json", "--out", str(tmp_path / "a"))
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["scenario"] == "fault5-line5-6" and "no --scenario on case kundur" in r.stderr
