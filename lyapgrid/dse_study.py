@@ -194,7 +194,8 @@ def check_generator(grid, gen) -> int:
 
 def default_scenario(grid):
     """The DSE study's disturbance: fault54 on the 68-bus system, else the case's first default bus fault
-    (``lyapgrid.studies.case_events.default_faults``: at the largest machine, cleared by opening a line at that bus),
+    (``lyapgrid.studies.case_events.default_faults``: at the largest controllable machine, cleared by
+    opening a line at that bus),
     applied at 1 s for 80 ms."""
     from lyapgrid.studies.case_events import default_scenario as case_default
     return case_default(grid, duration=0.08)

@@ -77,7 +77,8 @@ def case_section(grid) -> str:
              "ceilings (`--exciter ideal`: none), TGOV1 governors, constant-impedance loads, RK4 at 5 ms, laws "
              "at 100 Hz; every law with its 68-bus gains per unit of each machine's rating, LYPF2 with its own "
              "LQR per machine (docs/cases.md).",
-             "* Events: the paper's buses do not exist here; faults at the largest machines, each cleared by "
+             "* Events: the paper's buses do not exist here; faults at the largest controllable machines, each "
+             "cleared by "
              "opening a line whose loss leaves the network connected, and load events at the largest loads "
              "(lyapgrid/studies/case_events.py).",
              "* How the case's records were mapped:"]

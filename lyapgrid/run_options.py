@@ -32,7 +32,8 @@ def add_plant_arguments(p, exchange_dt_default=None):
 def add_run_arguments(p, default_scenario="fault54", default_duration=None):
     p.add_argument("--scenario", default=None,
                    help=f"shipped scenario name (list: lyapgrid scenarios) or a TOML file (default {default_scenario}; "
-                        "on another --case a fault at its largest machine: lyapgrid scenarios --case NAME)")
+                        "on another --case a fault at its largest controllable machine: lyapgrid scenarios "
+                        "--case NAME)")
     p.add_argument("--fault", default=None, metavar="BUS:A-B",
                    help="instead of --scenario: a three-phase fault at BUS at t = 1 s, cleared after 180 ms (or "
                         "--fault-duration) by opening line A-B, on any case")
@@ -68,7 +69,8 @@ def case_grid(args):
 
 def run_scenario(args, grid=None):
     """The Scenario of ``--scenario`` or ``--fault BUS:A-B`` on ``grid`` (None: the 68-bus system); neither
-    given: the command's default (fault54), or on another case a fault at its largest machine, said on stderr."""
+    given: the command's default (fault54), or on another case a fault at its largest controllable machine,
+    said on stderr."""
     from grid_sim_node.scenario import load_scenario
     from lyapgrid.studies.case_events import default_scenario, parse_fault
     fault = getattr(args, "fault", None)
@@ -85,7 +87,7 @@ def run_scenario(args, grid=None):
         return load_scenario(default, grid or _paper_grid())
     sc = default_scenario(grid)
     prog = " ".join(["lyapgrid"] + ([args.command] if getattr(args, "command", None) else []))
-    print(f"{prog}: no --scenario on case {grid.name}: a fault at its largest machine "
+    print(f"{prog}: no --scenario on case {grid.name}: a fault at its largest controllable machine "
           f"({sc.description.rstrip('.')}); --fault BUS:A-B or --scenario FILE for another", file=sys.stderr)
     return sc
 

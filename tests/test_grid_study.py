@@ -329,3 +329,21 @@ def test_simulate_and_scenarios_on_another_case(tmp_path):
     assert doc["case_faults"] == ["5:5-6", "6:5-6", "9:8-9"] and doc["case_loads"] == [8, 7]
     r = cli("scenarios", "--json")
     assert all(d["applies"] for d in json.loads(r.stdout)["scenarios"])
+
+
+def test_default_faults_and_figures_prefer_the_machines_the_laws_act_on():
+    """NPCC's two largest machines (G31, G36) are classical equivalents that no law controls: its default
+    faults and figure machines are at its largest controllable machines instead (a fault at G31 would
+    give every law the same CCT)."""
+    from lyapgrid.studies.case_events import default_faults, largest_machines
+    g = load_case("npcc")
+    ctl = set(g.controllable)
+    assert 31 not in ctl and 36 not in ctl
+    shown = largest_machines(g, 3)
+    assert shown == [18, 28, 7] and set(shown) <= ctl
+    near = {int(g.gen_bus[i - 1]) for i in ctl}
+    near |= {b["to"] if b["from"] in near else b["from"] for b in g.raw["branches"]
+             if b["kind"] == "transformer" and (b["from"] in near or b["to"] in near)}
+    faults = default_faults(g, 3)
+    assert len(faults) == 3 and all(f.bus in near for f in faults)
+    assert faults[0].bus == int(g.gen_bus[17])          # at G18, the largest controllable machine

@@ -4,9 +4,10 @@ The paper names buses of the 68-bus system (faults at 54, 47, 60 and 27; loads a
 system every study keeps them.  On another case (``--case``) the same study needs a rule, and the rule
 is written once, here, so that every study picks the same buses:
 
-* faults (:func:`default_faults`): at the buses of the largest machines by rating or, for a machine
-  behind its step-up transformer, at the transformer's network side; each cleared by opening a line
-  at that bus whose loss leaves the network connected.  One fault per bus, largest machine first.
+* faults (:func:`default_faults`): at the buses of the largest controllable machines by rating (the
+  machines the laws act on; classical and exciter-less machines only when those run out) or, for a
+  machine behind its step-up transformer, at the transformer's network side; each cleared by opening a
+  line at that bus whose loss leaves the network connected.  One fault per bus, largest machine first.
 * loads (:func:`largest_loads`): the buses with the largest active load of the power flow, largest
   first (ties by bus number).  The paper's load events (+10 % and +7 % at two buses; +50 MW and +70 MW
   on the operating point) act on the case's two largest loads.
@@ -50,15 +51,15 @@ def parse_fault(text: str) -> Fault:
 
 
 def default_faults(grid, count=2) -> list:
-    """``count`` faults of the case (module doc): at the buses of the largest machines, each cleared by
-    opening a line at that bus whose loss leaves the network connected (networkx), one fault per bus."""
+    """``count`` faults of the case (module doc): at the buses of the largest controllable machines, each
+    cleared by opening a line at that bus whose loss leaves the network connected (networkx), one per bus."""
     import networkx as nx
     br = grid.raw["branches"]
     G = nx.MultiGraph()
     G.add_nodes_from(int(b) for b in grid.bus_numbers)
     for b in br:
         G.add_edge(int(b["from"]), int(b["to"]), key=b["id"])
-    order = sorted(range(grid.n_gen), key=lambda i: -float(grid.machine_stack.mva_base[i]))
+    order = _by_size(grid)
     out, used = [], set()
     for i in order:
         gbus = int(grid.gen_bus[i])
@@ -94,7 +95,7 @@ def case_faults(grid, given=None, count=2) -> list:
 
 def default_scenario(grid, duration=0.18):
     """The run of a command given no ``--scenario``: the paper's ``fault54`` on the 68-bus system, else the
-    case's first default fault (at its largest machine) at 1 s, cleared after ``duration`` s."""
+    case's first default fault (at its largest controllable machine) at 1 s, cleared after ``duration`` s."""
     if grid is None or grid.name == PAPER_CASE:
         return "fault54"
     f = default_faults(grid, count=1)[0]
@@ -132,7 +133,13 @@ def operating_point_scenario(bus, p_mw, tm_time=10.0, fraction=0.01, grid=None):
 
 
 def largest_machines(grid, count=3) -> list:
-    """Machine numbers (1-based) of the ``count`` largest ratings, largest first: the machines a study's
-    figures show on a case where the paper's G1, G8 and G13 mean nothing."""
-    order = sorted(range(grid.n_gen), key=lambda i: (-float(grid.machine_stack.mva_base[i]), i))
-    return [i + 1 for i in order[:count]]
+    """Machine numbers (1-based) of the ``count`` largest controllable machines (then the others), largest
+    first: the machines a study's figures show on a case where the paper's G1, G8 and G13 mean nothing."""
+    return [i + 1 for i in _by_size(grid)[:count]]
+
+
+def _by_size(grid) -> list:
+    """0-based machine indices, the controllable machines first, each group by decreasing rating.  On NPCC
+    the two largest machines are classical equivalents that no law acts on: a fault there measures them."""
+    ctl = set(grid.controllable)
+    return sorted(range(grid.n_gen), key=lambda i: (i + 1 not in ctl, -float(grid.machine_stack.mva_base[i]), i))

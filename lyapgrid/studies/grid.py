@@ -8,7 +8,7 @@ machines) or a user's raw + dyr pair, with the case's own exciters and governors
   electromechanical mode and the count of unstable eigenvalues for every law;
 * CCT: three-phase faults at 1 s cleared by opening one line at the faulted bus, bisection to ``tol_ms``
   (criterion C17, as ``study cct``), true states.  Default faults: at the two generator-side buses of the
-  largest machines that have a line whose opening leaves the network connected (``default_faults``).
+  largest controllable machines that have a line whose opening leaves the network connected (``default_faults``).
 
 Every law runs with the gains it has on the 68-bus system, per unit of each machine's own rating, and
 LYPF2 with its own LQR per machine: the rule for a case the paper did not tune (docs/cases.md).

@@ -5,8 +5,8 @@ I fault at bus 54 cleared by opening 53-54; II fault at bus 27 cleared by openin
 pre-event terminal voltage and the mean over the last 1 s of a 20 s post-event window.
 
 ``--case NAME``: on another case, I and II are the case's two default faults and III steps its two
-largest loads by +10 % and +7 % (``case_events``); the figure shows its largest machine.  A case with
-fewer faults or loads runs the events it has.  The table then has no paper columns (Table VI is the
+largest loads by +10 % and +7 % (``case_events``); the figure shows its largest controllable machine.
+A case with fewer faults or loads runs the events it has.  The table then has no paper columns (Table VI is the
 68-bus system's).
 """
 from __future__ import annotations
@@ -117,7 +117,7 @@ def render(res) -> str:
     t = md_table(head + ["stable"], rows)
     if paper:
         return t
-    return (f"case {res['case']} ({res['machines']} machines): faults next to its largest machines, "
+    return (f"case {res['case']} ({res['machines']} machines): faults next to its largest controllable machines, "
             f"load steps at its largest loads\n\n{t}\n\n(the paper's Table VI is the 68-bus system's: no paper "
             "column here)")
 
@@ -155,6 +155,7 @@ def figures(res, out):
     if paper:
         ax.set_title("Post-fault terminal voltage of G13, 100 ms fault at bus 54")
     else:
-        ax.set_title(f"Terminal voltage of G{gen} (largest machine of {res['case']}), event {res['events'][0]}")
+        ax.set_title(f"Terminal voltage of G{gen} (largest controllable machine of {res['case']}), "
+                     f"event {res['events'][0]}")
     fig.tight_layout(); f = Path(out) / "vr_voltages.png"; fig.savefig(f, dpi=110); plt.close(fig)
     return [f]
