@@ -167,7 +167,8 @@ def plot_speed(res, gen, path, title=""):
 def default_generator(grid) -> int:
     """The machine a DSE study tracks by default: G13 on the 68-bus system (the paper's), else the first
     controllable machine of the case's largest area (of all controllable machines if it has no areas)."""
-    if grid is None or grid.name == "ieee68":
+    from lyapgrid.studies.case_events import is_paper_grid
+    if is_paper_grid(grid):
         return 13
     ctl = list(grid.controllable)
     areas = sorted((grid.areas or {}).values(), key=len, reverse=True)

@@ -32,7 +32,7 @@ DEFAULT_OPTS = {"atlas": {"buses": ["54", "47", "60", "27", "41"], "lines": ["53
 EXCITER_PASSES = ("st1a", "ideal")
 ONE_PASS = ("modes", "computation", "ceilings", "atlas", "grid")   # grid: another case, with the default exciter
 PASS_TITLE = {"st1a": "with the IEEE 421.5 ceilings (default)", "ideal": "with the paper's ideal exciter"}
-PAPER_CASE = "ieee68"
+from lyapgrid.studies.case_events import PAPER_CASE  # noqa: E402,F401  (re-exported for the command)
 
 CHOICES = """\
 * Machines: IEEE Model 2.2 (sixth order) with the TF v3.3 data (S3), converted once to the 100 MVA

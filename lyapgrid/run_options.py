@@ -83,9 +83,9 @@ def run_scenario(args, grid=None):
     if args.scenario:
         return load_scenario(args.scenario, grid or _paper_grid())
     default = getattr(args, "_default_scenario", "fault54")
-    if grid is None or grid.name == "ieee68":
-        return load_scenario(default, grid or _paper_grid())
     sc = default_scenario(grid)
+    if isinstance(sc, str):                      # the 68-bus system: the command's own default
+        return load_scenario(default, grid or _paper_grid())
     prog = " ".join(["lyapgrid"] + ([args.command] if getattr(args, "command", None) else []))
     print(f"{prog}: no --scenario on case {grid.name}: a fault at its largest controllable machine "
           f"({sc.description.rstrip('.')}); --fault BUS:A-B or --scenario FILE for another", file=sys.stderr)

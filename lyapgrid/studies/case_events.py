@@ -19,6 +19,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 PAPER_CASE = "ieee68"
+PAPER_FIGURE_MACHINES = (1, 8, 13)     # the machines the 68-bus figures show
+
+
+def is_paper_grid(grid) -> bool:
+    """The paper's 68-bus system (``grid`` None is its data file): its buses, its paper columns."""
+    return grid is None or grid.name == PAPER_CASE
 
 
 @dataclass(frozen=True)
@@ -96,7 +102,7 @@ def case_faults(grid, given=None, count=2) -> list:
 def default_scenario(grid, duration=0.18):
     """The run of a command given no ``--scenario``: the paper's ``fault54`` on the 68-bus system, else the
     case's first default fault (at its largest controllable machine) at 1 s, cleared after ``duration`` s."""
-    if grid is None or grid.name == PAPER_CASE:
+    if is_paper_grid(grid):
         return "fault54"
     f = default_faults(grid, count=1)[0]
     from grid_sim_node.scenario import fault_scenario
@@ -136,6 +142,12 @@ def largest_machines(grid, count=3) -> list:
     """Machine numbers (1-based) of the ``count`` largest controllable machines (then the others), largest
     first: the machines a study's figures show on a case where the paper's G1, G8 and G13 mean nothing."""
     return [i + 1 for i in _by_size(grid)[:count]]
+
+
+def figure_machines(grid) -> list:
+    """The machines a study's figures show: G1, G8, G13 on the 68-bus system, else the three largest
+    controllable machines (:func:`largest_machines`)."""
+    return list(PAPER_FIGURE_MACHINES) if is_paper_grid(grid) else largest_machines(grid, 3)
 
 
 def _by_size(grid) -> list:

@@ -54,10 +54,9 @@ def _fault_arg(v):
 def study_faults(opts, grid) -> list:
     """The faults of ``opts`` on ``grid``: on the 68-bus system the paper's buses (default all three) or
     ``BUS:A-B``; on another case ``BUS:A-B`` or three faults chosen by ``case_events.default_faults``."""
-    from .case_events import case_faults
-    from .cost import on_paper_grid
+    from .case_events import case_faults, is_paper_grid
     given = [_fault_arg(v) for v in (opts.get("fault") or [])]
-    if on_paper_grid({"case": grid.name}):
+    if is_paper_grid(grid):
         for f in given:
             if isinstance(f, Fault):
                 f.scenario().validate_values(grid)
@@ -163,9 +162,6 @@ def wtk_of(r) -> dict:
     return {"W_tk_raw": w["W_tk"], "k_n": w["k_n"], "stable": synchronism(r)["stable"] and r["in_synchronism"]}
 
 
-PLOTTED = (1, 8, 13)      # the machines the 68-bus figures show (another case: its three largest)
-
-
 def _job(args):
     kind = args[0]
     if kind in ("cct", "cct_lim"):
@@ -192,14 +188,14 @@ def _job_label(job, out):
 
 
 def run(opts, progress):
-    from .case_events import largest_machines
-    from .cost import on_paper_grid, study_case
+    from .case_events import figure_machines, is_paper_grid
+    from .cost import study_case
     case, dyr, grid = study_case(opts)
-    paper = on_paper_grid({"case": grid.name})
+    paper = is_paper_grid(grid)
     faults = study_faults(opts, grid)
     # W_tk and the ideal-exciter variant: the paper's bus 54, or the first fault of another case
     wtk_fault = (54 if 54 in faults else None) if paper else faults[0]
-    shown = PLOTTED if paper else tuple(largest_machines(grid, 3))
+    shown = tuple(figure_machines(grid))
     laws = opts.get("controller") or available_laws(LAWS_PAPER)
     states = opts.get("states", "true")
     exc = _exciter_opt(opts)
@@ -405,7 +401,8 @@ def figures(res, out):
     files = []
     if not res["wtk"]:
         return files
-    shown = next(iter(res["wtk"].values()))["traj"].get("machines", list(PLOTTED))
+    from .case_events import PAPER_FIGURE_MACHINES
+    shown = next(iter(res["wtk"].values()))["traj"].get("machines", list(PAPER_FIGURE_MACHINES))
     wf = res.get("wtk_fault", "bus 54, line 53-54")
     fig, axs = plt.subplots(len(shown), 1, figsize=(8, 8), sharex=True, squeeze=False)
     axs = axs[:, 0]

@@ -63,11 +63,10 @@ def _ranked(per: dict) -> dict:
 
 def study_fault(opts, grid):
     """(fault, label): bus 54 on the 68-bus system; elsewhere ``--fault`` or the case's first default fault."""
-    from .case_events import case_faults
+    from .case_events import case_faults, is_paper_grid
     from .cct import FAULTS
-    from .cost import on_paper_grid
     given = opts.get("fault")
-    if on_paper_grid({"case": grid.name}):
+    if is_paper_grid(grid):
         if given:
             from lyapgrid.errors import UserError
             raise UserError("--fault is for another case (--case): on ieee68 the study is the paper's bus-54 fault")

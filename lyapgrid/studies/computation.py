@@ -121,18 +121,15 @@ def add_arguments(p):
                    help="simulated seconds of the closed-loop timing run per law (default 5)")
 
 
-def _paper(grid) -> bool:
-    """The 68-bus system (``grid`` None is its data file)."""
-    from .case_events import PAPER_CASE
-    return grid is None or grid.name == PAPER_CASE
-
-
 def fault_of(grid=None):
     """(scenario, label) of the recorded run: the bus-54 fault on the 68-bus system, the case's first
     default fault elsewhere."""
-    from .case_events import default_faults, default_scenario
+    from .case_events import default_scenario
     sc = default_scenario(grid)
-    return sc, ("bus 54, line 53-54" if _paper(grid) else default_faults(grid, 1)[0].label)
+    if isinstance(sc, str):
+        return sc, "bus 54, line 53-54"
+    f = sc.fault                                 # the label from the scenario, not a second search
+    return sc, f"bus {f['bus']}, line {f['open_line'][0]}-{f['open_line'][1]}"
 
 
 def record_inputs(frames=300, tve_pct=0.1, seed=0, grid=None):

@@ -41,8 +41,9 @@ def study_case(opts):
 
 
 def on_paper_grid(res) -> bool:
-    """The paper's numbers apply: the 68-bus system (results saved before --case are its own)."""
-    return res.get("case", "ieee68") == "ieee68"
+    """The paper's numbers apply to a result: the 68-bus system (results saved before --case are its own)."""
+    from .case_events import PAPER_CASE
+    return res.get("case", PAPER_CASE) == PAPER_CASE
 
 
 def add_arguments(p):

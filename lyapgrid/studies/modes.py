@@ -61,7 +61,8 @@ def mode_areas(grid, config, progress=lambda m: None):
     area records where it has two or more, else the coherent areas of the AVR loop's slow modes
     (``grid_sim_node.modal.coherent_areas``), so that every law of a table is named alike."""
     from lyapgrid.linearize import closed_loop_modes
-    if grid.name == "ieee68":
+    from .case_events import is_paper_grid
+    if is_paper_grid(grid):
         from grid_sim_node.modal import AREAS
         return {k: list(v) for k, v in AREAS.items()}, "the 68-bus system's areas (grid_sim_node.modal.AREAS)", False
     areas = {k: list(v) for k, v in (grid.areas or {}).items()}

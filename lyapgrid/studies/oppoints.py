@@ -35,8 +35,8 @@ def case_points(grid) -> list:
     """(label, scenario) of the operating points on ``grid``: the paper's on the 68-bus system, else the base
     and +50 MW / +70 MW at the case's two largest loads (module doc); a case without a load is a one-line
     error."""
-    from .case_events import largest_loads, operating_point_scenario
-    if on_paper_grid({"case": grid.name}):
+    from .case_events import is_paper_grid, largest_loads, operating_point_scenario
+    if is_paper_grid(grid):
         return list(CASES)
     loads = largest_loads(grid, 2)
     if not loads:

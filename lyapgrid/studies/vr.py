@@ -43,9 +43,8 @@ def study_events(grid) -> list:
     """(label, scenario, event time, is a fault) of the study's events on ``grid``: the paper's on the 68-bus
     system; on another case its two default faults and a step of its two largest loads (module doc).  No
     event at all is a one-line error."""
-    from .case_events import default_faults, largest_loads, load_step_scenario
-    from .cost import on_paper_grid
-    if on_paper_grid({"case": grid.name}):
+    from .case_events import default_faults, is_paper_grid, largest_loads, load_step_scenario
+    if is_paper_grid(grid):
         return [(label, sc, t_ev, sc.startswith("fault")) for label, sc, t_ev in EVENTS]
     out = [(f"{num} fault {f.label}", f.scenario(), 1.0, True) for num, f in zip(("I", "II"), default_faults(grid, 2))]
     loads = largest_loads(grid, 2)
@@ -63,19 +62,19 @@ def study_events(grid) -> list:
 def shown_machines(grid) -> list:
     """Machine numbers (1-based) of the figure's voltages: G1, G8, G13 on the 68-bus system, the three
     largest machines elsewhere."""
-    from .case_events import largest_machines
-    from .cost import on_paper_grid
-    return [1, 8, 13] if on_paper_grid({"case": grid.name}) else largest_machines(grid, 3)
+    from .case_events import figure_machines
+    return figure_machines(grid)
 
 
 def run(opts, progress):
     from lyapgrid.metrics import voltage_regulation
 
-    from .cost import on_paper_grid, study_case
+    from .case_events import is_paper_grid
+    from .cost import study_case
     laws = opts.get("controller") or available_laws(LAWS)
     fd = float(opts.get("fault_duration", 0.1))
     case, dyr, grid = study_case(opts)
-    paper = on_paper_grid({"case": grid.name})
+    paper = is_paper_grid(grid)
     events = study_events(grid)
     suffix = "" if case == "ieee68" and not dyr else f" {case}"
     specs = []
